@@ -1,0 +1,11 @@
+//! `ct`: a patient's CT (and provided label map) → the canonical volume every later stage reads.
+//!
+//! Takes a NIfTI-1 file (`.nii` or `.nii.gz`). Gives a [`CtVolume`] in Hounsfield units on a grid whose
+//! voxel axes point along R, A and S (RAS+), reached by permuting and flipping axes only, so voxel
+//! values are never interpolated unless resampling is asked for, and the affine stays exact.
+//! Guarantees: a label map is put through the very same reorientation and must lie on its CT's grid;
+//! the same input bytes and parameters give the same output bytes.
+
+pub mod volume;
+
+pub use volume::{Affine, CtVolume, LabelMap, Volume};
