@@ -31,7 +31,11 @@ pub type LabelMap = Volume<u8>;
 impl<T: Copy> Volume<T> {
     /// A volume filled with `value`.
     pub fn filled(dims: [usize; 3], affine: Affine, value: T) -> Self {
-        Volume { dims, affine, data: vec![value; dims[0] * dims[1] * dims[2]] }
+        Volume {
+            dims,
+            affine,
+            data: vec![value; dims[0] * dims[1] * dims[2]],
+        }
     }
 
     /// The number of voxels.
@@ -101,7 +105,8 @@ pub fn apply(a: &Affine, p: [f64; 3]) -> [f64; 3] {
 
 /// The determinant of the affine's 3×3 part.
 pub fn det3(a: &Affine) -> f64 {
-    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+        - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
         + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
 }
 

@@ -1,0 +1,223 @@
+//! Reorientation to RAS+ by axis permutation and flips only: voxel values move, never change, and the
+//! new affine is the old one composed with an exact integer transform.
+
+use crate::volume::{Affine, Volume, matmul};
+use serde::Serialize;
+
+/// How each output axis (R, A, S) is taken from the input: `axis[n]` is the input voxel axis that
+/// becomes output axis `n`, and `flip[n]` whether it runs backwards.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Reorientation {
+    pub axis: [usize; 3],
+    pub flip: [bool; 3],
+}
+
+impl Reorientation {
+    /// Whether this leaves the volume as it is.
+    pub fn is_identity(&self) -> bool {
+        self.axis == [0, 1, 2] && self.flip == [false; 3]
+    }
+}
+
+/// The orientation code of an affine, nibabel's `aff2axcodes` (e.g. "LPS", "RAS"): for each voxel axis,
+/// the world direction it points to most.
+pub fn axcodes(affine: &Affine) -> String {
+    let r = reorientation_to_ras(affine);
+    let mut codes = [' '; 3];
+    for out in 0..3 {
+        let input = r.axis[out];
+        codes[input] = match (out, r.flip[out]) {
+            (0, false) => 'R',
+            (0, true) => 'L',
+            (1, false) => 'A',
+            (1, true) => 'P',
+            (2, false) => 'S',
+            _ => 'I',
+        };
+    }
+    codes.iter().collect()
+}
+
+/// The permutation and flips that bring `affine`'s voxel axes closest to R, A, S, as nibabel's
+/// `io_orientation` chooses them: each world axis goes to the voxel axis whose direction has the
+/// largest component along it, the strongest pairing first.
+pub fn reorientation_to_ras(affine: &Affine) -> Reorientation {
+    // Normalised column directions.
+    let mut dir = [[0.0f64; 3]; 3]; // dir[voxel axis][world axis]
+    for (c, d) in dir.iter_mut().enumerate() {
+        let n = (0..3)
+            .map(|r| affine[r][c] * affine[r][c])
+            .sum::<f64>()
+            .sqrt();
+        for (r, v) in d.iter_mut().enumerate() {
+            *v = if n > 0.0 { affine[r][c] / n } else { 0.0 };
+        }
+    }
+    let mut axis = [usize::MAX; 3];
+    let mut flip = [false; 3];
+    let mut used_voxel = [false; 3];
+    let mut used_world = [false; 3];
+    for _ in 0..3 {
+        let mut best = (-1.0, 0, 0);
+        for (v, d) in dir.iter().enumerate() {
+            for (w, &x) in d.iter().enumerate() {
+                if !used_voxel[v] && !used_world[w] && x.abs() > best.0 {
+                    best = (x.abs(), v, w);
+                }
+            }
+        }
+        let (_, v, w) = best;
+        used_voxel[v] = true;
+        used_world[w] = true;
+        axis[w] = v;
+        flip[w] = dir[v][w] < 0.0;
+    }
+    Reorientation { axis, flip }
+}
+
+/// Applies `r` to `volume`: the output's voxel `(o0, o1, o2)` is the input voxel at
+/// `in[axis[n]] = flip[n] ? dims_in[axis[n]] - 1 - o_n : o_n`.
+pub fn reorient<T: Copy + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> Volume<T> {
+    if r.is_identity() {
+        return volume.clone();
+    }
+    let din = volume.dims;
+    let dout = [din[r.axis[0]], din[r.axis[1]], din[r.axis[2]]];
+    // Index transform: input index = M · [output index, 1].
+    let mut m: Affine = [[0.0; 4]; 4];
+    m[3][3] = 1.0;
+    for n in 0..3 {
+        let a = r.axis[n];
+        if r.flip[n] {
+            m[a][n] = -1.0;
+            m[a][3] = (din[a] - 1) as f64;
+        } else {
+            m[a][n] = 1.0;
+        }
+    }
+    let affine = matmul(&volume.affine, &m);
+    // Strides of the input along each output axis.
+    let stride_in = [1isize, din[0] as isize, (din[0] * din[1]) as isize];
+    let mut step = [0isize; 3];
+    let mut start = 0isize;
+    for n in 0..3 {
+        let a = r.axis[n];
+        if r.flip[n] {
+            step[n] = -stride_in[a];
+            start += (din[a] as isize - 1) * stride_in[a];
+        } else {
+            step[n] = stride_in[a];
+        }
+    }
+    let mut data = Vec::with_capacity(volume.data.len());
+    for k in 0..dout[2] as isize {
+        for j in 0..dout[1] as isize {
+            let base = start + k * step[2] + j * step[1];
+            data.extend((0..dout[0] as isize).map(|i| volume.data[(base + i * step[0]) as usize]));
+        }
+    }
+    Volume {
+        dims: dout,
+        affine,
+        data,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::volume::IDENTITY;
+
+    fn numbered(dims: [usize; 3], affine: Affine) -> Volume<u32> {
+        let mut v = Volume::filled(dims, affine, 0u32);
+        for (n, x) in v.data.iter_mut().enumerate() {
+            *x = n as u32;
+        }
+        v
+    }
+
+    /// Every voxel keeps its world position: the same value sits at the same world point.
+    fn assert_world_preserved(before: &Volume<u32>, after: &Volume<u32>) {
+        for k in 0..after.dims[2] {
+            for j in 0..after.dims[1] {
+                for i in 0..after.dims[0] {
+                    let w = after.world([i as f64, j as f64, k as f64]);
+                    let n = after.get(i, j, k) as usize;
+                    let (ii, jj, kk) = (
+                        n % before.dims[0],
+                        (n / before.dims[0]) % before.dims[1],
+                        n / (before.dims[0] * before.dims[1]),
+                    );
+                    let w0 = before.world([ii as f64, jj as f64, kk as f64]);
+                    for d in 0..3 {
+                        assert!((w[d] - w0[d]).abs() < 1e-9, "{w:?} vs {w0:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lps_is_flipped_in_x_and_y() {
+        let a: Affine = [
+            [-0.8, 0.0, 0.0, 10.0],
+            [0.0, -0.8, 0.0, 20.0],
+            [0.0, 0.0, 2.5, 30.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        assert_eq!(axcodes(&a), "LPS");
+        let v = numbered([3, 4, 5], a);
+        let r = reorientation_to_ras(&a);
+        assert_eq!(
+            r,
+            Reorientation {
+                axis: [0, 1, 2],
+                flip: [true, true, false]
+            }
+        );
+        let out = reorient(&v, r);
+        assert_eq!(axcodes(&out.affine), "RAS");
+        assert_eq!(out.affine[0][0], 0.8);
+        assert_eq!(out.affine[0][3], 10.0 - 0.8 * 2.0);
+        assert_world_preserved(&v, &out);
+    }
+
+    #[test]
+    fn kits19_axial_first_layout_is_permuted() {
+        // KiTS19: voxel axis 0 is axial (S→I), axes 1 and 2 in-plane.
+        let a: Affine = [
+            [0.0, 0.0, -0.78, 0.0],
+            [0.0, -0.78, 0.0, 0.0],
+            [-5.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        assert_eq!(axcodes(&a), "IPL");
+        let v = numbered([6, 4, 3], a);
+        let out = reorient(&v, reorientation_to_ras(&a));
+        assert_eq!(out.dims, [3, 4, 6]);
+        assert_eq!(axcodes(&out.affine), "RAS");
+        assert_world_preserved(&v, &out);
+    }
+
+    #[test]
+    fn ras_is_untouched() {
+        let v = numbered([2, 3, 4], IDENTITY);
+        let r = reorientation_to_ras(&IDENTITY);
+        assert!(r.is_identity());
+        assert_eq!(reorient(&v, r), v);
+    }
+
+    #[test]
+    fn oblique_axes_pick_the_dominant_direction() {
+        let (s, c) = (0.4f64.sin(), 0.4f64.cos());
+        let a: Affine = [
+            [c, -s, 0.0, 0.0],
+            [s, c, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        assert_eq!(axcodes(&a), "RAI");
+        let v = numbered([3, 3, 3], a);
+        assert_world_preserved(&v, &reorient(&v, reorientation_to_ras(&a)));
+    }
+}
