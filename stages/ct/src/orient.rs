@@ -45,10 +45,7 @@ pub fn reorientation_to_ras(affine: &Affine) -> Reorientation {
     // Normalised column directions.
     let mut dir = [[0.0f64; 3]; 3]; // dir[voxel axis][world axis]
     for (c, d) in dir.iter_mut().enumerate() {
-        let n = (0..3)
-            .map(|r| affine[r][c] * affine[r][c])
-            .sum::<f64>()
-            .sqrt();
+        let n = (0..3).map(|r| affine[r][c] * affine[r][c]).sum::<f64>().sqrt();
         for (r, v) in d.iter_mut().enumerate() {
             *v = if n > 0.0 { affine[r][c] / n } else { 0.0 };
         }
@@ -116,11 +113,7 @@ pub fn reorient<T: Copy + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> 
             data.extend((0..dout[0] as isize).map(|i| volume.data[(base + i * step[0]) as usize]));
         }
     }
-    Volume {
-        dims: dout,
-        affine,
-        data,
-    }
+    Volume { dims: dout, affine, data }
 }
 
 #[cfg(test)]
@@ -159,22 +152,11 @@ mod tests {
 
     #[test]
     fn lps_is_flipped_in_x_and_y() {
-        let a: Affine = [
-            [-0.8, 0.0, 0.0, 10.0],
-            [0.0, -0.8, 0.0, 20.0],
-            [0.0, 0.0, 2.5, 30.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let a: Affine = [[-0.8, 0.0, 0.0, 10.0], [0.0, -0.8, 0.0, 20.0], [0.0, 0.0, 2.5, 30.0], [0.0, 0.0, 0.0, 1.0]];
         assert_eq!(axcodes(&a), "LPS");
         let v = numbered([3, 4, 5], a);
         let r = reorientation_to_ras(&a);
-        assert_eq!(
-            r,
-            Reorientation {
-                axis: [0, 1, 2],
-                flip: [true, true, false]
-            }
-        );
+        assert_eq!(r, Reorientation { axis: [0, 1, 2], flip: [true, true, false] });
         let out = reorient(&v, r);
         assert_eq!(axcodes(&out.affine), "RAS");
         assert_eq!(out.affine[0][0], 0.8);
@@ -185,12 +167,7 @@ mod tests {
     #[test]
     fn kits19_axial_first_layout_is_permuted() {
         // KiTS19: voxel axis 0 is axial (S→I), axes 1 and 2 in-plane.
-        let a: Affine = [
-            [0.0, 0.0, -0.78, 0.0],
-            [0.0, -0.78, 0.0, 0.0],
-            [-5.0, 0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let a: Affine = [[0.0, 0.0, -0.78, 0.0], [0.0, -0.78, 0.0, 0.0], [-5.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
         assert_eq!(axcodes(&a), "IPL");
         let v = numbered([6, 4, 3], a);
         let out = reorient(&v, reorientation_to_ras(&a));
@@ -210,12 +187,7 @@ mod tests {
     #[test]
     fn oblique_axes_pick_the_dominant_direction() {
         let (s, c) = (0.4f64.sin(), 0.4f64.cos());
-        let a: Affine = [
-            [c, -s, 0.0, 0.0],
-            [s, c, 0.0, 0.0],
-            [0.0, 0.0, -1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let a: Affine = [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
         assert_eq!(axcodes(&a), "RAI");
         let v = numbered([3, 3, 3], a);
         assert_world_preserved(&v, &reorient(&v, reorientation_to_ras(&a)));

@@ -17,10 +17,7 @@ pub enum Interpolation {
 }
 
 /// The grid `volume` would be resampled onto: its dims and affine.
-pub fn target_grid<T>(
-    volume: &Volume<T>,
-    spacing: [f64; 3],
-) -> ([usize; 3], crate::volume::Affine) {
+pub fn target_grid<T>(volume: &Volume<T>, spacing: [f64; 3]) -> ([usize; 3], crate::volume::Affine) {
     let old = spacing_of(&volume.affine);
     let mut affine = volume.affine;
     let mut dims = [1usize; 3];
@@ -41,11 +38,7 @@ where
 {
     let old = spacing_of(&volume.affine);
     let (dims, affine) = target_grid(volume, spacing);
-    let ratio = [
-        spacing[0] / old[0],
-        spacing[1] / old[1],
-        spacing[2] / old[2],
-    ];
+    let ratio = [spacing[0] / old[0], spacing[1] / old[1], spacing[2] / old[2]];
     // Per axis, per output index: (lower input index, upper input index, weight of the upper).
     let taps = |axis: usize| -> Vec<(usize, usize, f32)> {
         let last = volume.dims[axis] - 1;
@@ -81,13 +74,8 @@ where
                     return volume.data[i0 + nx * (j0 + ny * k0)];
                 }
                 let lerp = |a: f32, b: f32, w: f32| a + (b - a) * w;
-                let plane = |k: usize| {
-                    lerp(
-                        lerp(at(i0, j0, k), at(i1, j0, k), wi),
-                        lerp(at(i0, j1, k), at(i1, j1, k), wi),
-                        wj,
-                    )
-                };
+                let plane =
+                    |k: usize| lerp(lerp(at(i0, j0, k), at(i1, j0, k), wi), lerp(at(i0, j1, k), at(i1, j1, k), wi), wj);
                 T::from_f32(lerp(plane(k0), plane(k1), wk))
             })
         })

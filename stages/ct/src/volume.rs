@@ -4,12 +4,7 @@
 pub type Affine = [[f64; 4]; 4];
 
 /// The identity affine.
-pub const IDENTITY: Affine = [
-    [1.0, 0.0, 0.0, 0.0],
-    [0.0, 1.0, 0.0, 0.0],
-    [0.0, 0.0, 1.0, 0.0],
-    [0.0, 0.0, 0.0, 1.0],
-];
+pub const IDENTITY: Affine = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
 
 /// A 3D voxel grid. Voxels are stored with `i` fastest, then `j`, then `k` (NIfTI's order):
 /// the voxel `(i, j, k)` is `data[i + dims[0] * (j + dims[1] * k)]`.
@@ -31,11 +26,7 @@ pub type LabelMap = Volume<u8>;
 impl<T: Copy> Volume<T> {
     /// A volume filled with `value`.
     pub fn filled(dims: [usize; 3], affine: Affine, value: T) -> Self {
-        Volume {
-            dims,
-            affine,
-            data: vec![value; dims[0] * dims[1] * dims[2]],
-        }
+        Volume { dims, affine, data: vec![value; dims[0] * dims[1] * dims[2]] }
     }
 
     /// The number of voxels.
@@ -76,12 +67,7 @@ impl<T: Copy> Volume<T> {
     /// Whether `other` lies on exactly the same grid (dims equal, affines equal within `tol` mm).
     pub fn same_grid<U>(&self, other: &Volume<U>, tol: f64) -> bool {
         self.dims == other.dims
-            && self
-                .affine
-                .iter()
-                .flatten()
-                .zip(other.affine.iter().flatten())
-                .all(|(a, b)| (a - b).abs() <= tol)
+            && self.affine.iter().flatten().zip(other.affine.iter().flatten()).all(|(a, b)| (a - b).abs() <= tol)
     }
 }
 
@@ -105,8 +91,7 @@ pub fn apply(a: &Affine, p: [f64; 3]) -> [f64; 3] {
 
 /// The determinant of the affine's 3×3 part.
 pub fn det3(a: &Affine) -> f64 {
-    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
-        - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
         + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
 }
 

@@ -133,19 +133,11 @@ struct Reader<'a> {
 impl Reader<'_> {
     fn i16(&self, at: usize) -> i16 {
         let b = [self.bytes[at], self.bytes[at + 1]];
-        if self.big {
-            i16::from_be_bytes(b)
-        } else {
-            i16::from_le_bytes(b)
-        }
+        if self.big { i16::from_be_bytes(b) } else { i16::from_le_bytes(b) }
     }
     fn f32(&self, at: usize) -> f32 {
         let b: [u8; 4] = self.bytes[at..at + 4].try_into().expect("4-byte slice");
-        if self.big {
-            f32::from_be_bytes(b)
-        } else {
-            f32::from_le_bytes(b)
-        }
+        if self.big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }
     }
     fn text(&self, at: usize, len: usize) -> String {
         let raw = &self.bytes[at..at + len];
@@ -234,28 +226,10 @@ impl NiftiHeader {
         }
         NiftiHeader {
             big_endian: false,
-            dim: [
-                3,
-                dims[0] as i16,
-                dims[1] as i16,
-                dims[2] as i16,
-                1,
-                1,
-                1,
-                1,
-            ],
+            dim: [3, dims[0] as i16, dims[1] as i16, dims[2] as i16, 1, 1, 1, 1],
             datatype,
             bitpix: (datatype.size() * 8) as i16,
-            pixdim: [
-                qfac,
-                spacing[0] as f32,
-                spacing[1] as f32,
-                spacing[2] as f32,
-                1.0,
-                1.0,
-                1.0,
-                1.0,
-            ],
+            pixdim: [qfac, spacing[0] as f32, spacing[1] as f32, spacing[2] as f32, 1.0, 1.0, 1.0, 1.0],
             vox_offset: 352.0,
             scl_slope: 1.0,
             scl_inter: 0.0,
@@ -264,11 +238,7 @@ impl NiftiHeader {
             qform_code,
             sform_code: 1,
             quatern,
-            qoffset: [
-                affine[0][3] as f32,
-                affine[1][3] as f32,
-                affine[2][3] as f32,
-            ],
+            qoffset: [affine[0][3] as f32, affine[1][3] as f32, affine[2][3] as f32],
             srow,
             magic: "n+1".to_string(),
         }
@@ -277,10 +247,8 @@ impl NiftiHeader {
     /// The 348 header bytes followed by the 4-byte empty extension flag (352 bytes), little-endian.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut b = vec![0u8; 352];
-        let put_i16 =
-            |b: &mut [u8], at: usize, v: i16| b[at..at + 2].copy_from_slice(&v.to_le_bytes());
-        let put_f32 =
-            |b: &mut [u8], at: usize, v: f32| b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+        let put_i16 = |b: &mut [u8], at: usize, v: i16| b[at..at + 2].copy_from_slice(&v.to_le_bytes());
+        let put_f32 = |b: &mut [u8], at: usize, v: f32| b[at..at + 4].copy_from_slice(&v.to_le_bytes());
         b[0..4].copy_from_slice(&348i32.to_le_bytes());
         b[38] = b'r'; // regular, as nibabel writes
         for (n, d) in self.dim.iter().enumerate() {
@@ -316,20 +284,14 @@ impl NiftiHeader {
     /// The spatial shape (dim[1..=3], missing axes as 1).
     pub fn spatial_dims(&self) -> [usize; 3] {
         let d = |n: usize| {
-            if n <= self.dim[0] as usize {
-                self.dim[n] as usize
-            } else {
-                1
-            }
+            if n <= self.dim[0] as usize { self.dim[n] as usize } else { 1 }
         };
         [d(1), d(2), d(3)]
     }
 
     /// The number of voxels over all stored dimensions.
     pub fn voxel_count(&self) -> usize {
-        (1..=self.dim[0] as usize)
-            .map(|n| self.dim[n] as usize)
-            .product()
+        (1..=self.dim[0] as usize).map(|n| self.dim[n] as usize).product()
     }
 
     /// Scaling as nibabel applies it: a slope of 0 or NaN means no scaling.
@@ -338,16 +300,8 @@ impl NiftiHeader {
         if slope == 0.0 || !slope.is_finite() {
             return None;
         }
-        let inter = if self.scl_inter.is_finite() {
-            self.scl_inter
-        } else {
-            0.0
-        };
-        if slope == 1.0 && inter == 0.0 {
-            None
-        } else {
-            Some((slope as f64, inter as f64))
-        }
+        let inter = if self.scl_inter.is_finite() { self.scl_inter } else { 0.0 };
+        if slope == 1.0 && inter == 0.0 { None } else { Some((slope as f64, inter as f64)) }
     }
 
     /// The voxel → world affine, resolved as nibabel's `img.affine` does: the sform when
@@ -366,11 +320,7 @@ impl NiftiHeader {
             self.qform_affine()
         } else {
             let d = self.spatial_dims();
-            let p = [
-                self.pixdim[1] as f64,
-                self.pixdim[2] as f64,
-                self.pixdim[3] as f64,
-            ];
+            let p = [self.pixdim[1] as f64, self.pixdim[2] as f64, self.pixdim[3] as f64];
             let mut a = crate::volume::IDENTITY;
             let sign = [-1.0, 1.0, 1.0];
             for n in 0..3 {
@@ -388,28 +338,12 @@ impl NiftiHeader {
         // nibabel: a = sqrt(1 - (b²+c²+d²)), clamped at 0 for rounding error.
         let a = (1.0 - (b * b + c * c + d * d)).max(0.0).sqrt();
         let r = [
-            [
-                a * a + b * b - c * c - d * d,
-                2.0 * (b * c - a * d),
-                2.0 * (b * d + a * c),
-            ],
-            [
-                2.0 * (b * c + a * d),
-                a * a + c * c - b * b - d * d,
-                2.0 * (c * d - a * b),
-            ],
-            [
-                2.0 * (b * d - a * c),
-                2.0 * (c * d + a * b),
-                a * a + d * d - c * c - b * b,
-            ],
+            [a * a + b * b - c * c - d * d, 2.0 * (b * c - a * d), 2.0 * (b * d + a * c)],
+            [2.0 * (b * c + a * d), a * a + c * c - b * b - d * d, 2.0 * (c * d - a * b)],
+            [2.0 * (b * d - a * c), 2.0 * (c * d + a * b), a * a + d * d - c * c - b * b],
         ];
         let qfac = if self.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
-        let zooms = [
-            self.pixdim[1] as f64,
-            self.pixdim[2] as f64,
-            self.pixdim[3] as f64 * qfac,
-        ];
+        let zooms = [self.pixdim[1] as f64, self.pixdim[2] as f64, self.pixdim[3] as f64 * qfac];
         let mut m = crate::volume::IDENTITY;
         for (row, rrow) in r.iter().enumerate() {
             for c in 0..3 {
@@ -440,8 +374,7 @@ fn qform_of(affine: &Affine) -> Option<([f32; 3], f32)> {
             return None;
         }
     }
-    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
-        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+    let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
         + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
     let qfac = if det < 0.0 {
         for row in r.iter_mut() {
@@ -455,36 +388,16 @@ fn qform_of(affine: &Affine) -> Option<([f32; 3], f32)> {
     let trace = r[0][0] + r[1][1] + r[2][2];
     let (a, b, c, d) = if trace > 0.0 {
         let a = 0.5 * (1.0 + trace).sqrt();
-        (
-            a,
-            0.25 * (r[2][1] - r[1][2]) / a,
-            0.25 * (r[0][2] - r[2][0]) / a,
-            0.25 * (r[1][0] - r[0][1]) / a,
-        )
+        (a, 0.25 * (r[2][1] - r[1][2]) / a, 0.25 * (r[0][2] - r[2][0]) / a, 0.25 * (r[1][0] - r[0][1]) / a)
     } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
         let b = 0.5 * (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt();
-        (
-            0.25 * (r[2][1] - r[1][2]) / b,
-            b,
-            0.25 * (r[0][1] + r[1][0]) / b,
-            0.25 * (r[0][2] + r[2][0]) / b,
-        )
+        (0.25 * (r[2][1] - r[1][2]) / b, b, 0.25 * (r[0][1] + r[1][0]) / b, 0.25 * (r[0][2] + r[2][0]) / b)
     } else if r[1][1] > r[2][2] {
         let c = 0.5 * (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt();
-        (
-            0.25 * (r[0][2] - r[2][0]) / c,
-            0.25 * (r[0][1] + r[1][0]) / c,
-            c,
-            0.25 * (r[1][2] + r[2][1]) / c,
-        )
+        (0.25 * (r[0][2] - r[2][0]) / c, 0.25 * (r[0][1] + r[1][0]) / c, c, 0.25 * (r[1][2] + r[2][1]) / c)
     } else {
         let d = 0.5 * (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt();
-        (
-            0.25 * (r[1][0] - r[0][1]) / d,
-            0.25 * (r[0][2] + r[2][0]) / d,
-            0.25 * (r[1][2] + r[2][1]) / d,
-            d,
-        )
+        (0.25 * (r[1][0] - r[0][1]) / d, 0.25 * (r[0][2] + r[2][0]) / d, 0.25 * (r[1][2] + r[2][1]) / d, d)
     };
     let (b, c, d) = if a < 0.0 { (-b, -c, -d) } else { (b, c, d) };
     Some(([b as f32, c as f32, d as f32], qfac))
@@ -495,20 +408,12 @@ mod tests {
     use super::*;
 
     fn affine_close(a: &Affine, b: &Affine, tol: f64) -> bool {
-        a.iter()
-            .flatten()
-            .zip(b.iter().flatten())
-            .all(|(x, y)| (x - y).abs() <= tol)
+        a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() <= tol)
     }
 
     #[test]
     fn header_round_trips_and_qform_matches_sform() {
-        let a: Affine = [
-            [-0.8, 0.0, 0.0, 100.0],
-            [0.0, -0.8, 0.0, 90.0],
-            [0.0, 0.0, 2.5, -50.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let a: Affine = [[-0.8, 0.0, 0.0, 100.0], [0.0, -0.8, 0.0, 90.0], [0.0, 0.0, 2.5, -50.0], [0.0, 0.0, 0.0, 1.0]];
         let h = NiftiHeader::for_volume([10, 20, 30], DataType::I16, &a);
         let parsed = NiftiHeader::parse(&h.to_bytes()).unwrap();
         assert_eq!(parsed, h);
@@ -520,12 +425,7 @@ mod tests {
     fn left_handed_and_oblique_qform_round_trip() {
         let (s, c) = (0.3f64.sin(), 0.3f64.cos());
         // rotation about z, then a flipped third axis (left-handed), spacing 1.5 x 1 x 3
-        let a: Affine = [
-            [c * 1.5, -s, 0.0, 1.0],
-            [s * 1.5, c, 0.0, 2.0],
-            [0.0, 0.0, -3.0, 3.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let a: Affine = [[c * 1.5, -s, 0.0, 1.0], [s * 1.5, c, 0.0, 2.0], [0.0, 0.0, -3.0, 3.0], [0.0, 0.0, 0.0, 1.0]];
         let h = NiftiHeader::for_volume([4, 4, 4], DataType::U8, &a);
         assert_eq!(h.pixdim[0], -1.0);
         assert!(affine_close(&h.qform_affine(), &a, 1e-5));
@@ -534,18 +434,11 @@ mod tests {
     #[test]
     fn broken_headers_are_named() {
         assert_eq!(NiftiHeader::parse(&[0u8; 10]), Err(HeaderError::Short(10)));
-        assert!(matches!(
-            NiftiHeader::parse(&[0u8; 352]),
-            Err(HeaderError::SizeofHdr(0))
-        ));
-        let good =
-            NiftiHeader::for_volume([2, 2, 2], DataType::U8, &crate::volume::IDENTITY).to_bytes();
+        assert!(matches!(NiftiHeader::parse(&[0u8; 352]), Err(HeaderError::SizeofHdr(0))));
+        let good = NiftiHeader::for_volume([2, 2, 2], DataType::U8, &crate::volume::IDENTITY).to_bytes();
         let mut bad = good.clone();
         bad[344] = b'x';
-        assert!(matches!(
-            NiftiHeader::parse(&bad),
-            Err(HeaderError::Magic(_))
-        ));
+        assert!(matches!(NiftiHeader::parse(&bad), Err(HeaderError::Magic(_))));
         let mut bad = good.clone();
         bad[40] = 9;
         assert_eq!(NiftiHeader::parse(&bad), Err(HeaderError::Rank(9)));

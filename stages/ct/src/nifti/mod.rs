@@ -22,10 +22,7 @@ pub struct NiftiError {
 
 impl NiftiError {
     fn new(path: &Path, problem: impl Into<String>) -> Self {
-        NiftiError {
-            path: path.to_path_buf(),
-            problem: problem.into(),
-        }
+        NiftiError { path: path.to_path_buf(), problem: problem.into() }
     }
 }
 
@@ -38,37 +35,25 @@ pub struct NiftiImage {
 }
 
 fn is_gzip(path: &Path) -> bool {
-    path.extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("gz"))
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gz"))
 }
 
 /// Reads a whole `.nii` or `.nii.gz` file.
 pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
-    let raw =
-        std::fs::read(path).map_err(|e| NiftiError::new(path, format!("cannot read: {e}")))?;
+    let raw = std::fs::read(path).map_err(|e| NiftiError::new(path, format!("cannot read: {e}")))?;
     if raw.is_empty() {
         return Err(NiftiError::new(path, "file is empty"));
     }
     let bytes = if is_gzip(path) {
         if raw.len() < 2 || raw[0] != 0x1f || raw[1] != 0x8b {
-            return Err(NiftiError::new(
-                path,
-                "named .gz but is not gzip data (no gzip magic bytes)",
-            ));
+            return Err(NiftiError::new(path, "named .gz but is not gzip data (no gzip magic bytes)"));
         }
         let mut out = Vec::with_capacity(raw.len() * 3);
         if let Err(e) = MultiGzDecoder::new(&raw[..]).read_to_end(&mut out) {
-            let at = if out.len() < header::HEADER_LEN {
-                " inside the header"
-            } else {
-                ""
-            };
+            let at = if out.len() < header::HEADER_LEN { " inside the header" } else { "" };
             return Err(NiftiError::new(
                 path,
-                format!(
-                    "gzip stream is corrupt or truncated{at} after {} decompressed bytes: {e}",
-                    out.len()
-                ),
+                format!("gzip stream is corrupt or truncated{at} after {} decompressed bytes: {e}", out.len()),
             ));
         }
         out
@@ -82,21 +67,13 @@ pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
 pub fn parse(bytes: &[u8]) -> Result<NiftiImage, String> {
     let header = NiftiHeader::parse(bytes).map_err(|e| e.to_string())?;
     if header.magic != "n+1" {
-        return Err(
-            "a header-only (ni1) file: its data is in a separate .img file, not supported here"
-                .into(),
-        );
+        return Err("a header-only (ni1) file: its data is in a separate .img file, not supported here".into());
     }
     let offset = header.vox_offset as usize;
-    let need = header
-        .voxel_count()
-        .checked_mul(header.datatype.size())
-        .ok_or("dimensions overflow the address space")?;
+    let need =
+        header.voxel_count().checked_mul(header.datatype.size()).ok_or("dimensions overflow the address space")?;
     if offset > bytes.len() {
-        return Err(format!(
-            "vox_offset {offset} is past the end of the {}-byte file",
-            bytes.len()
-        ));
+        return Err(format!("vox_offset {offset} is past the end of the {}-byte file", bytes.len()));
     }
     let have = bytes.len() - offset;
     if have < need {
@@ -106,10 +83,7 @@ pub fn parse(bytes: &[u8]) -> Result<NiftiImage, String> {
             header.datatype.numpy_name()
         ));
     }
-    Ok(NiftiImage {
-        data: bytes[offset..offset + need].to_vec(),
-        header,
-    })
+    Ok(NiftiImage { data: bytes[offset..offset + need].to_vec(), header })
 }
 
 impl NiftiImage {
@@ -135,44 +109,25 @@ impl NiftiImage {
         let dt = self.header.datatype;
         let big = self.header.big_endian;
         let (slope, inter) = self.header.scaling().unwrap_or((1.0, 0.0));
-        self.data
-            .chunks_exact(dt.size())
-            .map(move |c| raw_value(dt, big, c) * slope + inter)
+        self.data.chunks_exact(dt.size()).map(move |c| raw_value(dt, big, c) * slope + inter)
     }
 
     /// The volume as i16 Hounsfield units: scaled values rounded to the nearest integer and clamped to
     /// the i16 range. NaNs become -1024 (air).
     pub fn to_hu(&self) -> Result<Volume<i16>, String> {
         let dims = self.dims3()?;
-        let data: Vec<i16> =
-            if self.header.datatype == DataType::I16 && self.header.scaling().is_none() {
-                let big = self.header.big_endian;
-                self.data
-                    .chunks_exact(2)
-                    .map(|c| {
-                        if big {
-                            i16::from_be_bytes([c[0], c[1]])
-                        } else {
-                            i16::from_le_bytes([c[0], c[1]])
-                        }
-                    })
-                    .collect()
-            } else {
-                self.scaled_values()
-                    .map(|v| {
-                        if v.is_nan() {
-                            -1024
-                        } else {
-                            v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
-                        }
-                    })
-                    .collect()
-            };
-        Ok(Volume {
-            dims,
-            affine: self.affine(),
-            data,
-        })
+        let data: Vec<i16> = if self.header.datatype == DataType::I16 && self.header.scaling().is_none() {
+            let big = self.header.big_endian;
+            self.data
+                .chunks_exact(2)
+                .map(|c| if big { i16::from_be_bytes([c[0], c[1]]) } else { i16::from_le_bytes([c[0], c[1]]) })
+                .collect()
+        } else {
+            self.scaled_values()
+                .map(|v| if v.is_nan() { -1024 } else { v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16 })
+                .collect()
+        };
+        Ok(Volume { dims, affine: self.affine(), data })
     }
 
     /// The volume as u8 labels. Values must be whole numbers in 0..=255.
@@ -182,17 +137,11 @@ impl NiftiImage {
         for (n, v) in self.scaled_values().enumerate() {
             let r = v.round();
             if !(0.0..=255.0).contains(&r) || (v - r).abs() > 1e-3 {
-                return Err(format!(
-                    "voxel {n} holds {v}: a label map needs whole values in 0..=255"
-                ));
+                return Err(format!("voxel {n} holds {v}: a label map needs whole values in 0..=255"));
             }
             data.push(r as u8);
         }
-        Ok(Volume {
-            dims,
-            affine: self.affine(),
-            data,
-        })
+        Ok(Volume { dims, affine: self.affine(), data })
     }
 }
 
@@ -200,11 +149,7 @@ fn raw_value(dt: DataType, big: bool, c: &[u8]) -> f64 {
     macro_rules! num {
         ($t:ty) => {{
             let b = c.try_into().expect("chunk of the type's size");
-            (if big {
-                <$t>::from_be_bytes(b)
-            } else {
-                <$t>::from_le_bytes(b)
-            }) as f64
+            (if big { <$t>::from_be_bytes(b) } else { <$t>::from_le_bytes(b) }) as f64
         }};
     }
     match dt {
@@ -262,9 +207,7 @@ pub fn write<T: StoredVoxel>(path: &Path, volume: &Volume<T>) -> Result<(), Nift
         let file = std::fs::File::create(&tmp)?;
         let mut file = std::io::BufWriter::new(file);
         if is_gzip(path) {
-            let mut gz = flate2::GzBuilder::new()
-                .mtime(0)
-                .write(&mut file, flate2::Compression::new(1));
+            let mut gz = flate2::GzBuilder::new().mtime(0).write(&mut file, flate2::Compression::new(1));
             gz.write_all(&bytes)?;
             gz.finish()?;
         } else {
@@ -338,10 +281,7 @@ mod tests {
         let full = std::fs::read(&p).unwrap();
         std::fs::write(&p, &full[..full.len() / 2]).unwrap();
         let msg = read(&p).unwrap_err().to_string();
-        assert!(
-            msg.contains("x.nii.gz") && msg.contains("truncated"),
-            "{msg}"
-        );
+        assert!(msg.contains("x.nii.gz") && msg.contains("truncated"), "{msg}");
         let q = dir.path().join("short.nii");
         write(&q, &sample()).unwrap();
         let full = std::fs::read(&q).unwrap();
@@ -356,13 +296,7 @@ mod tests {
         h.dim[4] = 2;
         let mut bytes = h.to_bytes();
         bytes.extend_from_slice(&[1, 2]);
-        assert!(
-            parse(&bytes)
-                .unwrap()
-                .dims3()
-                .unwrap_err()
-                .contains("2 volumes")
-        );
+        assert!(parse(&bytes).unwrap().dims3().unwrap_err().contains("2 volumes"));
         h.dim[4] = 1;
         let mut bytes = h.to_bytes();
         bytes.push(1);
