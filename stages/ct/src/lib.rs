@@ -8,7 +8,9 @@
 
 pub mod nifti;
 pub mod orient;
+pub mod phantom;
 pub mod resample;
+pub mod stage;
 pub mod volume;
 
 pub use volume::{Affine, CtVolume, LabelMap, Volume};

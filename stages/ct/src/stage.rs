@@ -1,0 +1,215 @@
+//! The `ct` stage: a patient's CT (and provided labels) → canonical `ct.nii.gz` (+ `labels.nii.gz`).
+
+use crate::nifti;
+use crate::orient::{axcodes, reorient, reorientation_to_ras};
+use crate::resample::{Interpolation, resample};
+use crate::volume::{Affine, Volume};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Bump whenever the same inputs and parameters would give different output bytes.
+pub const VERSION: u32 = 1;
+
+/// The stage's name in manifests and the store.
+pub const NAME: &str = "ct";
+
+/// `[stages.ct]` in the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CtParams {
+    /// Resample the canonical volume to this voxel size (mm along R, A, S); absent keeps the scan's.
+    /// Trilinear for the CT, nearest for labels.
+    pub spacing: Option<[f64; 3]>,
+    /// Clip Hounsfield units to `[low, high]`; absent keeps the full range.
+    pub hu_clip: Option<[i16; 2]>,
+    /// How far (mm) a label map's affine may differ from its CT's and still count as the same grid.
+    pub grid_tolerance_mm: f64,
+}
+
+impl Default for CtParams {
+    fn default() -> Self {
+        CtParams { spacing: None, hu_clip: None, grid_tolerance_mm: 1e-3 }
+    }
+}
+
+/// What the stage reads.
+pub struct CtInputs<'a> {
+    pub ct: &'a Path,
+    pub labels: Option<&'a Path>,
+    /// Organ name → label value, from the manifest's `[labels]`.
+    pub label_names: &'a BTreeMap<String, u8>,
+}
+
+/// A failure of the stage, naming the file and what is wrong with it.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {problem}", file.display())]
+pub struct CtError {
+    pub file: PathBuf,
+    pub problem: String,
+}
+
+/// Output file names inside the stage directory.
+pub const CT_FILE: &str = "ct.nii.gz";
+pub const LABELS_FILE: &str = "labels.nii.gz";
+
+fn err(file: &Path) -> impl Fn(String) -> CtError + '_ {
+    move |problem| CtError { file: file.to_path_buf(), problem }
+}
+
+fn fmt_affine(a: &Affine) -> String {
+    let rows: Vec<String> = a[..3]
+        .iter()
+        .map(|r| format!("[{}]", r.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(", ")))
+        .collect();
+    format!("[{}]", rows.join(", "))
+}
+
+/// Reads, reorients to RAS+, optionally resamples and clips, and writes the canonical volumes into
+/// `out_dir`. Returns the record's metrics.
+pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde_json::Value, CtError> {
+    let nifti_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
+    let image = nifti::read(inputs.ct).map_err(nifti_err)?;
+    let source = image.to_hu().map_err(err(inputs.ct))?;
+    let labels = match inputs.labels {
+        Some(path) => {
+            let lab = nifti::read(path).map_err(nifti_err)?.to_labels().map_err(err(path))?;
+            if !lab.same_grid(&source, params.grid_tolerance_mm) {
+                return Err(CtError {
+                    file: path.to_path_buf(),
+                    problem: format!(
+                        "label map grid does not match its CT: labels shape {:?} affine {}, CT ({}) shape {:?} affine {}",
+                        lab.dims,
+                        fmt_affine(&lab.affine),
+                        inputs.ct.display(),
+                        source.dims,
+                        fmt_affine(&source.affine)
+                    ),
+                });
+            }
+            Some(lab)
+        }
+        None => None,
+    };
+    let r = reorientation_to_ras(&source.affine);
+    let mut ct = reorient(&source, r);
+    let mut labels = labels.map(|l| reorient(&l, r));
+    if let Some(spacing) = params.spacing {
+        if spacing.iter().any(|&s| !(s.is_finite() && s > 0.0)) {
+            return Err(CtError {
+                file: inputs.ct.to_path_buf(),
+                problem: format!("spacing {spacing:?} must be positive"),
+            });
+        }
+        ct = resample(&ct, spacing, Interpolation::Trilinear);
+        labels = labels.map(|l| resample(&l, spacing, Interpolation::Nearest));
+    }
+    if let Some([lo, hi]) = params.hu_clip {
+        for v in &mut ct.data {
+            *v = (*v).clamp(lo, hi);
+        }
+    }
+    let write_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
+    nifti::write(&out_dir.join(CT_FILE), &ct).map_err(write_err)?;
+    let mut label_metrics = BTreeMap::new();
+    if let Some(lab) = &labels {
+        nifti::write(&out_dir.join(LABELS_FILE), lab).map_err(write_err)?;
+        label_metrics = label_stats(lab, inputs.label_names);
+    }
+    let (lo, hi) = ct.data.iter().fold((i16::MAX, i16::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    Ok(serde_json::json!({
+        "source_shape": source.dims,
+        "source_orientation": axcodes(&source.affine),
+        "source_affine": source.affine,
+        "reorientation": r,
+        "shape": ct.dims,
+        "spacing_mm": ct.spacing(),
+        "affine": ct.affine,
+        "orientation": axcodes(&ct.affine),
+        "resampled": params.spacing.is_some(),
+        "hu_range": [lo, hi],
+        "labels": label_metrics,
+    }))
+}
+
+/// Per label value: its organ name (if the manifest names it), voxel count and volume in mL.
+pub fn label_stats(labels: &Volume<u8>, names: &BTreeMap<String, u8>) -> BTreeMap<String, serde_json::Value> {
+    let mut counts = [0u64; 256];
+    for &v in &labels.data {
+        counts[v as usize] += 1;
+    }
+    let voxel_ml = labels.voxel_volume_mm3() / 1000.0;
+    let mut out = BTreeMap::new();
+    for (value, &count) in counts.iter().enumerate().skip(1) {
+        let name = names.iter().find(|(_, v)| **v as usize == value).map(|(n, _)| n.clone());
+        if count == 0 && name.is_none() {
+            continue;
+        }
+        out.insert(
+            value.to_string(),
+            serde_json::json!({ "name": name, "voxels": count, "volume_ml": count as f64 * voxel_ml }),
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::phantom::{PhantomParams, make_phantom};
+
+    fn names() -> BTreeMap<String, u8> {
+        [("kidney".to_string(), 1u8), ("tumor".to_string(), 2), ("cyst".to_string(), 3)].into_iter().collect()
+    }
+
+    fn write_phantom(dir: &Path) -> (PathBuf, PathBuf, crate::phantom::Phantom) {
+        let ph = make_phantom(&PhantomParams { shape: [40, 32, 16], spacing: [9.0, 9.0, 12.0], ..Default::default() });
+        let (c, l) = (dir.join("imaging.nii.gz"), dir.join("segmentation.nii.gz"));
+        nifti::write(&c, &ph.ct).unwrap();
+        nifti::write(&l, &ph.labels).unwrap();
+        (c, l, ph)
+    }
+
+    #[test]
+    fn canonical_output_is_ras_and_keeps_label_volumes() {
+        let dir = tempfile::tempdir().unwrap();
+        let (c, l, ph) = write_phantom(dir.path());
+        let out = dir.path().join("out");
+        std::fs::create_dir(&out).unwrap();
+        let names = names();
+        let m = run(&CtInputs { ct: &c, labels: Some(&l), label_names: &names }, &CtParams::default(), &out).unwrap();
+        assert_eq!(m["source_orientation"], "LPS");
+        assert_eq!(m["orientation"], "RAS");
+        let back = nifti::read(&out.join(LABELS_FILE)).unwrap().to_labels().unwrap();
+        let kidney = ph.labels.data.iter().filter(|&&v| v == 1).count() as u64;
+        assert_eq!(m["labels"]["1"]["voxels"], kidney);
+        assert_eq!(back.data.iter().filter(|&&v| v == 1).count() as u64, kidney);
+        assert_eq!(m["labels"]["1"]["name"], "kidney");
+    }
+
+    #[test]
+    fn mismatched_label_grid_names_both_shapes() {
+        let dir = tempfile::tempdir().unwrap();
+        let (c, _, _) = write_phantom(dir.path());
+        let other = dir.path().join("other.nii.gz");
+        nifti::write(&other, &Volume::filled([3, 3, 3], crate::volume::IDENTITY, 0u8)).unwrap();
+        let names = names();
+        let e = run(&CtInputs { ct: &c, labels: Some(&other), label_names: &names }, &CtParams::default(), dir.path())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("other.nii.gz") && e.contains("[3, 3, 3]") && e.contains("[40, 32, 16]"), "{e}");
+    }
+
+    #[test]
+    fn resampling_and_clipping_apply() {
+        let dir = tempfile::tempdir().unwrap();
+        let (c, l, _) = write_phantom(dir.path());
+        let out = dir.path().join("out");
+        std::fs::create_dir(&out).unwrap();
+        let names = names();
+        let params = CtParams { spacing: Some([18.0, 18.0, 12.0]), hu_clip: Some([-200, 300]), ..Default::default() };
+        let m = run(&CtInputs { ct: &c, labels: Some(&l), label_names: &names }, &params, &out).unwrap();
+        assert_eq!(m["shape"], serde_json::json!([20, 16, 16]));
+        assert_eq!(m["hu_range"], serde_json::json!([-200, 300]));
+    }
+}
