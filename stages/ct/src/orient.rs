@@ -97,13 +97,13 @@ pub fn reorient<T: Copy + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> 
     let stride_in = [1isize, din[0] as isize, (din[0] * din[1]) as isize];
     let mut step = [0isize; 3];
     let mut start = 0isize;
-    for n in 0..3 {
+    for (n, s) in step.iter_mut().enumerate() {
         let a = r.axis[n];
         if r.flip[n] {
-            step[n] = -stride_in[a];
+            *s = -stride_in[a];
             start += (din[a] as isize - 1) * stride_in[a];
         } else {
-            step[n] = stride_in[a];
+            *s = stride_in[a];
         }
     }
     let mut data = Vec::with_capacity(volume.data.len());

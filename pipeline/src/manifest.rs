@@ -1,0 +1,327 @@
+//! The manifest: one TOML file that names the dataset, its labels, every stage's parameters and the
+//! patients. Unknown keys are errors that name the key with its line and column.
+
+use serde::Deserialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use surgforge_ct::stage::CtParams;
+use toml::Spanned;
+
+/// A manifest that could not be used: the file, and where and what in it is wrong.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {message}", file.display())]
+pub struct ManifestError {
+    pub file: PathBuf,
+    pub message: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawManifest {
+    dataset: RawDataset,
+    #[serde(default)]
+    labels: BTreeMap<String, u8>,
+    /// Parsed to reject unknown stages and keys with their positions; the values come from the raw table.
+    #[serde(default)]
+    #[allow(dead_code)]
+    stages: RawStages,
+    #[serde(default)]
+    patients: Vec<RawPatient>,
+    #[serde(default)]
+    patient_sets: Vec<RawPatientSet>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDataset {
+    name: Spanned<String>,
+    version: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    #[serde(default)]
+    license: String,
+    out: Option<String>,
+}
+
+/// `[stages.*]`: typed here only to reject unknown stages and keys with their positions; the values
+/// that are merged and hashed come from the raw table.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStages {
+    #[allow(dead_code)]
+    ct: Option<CtParams>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPatient {
+    id: Spanned<String>,
+    ct: Spanned<String>,
+    labels: Option<Spanned<String>>,
+    #[serde(default)]
+    demos: Vec<Spanned<String>>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    stages: RawStages,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPatientSet {
+    glob: Spanned<String>,
+    /// `{parent}` (the CT's folder name) or `{stem}` (its file name without .nii/.nii.gz), with any text
+    /// around them.
+    #[serde(default = "default_id_from")]
+    id_from: String,
+    /// The label map beside each CT: `{dir}` is the CT's folder, `{parent}` and `{stem}` as in id_from.
+    labels: Option<String>,
+}
+
+fn default_id_from() -> String {
+    "{parent}".to_string()
+}
+
+/// `[dataset]`.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub name: String,
+    pub version: String,
+    pub description: String,
+    pub license: String,
+}
+
+/// One patient, with its inputs as absolute paths and its stage parameter overrides.
+#[derive(Debug, Clone)]
+pub struct Patient {
+    pub id: String,
+    pub ct: PathBuf,
+    pub labels: Option<PathBuf>,
+    pub demos: Vec<PathBuf>,
+    /// Per-stage overrides of `[stages.<stage>]`, key by key.
+    pub overrides: BTreeMap<String, toml::Table>,
+    /// Where in the manifest the patient is defined ("line 12" or "patient_sets[0], line 30").
+    pub origin: String,
+}
+
+/// A parsed, checked manifest.
+#[derive(Debug, Clone)]
+pub struct Manifest {
+    pub path: PathBuf,
+    /// blake3 of the manifest's bytes.
+    pub hash: String,
+    pub dataset: Dataset,
+    pub labels: BTreeMap<String, u8>,
+    /// `[stages.<stage>]` as written.
+    pub stages: BTreeMap<String, toml::Table>,
+    pub patients: Vec<Patient>,
+    /// The output root: `dataset.out`, or `build/<name>` beside the manifest.
+    pub out: PathBuf,
+}
+
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rfind('\n').map_or(before.len(), |n| before.len() - n - 1) + 1;
+    (line, col)
+}
+
+impl Manifest {
+    /// Reads and checks the manifest: syntax, keys, values, patient ids and paths (not the files).
+    pub fn load(path: &Path) -> Result<Manifest, ManifestError> {
+        let fail = |message: String| ManifestError { file: path.to_path_buf(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read: {e}")))?;
+        let raw: RawManifest = toml::from_str(&text).map_err(|e| fail(e.to_string().trim_end().to_string()))?;
+        let table: toml::Table = toml::from_str(&text).map_err(|e| fail(e.to_string()))?;
+        let at = |span: std::ops::Range<usize>| {
+            let (l, c) = line_col(&text, span.start);
+            format!("line {l}, column {c}")
+        };
+        let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let abs_base = std::path::absolute(&base).unwrap_or(base);
+        let resolve = |p: &str| abs_base.join(p);
+
+        let version = raw.dataset.version.get_ref();
+        let parts: Vec<&str> = version.split(['-', '+']).next().unwrap_or("").split('.').collect();
+        if parts.len() != 3 || parts.iter().any(|p| p.is_empty() || !p.bytes().all(|b| b.is_ascii_digit())) {
+            return Err(fail(format!(
+                "{}: key `dataset.version` = {version:?} is not a semantic version (MAJOR.MINOR.PATCH)",
+                at(raw.dataset.version.span())
+            )));
+        }
+        check_id(raw.dataset.name.get_ref())
+            .map_err(|e| fail(format!("{}: key `dataset.name`: {e}", at(raw.dataset.name.span()))))?;
+        let mut seen_values = BTreeMap::new();
+        for (name, &value) in &raw.labels {
+            if value == 0 {
+                return Err(fail(format!("key `labels.{name}` = 0: 0 is the background")));
+            }
+            if let Some(other) = seen_values.insert(value, name) {
+                return Err(fail(format!("keys `labels.{other}` and `labels.{name}` both have the value {value}")));
+            }
+        }
+
+        let raw_stages = |t: Option<&toml::Value>| -> BTreeMap<String, toml::Table> {
+            t.and_then(|v| v.as_table())
+                .map(|t| t.iter().filter_map(|(k, v)| v.as_table().map(|t| (k.clone(), t.clone()))).collect())
+                .unwrap_or_default()
+        };
+        let stages = raw_stages(table.get("stages"));
+        let raw_patient_tables = table.get("patients").and_then(|v| v.as_array()).cloned().unwrap_or_default();
+
+        let mut patients = Vec::new();
+        let mut ids = BTreeSet::new();
+        for (n, p) in raw.patients.iter().enumerate() {
+            let id = p.id.get_ref().clone();
+            check_id(&id).map_err(|e| fail(format!("{}: key `patients[{n}].id`: {e}", at(p.id.span()))))?;
+            let overrides = raw_stages(raw_patient_tables.get(n).and_then(|t| t.get("stages")));
+            patients.push(Patient {
+                id,
+                ct: resolve(p.ct.get_ref()),
+                labels: p.labels.as_ref().map(|l| resolve(l.get_ref())),
+                demos: p.demos.iter().map(|d| resolve(d.get_ref())).collect(),
+                overrides,
+                origin: at(p.id.span()),
+            });
+        }
+        for (n, set) in raw.patient_sets.iter().enumerate() {
+            let pattern = resolve(set.glob.get_ref());
+            let where_ = format!("patient_sets[{n}] ({})", at(set.glob.span()));
+            let entries = glob::glob(&pattern.to_string_lossy())
+                .map_err(|e| fail(format!("{where_}: key `glob` = {:?}: {e}", set.glob.get_ref())))?;
+            let mut cts: Vec<PathBuf> = entries.filter_map(Result::ok).collect();
+            cts.sort();
+            for ct in cts {
+                let id = expand(&set.id_from, &ct);
+                check_id(&id)
+                    .map_err(|e| fail(format!("{where_}: key `id_from` gives {id:?} for {}: {e}", ct.display())))?;
+                let labels = set.labels.as_ref().map(|l| PathBuf::from(expand(l, &ct)));
+                patients.push(Patient {
+                    id,
+                    labels: labels.map(|l| if l.is_absolute() { l } else { resolve(&l.to_string_lossy()) }),
+                    ct,
+                    demos: Vec::new(),
+                    overrides: BTreeMap::new(),
+                    origin: where_.clone(),
+                });
+            }
+        }
+        for p in &patients {
+            if !ids.insert(p.id.clone()) {
+                return Err(fail(format!("{}: patient id {:?} appears twice", p.origin, p.id)));
+            }
+        }
+        let name = raw.dataset.name.into_inner();
+        let out = match &raw.dataset.out {
+            Some(o) => resolve(o),
+            None => resolve(&format!("build/{name}")),
+        };
+        Ok(Manifest {
+            path: path.to_path_buf(),
+            hash: blake3::hash(text.as_bytes()).to_hex().to_string(),
+            dataset: Dataset {
+                name,
+                version: raw.dataset.version.into_inner(),
+                description: raw.dataset.description,
+                license: raw.dataset.license,
+            },
+            labels: raw.labels,
+            stages,
+            patients,
+            out,
+        })
+    }
+
+    /// The parameters of `stage` for `patient`: `[stages.<stage>]` with the patient's overrides on top.
+    pub fn stage_table(&self, stage: &str, patient: &Patient) -> toml::Table {
+        let mut t = self.stages.get(stage).cloned().unwrap_or_default();
+        if let Some(o) = patient.overrides.get(stage) {
+            for (k, v) in o {
+                t.insert(k.clone(), v.clone());
+            }
+        }
+        t
+    }
+}
+
+/// Patient ids and dataset names become directory names: keep them portable.
+fn check_id(id: &str) -> Result<(), String> {
+    if id.is_empty() || id.starts_with('.') || !id.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b)) {
+        return Err(format!("{id:?} must be non-empty, not start with '.', and use only A-Z a-z 0-9 . _ -"));
+    }
+    Ok(())
+}
+
+/// Fills `{parent}`, `{dir}` and `{stem}` from a CT path.
+fn expand(template: &str, ct: &Path) -> String {
+    let dir = ct.parent().unwrap_or(Path::new(""));
+    let parent = dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = ct.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = name.trim_end_matches(".gz").trim_end_matches(".nii").to_string();
+    template.replace("{parent}", &parent).replace("{dir}", &dir.to_string_lossy()).replace("{stem}", &stem)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> Result<Manifest, ManifestError> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.toml");
+        std::fs::write(&p, text).unwrap();
+        Manifest::load(&p)
+    }
+
+    const HEAD: &str = "[dataset]\nname = \"t\"\nversion = \"0.1.0\"\n";
+
+    #[test]
+    fn unknown_keys_name_key_line_and_column() {
+        let e = load(&format!("{HEAD}[stages.ct]\nspacingg = [1.0, 1.0, 1.0]\n")).unwrap_err().to_string();
+        assert!(e.contains("m.toml") && e.contains("line 5") && e.contains("spacingg"), "{e}");
+        let e = load(&format!("{HEAD}[[patients]]\nid = \"a\"\nct = \"a.nii\"\ncolor = 1\n")).unwrap_err().to_string();
+        assert!(e.contains("line 7") && e.contains("color"), "{e}");
+        let e = load(&format!("{HEAD}[stages.nope]\n")).unwrap_err().to_string();
+        assert!(e.contains("nope"), "{e}");
+    }
+
+    #[test]
+    fn overrides_merge_key_by_key() {
+        let m = load(&format!(
+            "{HEAD}[stages.ct]\nhu_clip = [-100, 100]\ngrid_tolerance_mm = 0.1\n[[patients]]\nid = \"a\"\nct = \"a.nii\"\n[patients.stages.ct]\nhu_clip = [-5, 5]\n"
+        ))
+        .unwrap();
+        let t = m.stage_table("ct", &m.patients[0]);
+        assert_eq!(t["hu_clip"].as_array().unwrap()[0].as_integer(), Some(-5));
+        assert_eq!(t["grid_tolerance_mm"].as_float(), Some(0.1));
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let e = load("[dataset]\nname = \"t\"\nversion = \"1.0\"\n").unwrap_err().to_string();
+        assert!(e.contains("dataset.version") && e.contains("line 3"), "{e}");
+        let e = load(&format!("{HEAD}[[patients]]\nid = \"a b\"\nct = \"a.nii\"\n")).unwrap_err().to_string();
+        assert!(e.contains("patients[0].id"), "{e}");
+        let e = load(&format!("{HEAD}[[patients]]\nid = \"a\"\nct = \"a\"\n[[patients]]\nid = \"a\"\nct = \"b\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("appears twice"), "{e}");
+    }
+
+    #[test]
+    fn patient_sets_expand_sorted_with_ids_and_labels() {
+        let dir = tempfile::tempdir().unwrap();
+        for case in ["case_00002", "case_00001"] {
+            std::fs::create_dir_all(dir.path().join("kits/dataset").join(case)).unwrap();
+            std::fs::write(dir.path().join("kits/dataset").join(case).join("imaging.nii.gz"), b"x").unwrap();
+        }
+        let p = dir.path().join("m.toml");
+        std::fs::write(
+            &p,
+            format!("{HEAD}[[patient_sets]]\nglob = \"kits/dataset/case_*/imaging.nii.gz\"\nid_from = \"{{parent}}\"\nlabels = \"{{dir}}/segmentation.nii.gz\"\n"),
+        )
+        .unwrap();
+        let m = Manifest::load(&p).unwrap();
+        let ids: Vec<_> = m.patients.iter().map(|p| p.id.as_str()).collect();
+        assert_eq!(ids, ["case_00001", "case_00002"]);
+        assert!(m.patients[0].labels.as_ref().unwrap().ends_with("case_00001/segmentation.nii.gz"));
+    }
+}

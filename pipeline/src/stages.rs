@@ -1,0 +1,99 @@
+//! The stages the pipeline knows, behind one contract. Stage crates know nothing of the pipeline: each
+//! exposes its name, VERSION, parameter struct and a run function, and this module adapts them.
+
+use crate::manifest::{Manifest, Patient};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// What a stage run is handed by the runner.
+pub struct StageContext<'a> {
+    pub manifest: &'a Manifest,
+    pub patient: &'a Patient,
+    /// The stage's resolved parameters (defaults, `[stages.<stage>]`, the patient's overrides).
+    pub params: &'a serde_json::Value,
+    /// Committed result directories of the stages this one depends on.
+    pub upstream: BTreeMap<&'static str, PathBuf>,
+    /// The empty directory to write into; it becomes the result when the run succeeds.
+    pub out_dir: &'a Path,
+}
+
+/// The contract between the runner and a stage.
+///
+/// The runner resolves the parameters with [`Stage::params`], hashes the [`Stage::input_files`] and
+/// the upstream keys into the run's key, and calls [`Stage::run`] only when no committed result has
+/// that key. `run` writes only into `out_dir` and returns the record's metrics; an error aborts the
+/// patient's remaining stages, and its text must name the file and what is wrong.
+pub trait Stage: Sync {
+    fn name(&self) -> &'static str;
+    /// Bumped whenever the same inputs and parameters would give different bytes.
+    fn version(&self) -> u32;
+    /// The stages whose results this one reads, in the same patient.
+    fn deps(&self) -> &'static [&'static str];
+    /// Parses and checks the parameters, giving their canonical JSON with every default filled in.
+    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String>;
+    /// External files this stage reads for `patient` (name → path).
+    fn input_files(&self, patient: &Patient) -> Vec<(&'static str, PathBuf)>;
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value>;
+}
+
+fn typed<T: serde::de::DeserializeOwned + serde::Serialize>(table: &toml::Table) -> Result<T, String> {
+    table.clone().try_into::<T>().map_err(|e| e.to_string().trim().to_string())
+}
+
+/// `ct`: canonical RAS+ CT and labels.
+pub struct CtStage;
+
+impl Stage for CtStage {
+    fn name(&self) -> &'static str {
+        surgforge_ct::stage::NAME
+    }
+    fn version(&self) -> u32 {
+        surgforge_ct::stage::VERSION
+    }
+    fn deps(&self) -> &'static [&'static str] {
+        &[]
+    }
+    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+        let p: surgforge_ct::stage::CtParams = typed(table)?;
+        serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn input_files(&self, patient: &Patient) -> Vec<(&'static str, PathBuf)> {
+        let mut v = vec![("ct", patient.ct.clone())];
+        if let Some(l) = &patient.labels {
+            v.push(("labels", l.clone()));
+        }
+        v
+    }
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
+        let params: surgforge_ct::stage::CtParams = serde_json::from_value(ctx.params.clone())?;
+        let inputs = surgforge_ct::stage::CtInputs {
+            ct: &ctx.patient.ct,
+            labels: ctx.patient.labels.as_deref(),
+            label_names: &ctx.manifest.labels,
+        };
+        Ok(surgforge_ct::stage::run(&inputs, &params, ctx.out_dir)?)
+    }
+}
+
+/// Every stage, in an order where each comes after its dependencies.
+pub fn all() -> Vec<&'static dyn Stage> {
+    vec![&CtStage]
+}
+
+/// `name` and everything it depends on, in run order.
+pub fn closure(name: &str) -> Option<Vec<&'static dyn Stage>> {
+    let stages = all();
+    stages.iter().find(|s| s.name() == name)?;
+    let mut wanted = vec![name.to_string()];
+    let mut i = 0;
+    while i < wanted.len() {
+        let s = stages.iter().find(|s| s.name() == wanted[i])?;
+        for d in s.deps() {
+            if !wanted.iter().any(|w| w == d) {
+                wanted.push(d.to_string());
+            }
+        }
+        i += 1;
+    }
+    Some(stages.into_iter().filter(|s| wanted.iter().any(|w| w == s.name())).collect())
+}

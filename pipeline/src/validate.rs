@@ -1,0 +1,49 @@
+//! `pipeline validate`: the manifest parses, every stage's parameters hold for every patient, and every
+//! input exists and is readable as what it should be. Runs nothing.
+
+use crate::manifest::Manifest;
+use crate::stages;
+use std::io::Read;
+use std::path::Path;
+use surgforge_ct::nifti::header::{HEADER_LEN, NiftiHeader};
+
+/// Every problem found, one line each, naming the patient, the key or file, and what is wrong.
+pub fn validate(manifest: &Manifest) -> Vec<String> {
+    let mut problems = Vec::new();
+    for patient in &manifest.patients {
+        for stage in stages::all() {
+            if let Err(e) = stage.params(&manifest.stage_table(stage.name(), patient)) {
+                problems.push(format!("patient {}: [stages.{}]: {e}", patient.id, stage.name()));
+            }
+        }
+        let mut files = vec![("ct", patient.ct.as_path())];
+        if let Some(l) = &patient.labels {
+            files.push(("labels", l));
+        }
+        for (key, path) in files {
+            if let Err(e) = check_nifti(path) {
+                problems.push(format!("patient {}: key `{key}`: {}: {e}", patient.id, path.display()));
+            }
+        }
+        for d in &patient.demos {
+            if let Err(e) = std::fs::metadata(d) {
+                problems.push(format!("patient {}: key `demos`: {}: {e}", patient.id, d.display()));
+            }
+        }
+    }
+    problems
+}
+
+/// Reads just the header of a NIfTI file (through gzip if need be) and checks it.
+fn check_nifti(path: &Path) -> Result<(), String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let mut head = Vec::with_capacity(HEADER_LEN);
+    let gz = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gz"));
+    let read = if gz {
+        flate2::read::MultiGzDecoder::new(file).take(HEADER_LEN as u64).read_to_end(&mut head)
+    } else {
+        file.take(HEADER_LEN as u64).read_to_end(&mut head)
+    };
+    read.map_err(|e| format!("cannot read the header: {e}"))?;
+    NiftiHeader::parse(&head).map(|_| ()).map_err(|e| e.to_string())
+}
