@@ -1,15 +1,17 @@
-//! NIfTI-1 files: `.nii` and `.nii.gz` (multi-member gzip too), read into memory and decoded.
+//! NIfTI-1 and NIfTI-2 images: `.nii`, `.nii.gz` (multi-member gzip too) and `.hdr`/`.img` pairs (either
+//! half gzipped), read and decoded.
 //!
-//! The header is parsed by [`header`] over bytes; this module only adds file access, gzip and the
-//! conversion of stored voxels (any datatype, either byte order, with scl_slope/scl_inter) to the
-//! canonical types: i16 Hounsfield units for CTs and u8 labels.
+//! [`header`] parses the header over bytes; [`source`] finds the files and streams them (inflating on
+//! the fly, so the compressed file is never held whole in memory); this module decodes stored voxels
+//! (any datatype, either byte order, with scl_slope/scl_inter) to the canonical types: i16 Hounsfield
+//! units for CTs and u8 labels. [`read_hu`] inflates on one thread while it converts on another.
 
 pub mod header;
+pub(crate) mod source;
 
 use crate::volume::{Affine, Volume};
-use flate2::read::MultiGzDecoder;
-pub use header::{DataType, HeaderError, NiftiHeader};
-use std::io::{Read, Write};
+pub use header::{DataType, Extension, HeaderError, NiftiHeader};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// A NIfTI file that could not be read or written: the file and what is wrong with it.
@@ -21,15 +23,16 @@ pub struct NiftiError {
 }
 
 impl NiftiError {
-    fn new(path: &Path, problem: impl Into<String>) -> Self {
+    pub(crate) fn new(path: &Path, problem: impl Into<String>) -> Self {
         NiftiError { path: path.to_path_buf(), problem: problem.into() }
     }
 }
 
-/// A NIfTI image held in memory: its header and its voxel bytes as stored.
+/// A NIfTI image held in memory: its header, its extensions and its voxel bytes as stored.
 #[derive(Debug, Clone)]
 pub struct NiftiImage {
     pub header: NiftiHeader,
+    pub extensions: Vec<Extension>,
     /// The stored voxel bytes, exactly `voxel_count × datatype size` of them.
     pub data: Vec<u8>,
 }
@@ -38,43 +41,92 @@ fn is_gzip(path: &Path) -> bool {
     path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gz"))
 }
 
-/// Reads a whole `.nii` or `.nii.gz` file.
+/// Reads a whole image: `.nii`, `.nii.gz`, or either file of a `.hdr`/`.img` pair (`.hdr.gz`,
+/// `.img.gz` too).
 pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
-    let raw = std::fs::read(path).map_err(|e| NiftiError::new(path, format!("cannot read: {e}")))?;
-    if raw.is_empty() {
-        return Err(NiftiError::new(path, "file is empty"));
-    }
-    let bytes = if is_gzip(path) {
-        if raw.len() < 2 || raw[0] != 0x1f || raw[1] != 0x8b {
-            return Err(NiftiError::new(path, "named .gz but is not gzip data (no gzip magic bytes)"));
-        }
-        let mut out = Vec::with_capacity(raw.len() * 3);
-        if let Err(e) = MultiGzDecoder::new(&raw[..]).read_to_end(&mut out) {
-            let at = if out.len() < header::HEADER_LEN { " inside the header" } else { "" };
-            return Err(NiftiError::new(
-                path,
-                format!("gzip stream is corrupt or truncated{at} after {} decompressed bytes: {e}", out.len()),
-            ));
-        }
-        out
-    } else {
-        raw
-    };
-    parse(&bytes).map_err(|problem| NiftiError::new(path, problem))
+    let (header, extensions, data) = source::open_image(path)?.read_all()?;
+    Ok(NiftiImage { header, extensions, data })
 }
 
-/// Splits a single-file NIfTI-1 image held in memory into header and data.
+/// Reads only the header and extensions (the data is not read, nor checked).
+pub fn read_header(path: &Path) -> Result<(NiftiHeader, Vec<Extension>), NiftiError> {
+    let opened = source::open_image(path)?;
+    Ok((opened.header, opened.extensions))
+}
+
+/// Bytes handed from the inflating thread to the converting one at a time (a multiple of every
+/// voxel size).
+const CHUNK: usize = 512 * 1024;
+
+/// Reads a CT straight into i16 Hounsfield units, as [`NiftiImage::to_hu`] converts them, without
+/// holding the stored bytes: one thread reads and inflates while this one converts, so peak memory is
+/// the volume plus a few chunks.
+pub fn read_hu(path: &Path) -> Result<Volume<i16>, NiftiError> {
+    let opened = source::open_image(path)?;
+    opened.check_plain_len()?;
+    let h = opened.header.clone();
+    let dims = dims3_of(&h).map_err(|p| NiftiError::new(&opened.stream.path, p))?;
+    let need = h.data_len();
+    let voxels = h.voxel_count();
+    let mut out: Vec<i16> = Vec::with_capacity(opened.stream.capacity_for(need) / h.datatype.size());
+    let mut convert = HuConverter::new(&h);
+    let source::Opened { mut stream, prefix, .. } = opened;
+    let take = prefix.len().min(need);
+    convert.push(&prefix[..take], &mut out);
+    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<(Vec<u8>, usize)>(4);
+    let (free_tx, free_rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    let inflated = std::thread::scope(|s| {
+        let producer = s.spawn(move || -> Result<(u64, source::Stream), NiftiError> {
+            let mut left = (need - take) as u64;
+            let mut total = 0u64;
+            while left > 0 {
+                let mut buf = free_rx.try_recv().unwrap_or_else(|_| vec![0u8; CHUNK]);
+                let want = (CHUNK as u64).min(left) as usize;
+                let n = stream.read_chunk(&mut buf[..want])?;
+                total += n as u64;
+                left -= n as u64;
+                if n == 0 || full_tx.send((buf, n)).is_err() || n < want {
+                    break;
+                }
+            }
+            Ok((total, stream))
+        });
+        for (buf, n) in full_rx {
+            convert.push(&buf[..n], &mut out);
+            let _ = free_tx.send(buf);
+        }
+        match producer.join() {
+            Ok(r) => r,
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
+    });
+    let (total, stream) = inflated?;
+    if out.len() < voxels {
+        let have = take as u64 + total;
+        return Err(NiftiError::new(
+            &stream.path,
+            format!(
+                "data is short: {voxels} voxels of {} need {need} bytes after vox_offset {}, the file has {have}",
+                h.datatype.numpy_name(),
+                h.vox_offset
+            ),
+        ));
+    }
+    Ok(Volume { dims, affine: h.affine(), data: out })
+}
+
+/// Splits a single-file image (NIfTI-1 or -2) held in memory into header, extensions and data.
 pub fn parse(bytes: &[u8]) -> Result<NiftiImage, String> {
     let header = NiftiHeader::parse(bytes).map_err(|e| e.to_string())?;
-    if header.magic != "n+1" {
-        return Err("a header-only (ni1) file: its data is in a separate .img file, not supported here".into());
+    if !header.is_single_file() {
+        return Err(format!("magic {:?}: the data is in a separate .img file", header.magic));
     }
-    let offset = header.vox_offset as usize;
-    let need =
-        header.voxel_count().checked_mul(header.datatype.size()).ok_or("dimensions overflow the address space")?;
-    if offset > bytes.len() {
-        return Err(format!("vox_offset {offset} is past the end of the {}-byte file", bytes.len()));
+    let offset = header.data_offset();
+    let need = header.data_len();
+    if offset > bytes.len() as u64 {
+        return Err(format!("vox_offset {} is past the end of the {}-byte file", header.vox_offset, bytes.len()));
     }
+    let offset = offset as usize;
     let have = bytes.len() - offset;
     if have < need {
         return Err(format!(
@@ -83,21 +135,79 @@ pub fn parse(bytes: &[u8]) -> Result<NiftiImage, String> {
             header.datatype.numpy_name()
         ));
     }
-    Ok(NiftiImage { data: bytes[offset..offset + need].to_vec(), header })
+    let extensions = header::parse_extensions(&bytes[header.sizeof_hdr as usize..offset], header.big_endian);
+    Ok(NiftiImage { data: bytes[offset..offset + need].to_vec(), extensions, header })
+}
+
+/// The 3D shape; a 4D image with a single time point counts as 3D, anything more is an error.
+fn dims3_of(h: &NiftiHeader) -> Result<[usize; 3], String> {
+    let extra: usize = (4..=h.dim[0] as usize).map(|n| h.dim[n] as usize).product();
+    if extra != 1 {
+        return Err(format!(
+            "a {}D image with {extra} volumes along dims 4..{}: a CT must be a single 3D volume",
+            h.dim[0], h.dim[0]
+        ));
+    }
+    Ok(h.spatial_dims())
+}
+
+/// Converts stored bytes, arriving in pieces that need not end on a voxel boundary, to HU.
+struct HuConverter {
+    datatype: DataType,
+    big: bool,
+    scaling: Option<(f64, f64)>,
+    carry: Vec<u8>,
+}
+
+impl HuConverter {
+    fn new(h: &NiftiHeader) -> Self {
+        HuConverter { datatype: h.datatype, big: h.big_endian, scaling: h.scaling(), carry: Vec::new() }
+    }
+
+    fn push(&mut self, mut bytes: &[u8], out: &mut Vec<i16>) {
+        let size = self.datatype.size();
+        if !self.carry.is_empty() {
+            let take = (size - self.carry.len()).min(bytes.len());
+            self.carry.extend_from_slice(&bytes[..take]);
+            bytes = &bytes[take..];
+            if self.carry.len() < size {
+                return;
+            }
+            let whole = std::mem::take(&mut self.carry);
+            self.convert(&whole, out);
+        }
+        let whole = bytes.len() / size * size;
+        self.convert(&bytes[..whole], out);
+        self.carry.extend_from_slice(&bytes[whole..]);
+    }
+
+    fn convert(&self, bytes: &[u8], out: &mut Vec<i16>) {
+        push_hu(self.datatype, self.big, self.scaling, bytes, out);
+    }
+}
+
+/// A scaled value as HU: rounded to the nearest integer and clamped to i16; NaN becomes -1024 (air).
+#[inline]
+fn hu_of(v: f64) -> i16 {
+    if v.is_nan() { -1024 } else { v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16 }
+}
+
+/// Appends the HU values of whole stored voxels `bytes`.
+fn push_hu(dt: DataType, big: bool, scaling: Option<(f64, f64)>, bytes: &[u8], out: &mut Vec<i16>) {
+    match (dt, scaling) {
+        (DataType::I16, None) if !big => out.extend(bytes.chunks_exact(2).map(|c| i16::from_le_bytes([c[0], c[1]]))),
+        (DataType::I16, None) => out.extend(bytes.chunks_exact(2).map(|c| i16::from_be_bytes([c[0], c[1]]))),
+        (_, None) => out.extend(bytes.chunks_exact(dt.size()).map(|c| hu_of(raw_value(dt, big, c)))),
+        (_, Some((slope, inter))) => {
+            out.extend(bytes.chunks_exact(dt.size()).map(|c| hu_of(raw_value(dt, big, c) * slope + inter)))
+        }
+    }
 }
 
 impl NiftiImage {
     /// The 3D shape; a 4D image with a single time point counts as 3D, anything more is an error.
     pub fn dims3(&self) -> Result<[usize; 3], String> {
-        let h = &self.header;
-        let extra: usize = (4..=h.dim[0] as usize).map(|n| h.dim[n] as usize).product();
-        if extra != 1 {
-            return Err(format!(
-                "a {}D image with {extra} volumes along dims 4..{}: a CT must be a single 3D volume",
-                h.dim[0], h.dim[0]
-            ));
-        }
-        Ok(h.spatial_dims())
+        dims3_of(&self.header)
     }
 
     pub fn affine(&self) -> Affine {
@@ -116,17 +226,9 @@ impl NiftiImage {
     /// the i16 range. NaNs become -1024 (air).
     pub fn to_hu(&self) -> Result<Volume<i16>, String> {
         let dims = self.dims3()?;
-        let data: Vec<i16> = if self.header.datatype == DataType::I16 && self.header.scaling().is_none() {
-            let big = self.header.big_endian;
-            self.data
-                .chunks_exact(2)
-                .map(|c| if big { i16::from_be_bytes([c[0], c[1]]) } else { i16::from_le_bytes([c[0], c[1]]) })
-                .collect()
-        } else {
-            self.scaled_values()
-                .map(|v| if v.is_nan() { -1024 } else { v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16 })
-                .collect()
-        };
+        let h = &self.header;
+        let mut data = Vec::with_capacity(h.voxel_count());
+        push_hu(h.datatype, h.big_endian, h.scaling(), &self.data, &mut data);
         Ok(Volume { dims, affine: self.affine(), data })
     }
 
@@ -237,6 +339,57 @@ mod tests {
         v
     }
 
+    /// A single-file image: `h`'s bytes, padding (or an extension) up to vox_offset, then `data`.
+    fn image_bytes(h: &NiftiHeader, data: &[u8]) -> Vec<u8> {
+        let mut b = h.to_bytes();
+        b.resize(h.vox_offset as usize, 0);
+        b.extend_from_slice(data);
+        b
+    }
+
+    fn gz(bytes: &[u8]) -> Vec<u8> {
+        let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::new(1));
+        e.write_all(bytes).unwrap();
+        e.finish().unwrap()
+    }
+
+    /// Stored bytes of `values` as datatype `dt`, in the given byte order.
+    fn stored(dt: DataType, big: bool, values: &[f64]) -> Vec<u8> {
+        let mut out = Vec::new();
+        for &v in values {
+            let mut b: Vec<u8> = match dt {
+                DataType::U8 => vec![v as u8],
+                DataType::I8 => vec![v as i8 as u8],
+                DataType::I16 => (v as i16).to_le_bytes().to_vec(),
+                DataType::U16 => (v as u16).to_le_bytes().to_vec(),
+                DataType::I32 => (v as i32).to_le_bytes().to_vec(),
+                DataType::U32 => (v as u32).to_le_bytes().to_vec(),
+                DataType::I64 => (v as i64).to_le_bytes().to_vec(),
+                DataType::U64 => (v as u64).to_le_bytes().to_vec(),
+                DataType::F32 => (v as f32).to_le_bytes().to_vec(),
+                DataType::F64 => v.to_le_bytes().to_vec(),
+            };
+            if big {
+                b.reverse();
+            }
+            out.extend(b);
+        }
+        out
+    }
+
+    const ALL: [DataType; 10] = [
+        DataType::U8,
+        DataType::I8,
+        DataType::I16,
+        DataType::U16,
+        DataType::I32,
+        DataType::U32,
+        DataType::I64,
+        DataType::U64,
+        DataType::F32,
+        DataType::F64,
+    ];
+
     #[test]
     fn gz_and_plain_round_trip() {
         let dir = tempfile::tempdir().unwrap();
@@ -245,7 +398,89 @@ mod tests {
             write(&p, &sample()).unwrap();
             let back = read(&p).unwrap().to_hu().unwrap();
             assert_eq!(back, sample());
+            assert_eq!(read_hu(&p).unwrap(), sample());
         }
+    }
+
+    #[test]
+    fn every_datatype_version_and_byte_order_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        let values: Vec<f64> = (0..24).map(|n| (n * 5) as f64).collect();
+        for dt in ALL {
+            for big in [false, true] {
+                for version in [1u8, 2] {
+                    let mut h = NiftiHeader::for_volume([4, 3, 2], dt, &IDENTITY);
+                    h.big_endian = big;
+                    if version == 2 {
+                        h.version = 2;
+                        h.sizeof_hdr = 540;
+                        h.magic = "n+2".into();
+                        h.vox_offset = 544.0;
+                    }
+                    h.scl_slope = 2.0;
+                    h.scl_inter = -10.0;
+                    let bytes = image_bytes(&h, &stored(dt, big, &values));
+                    let p = dir.path().join(format!("{dt:?}-{big}-{version}.nii.gz"));
+                    std::fs::write(&p, gz(&bytes)).unwrap();
+                    let img = read(&p).unwrap();
+                    let got: Vec<f64> = img.scaled_values().collect();
+                    let want: Vec<f64> = values.iter().map(|v| v * 2.0 - 10.0).collect();
+                    assert_eq!(got, want, "{dt:?} big={big} v{version}");
+                    assert_eq!(read_hu(&p).unwrap(), img.to_hu().unwrap());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pairs_multi_member_gzip_and_extensions_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let v = sample();
+        let data: Vec<u8> = v.data.iter().flat_map(|x| x.to_le_bytes()).collect();
+        // .hdr/.img, plain and gzipped
+        let mut h = NiftiHeader::for_volume(v.dims, DataType::I16, &v.affine);
+        h.magic = "ni1".into();
+        h.vox_offset = 0.0;
+        std::fs::write(dir.path().join("p.hdr"), h.to_bytes()).unwrap();
+        std::fs::write(dir.path().join("p.img"), &data).unwrap();
+        std::fs::write(dir.path().join("q.hdr.gz"), gz(&h.to_bytes())).unwrap();
+        std::fs::write(dir.path().join("q.img.gz"), gz(&data)).unwrap();
+        for name in ["p.hdr", "p.img", "q.hdr.gz", "q.img.gz"] {
+            assert_eq!(read(&dir.path().join(name)).unwrap().to_hu().unwrap(), v, "{name}");
+            assert_eq!(read_hu(&dir.path().join(name)).unwrap(), v, "{name}");
+        }
+        // extensions between header and data, and a gzip stream of several members
+        let mut h = NiftiHeader::for_volume(v.dims, DataType::I16, &v.affine);
+        h.vox_offset = 384.0;
+        let mut bytes = h.to_bytes();
+        bytes[348] = 1;
+        bytes.extend_from_slice(&32i32.to_le_bytes());
+        bytes.extend_from_slice(&6i32.to_le_bytes());
+        bytes.resize(384, b'c');
+        bytes.extend_from_slice(&data);
+        let mut members = gz(&bytes[..100]);
+        members.extend(gz(&bytes[100..300]));
+        members.extend(gz(&bytes[300..]));
+        let p = dir.path().join("ext.nii.gz");
+        std::fs::write(&p, members).unwrap();
+        let img = read(&p).unwrap();
+        assert_eq!(img.extensions, vec![Extension { code: 6, size: 32 }]);
+        assert_eq!(img.to_hu().unwrap(), v);
+        assert_eq!(read_hu(&p).unwrap(), v);
+    }
+
+    #[test]
+    fn unaligned_data_offsets_convert() {
+        // vox_offset 357 puts f64 voxels across the streaming chunks' boundaries
+        let mut h = NiftiHeader::for_volume([300, 300, 2], DataType::F64, &IDENTITY);
+        h.vox_offset = 357.0;
+        let values: Vec<f64> = (0..180_000).map(|n| (n % 3000) as f64 - 1000.4).collect();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("u.nii");
+        std::fs::write(&p, image_bytes(&h, &stored(DataType::F64, false, &values))).unwrap();
+        let hu = read_hu(&p).unwrap();
+        assert_eq!(hu, read(&p).unwrap().to_hu().unwrap());
+        assert_eq!(hu.data[1], -999);
     }
 
     #[test]
@@ -269,24 +504,64 @@ mod tests {
         assert_eq!(img.to_hu().unwrap().data, vec![-1003, -1024]);
     }
 
+    /// Writes `bytes` as `name`, reads it with both readers and returns the message, which must name
+    /// the file and agree between them.
+    fn failure(name: &str, bytes: &[u8]) -> String {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(name);
+        std::fs::write(&p, bytes).unwrap();
+        let msg = read(&p).unwrap_err().to_string();
+        assert_eq!(read_hu(&p).unwrap_err().to_string(), msg);
+        assert!(msg.starts_with(&p.display().to_string()), "{msg}");
+        assert!(!msg.contains('\n'), "{msg}");
+        msg
+    }
+
     #[test]
     fn broken_files_say_what_is_wrong() {
+        let good = encode(&sample());
+        // a larger, incompressible volume whose gzip stream can be cut inside the data
+        let mut noisy = Volume::filled([64, 64, 8], IDENTITY, 0i16);
+        let mut x = 12345u32;
+        for v in noisy.data.iter_mut() {
+            x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+            *v = (x >> 16) as i16;
+        }
+        let noisy_gz = gz(&encode(&noisy));
+        let at = |at: usize, v: &[u8]| {
+            let mut b = good.clone();
+            b[at..at + v.len()].copy_from_slice(v);
+            b
+        };
+        let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+            ("empty.nii", vec![], "file is empty"),
+            ("empty.nii.gz", vec![], "file is empty"),
+            ("plain.nii.gz", good.clone(), "named .gz but is not gzip data"),
+            ("trunc.nii.gz", noisy_gz[..noisy_gz.len() / 2].to_vec(), "gzip stream is corrupt or truncated after"),
+            ("hdrcut.nii.gz", gz(&good[..200]), "gzip data ends inside the header: 200 decompressed bytes"),
+            ("hdrtrunc.nii.gz", gz(&good)[..25].to_vec(), "truncated inside the header"),
+            ("short.nii", good[..good.len() - 3].to_vec(), "data is short: 24 voxels of int16 need 48 bytes"),
+            ("short.nii.gz", gz(&good[..good.len() - 3]), "data is short"),
+            ("magic.nii", at(344, b"xx1"), "bad magic \"xx1\""),
+            ("zero.nii", at(42, &0i16.to_le_bytes()), "dim[1] = 0: dimensions must be positive"),
+            ("neg.nii", at(44, &(-3i16).to_le_bytes()), "dim[2] = -3: dimensions must be positive"),
+            ("rank.nii", at(40, &8i16.to_le_bytes()), "dim[0] = 8: must be 1..=7"),
+            ("rank0.nii", at(40, &0i16.to_le_bytes()), "dim[0] = 0"),
+            ("sizeof.nii", at(0, &100i32.to_le_bytes()), "sizeof_hdr is 100"),
+            ("type.nii", at(70, &77i16.to_le_bytes()), "unknown datatype code 77"),
+            ("complex.nii", at(70, &1792i16.to_le_bytes()), "unsupported datatype complex128"),
+            ("rgb.nii", at(70, &128i16.to_le_bytes()), "unsupported datatype RGB24"),
+            ("offset.nii", at(108, &4000f32.to_le_bytes()), "vox_offset 4000 is past the end of the 400-byte file"),
+            ("offset.nii.gz", gz(&at(108, &4000f32.to_le_bytes())), "vox_offset 4000 is past the end of the file's"),
+            ("tiny.nii", good[..100].to_vec(), "shorter than a 348-byte NIfTI-1 header"),
+        ];
+        for (name, bytes, want) in cases {
+            let msg = failure(name, &bytes);
+            assert!(msg.contains(want), "{name}: {msg}");
+        }
         let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("x.nii.gz");
-        std::fs::write(&p, b"").unwrap();
-        assert!(read(&p).unwrap_err().to_string().ends_with("file is empty"));
-        std::fs::write(&p, b"plain text").unwrap();
-        assert!(read(&p).unwrap_err().to_string().contains("not gzip"));
-        write(&p, &sample()).unwrap();
-        let full = std::fs::read(&p).unwrap();
-        std::fs::write(&p, &full[..full.len() / 2]).unwrap();
-        let msg = read(&p).unwrap_err().to_string();
-        assert!(msg.contains("x.nii.gz") && msg.contains("truncated"), "{msg}");
-        let q = dir.path().join("short.nii");
-        write(&q, &sample()).unwrap();
-        let full = std::fs::read(&q).unwrap();
-        std::fs::write(&q, &full[..full.len() - 3]).unwrap();
-        assert!(read(&q).unwrap_err().to_string().contains("data is short"));
+        let missing = dir.path().join("missing.nii");
+        assert!(read(&missing).unwrap_err().to_string().contains("cannot read"));
     }
 
     #[test]
@@ -297,6 +572,11 @@ mod tests {
         let mut bytes = h.to_bytes();
         bytes.extend_from_slice(&[1, 2]);
         assert!(parse(&bytes).unwrap().dims3().unwrap_err().contains("2 volumes"));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("four.nii");
+        std::fs::write(&p, &bytes).unwrap();
+        let msg = read_hu(&p).unwrap_err().to_string();
+        assert!(msg.starts_with(&p.display().to_string()) && msg.contains("a 4D image with 2 volumes"), "{msg}");
         h.dim[4] = 1;
         let mut bytes = h.to_bytes();
         bytes.push(1);
