@@ -1,0 +1,60 @@
+"""The ct stage's canonical volumes, opened with nibabel: RAS+ orientation, the world position of every
+voxel kept, labels preserved, and the record agreeing with what nibabel sees."""
+
+import json
+import shutil
+import subprocess
+
+import nibabel as nib
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, pipeline_bin):
+    root = tmp_path_factory.mktemp("sample")
+    shutil.copytree(REPO / "sample-data", root / "sample-data")
+    (root / "manifests").mkdir()
+    shutil.copy(REPO / "manifests/sample.toml", root / "manifests/sample.toml")
+    r = subprocess.run([pipeline_bin, "run", "--manifest", root / "manifests/sample.toml"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return root
+
+
+CASES = ["case_00000", "case_00001", "case_00002", "case_00003"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_canonical_ct_is_ras_and_world_positions_are_kept(built, case):
+    src = nib.load(built / "sample-data/kits23" / case / "imaging.nii.gz")
+    out = nib.load(built / "build/sample/work" / case / "ct/ct.nii.gz")
+    assert nib.aff2axcodes(out.affine) == ("R", "A", "S")
+    # nibabel's own reorientation to RAS must give the same voxels and affine.
+    ref = nib.as_closest_canonical(src)
+    np.testing.assert_allclose(out.affine, ref.affine, atol=1e-4)
+    a = np.asanyarray(out.dataobj)
+    b = np.asanyarray(ref.dataobj)
+    assert a.dtype == np.int16
+    lo, hi = (-1000, 2000) if case == "case_00003" else (-1024, 3071)
+    np.testing.assert_array_equal(a, np.clip(b, lo, hi))
+    assert out.header["qform_code"] == 1 and out.header["sform_code"] == 1
+    np.testing.assert_allclose(out.get_qform(), out.get_sform(), atol=1e-4)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_labels_follow_the_ct_and_record_counts_match(built, case):
+    seg = nib.load(built / "sample-data/kits23" / case / "segmentation.nii.gz")
+    out = nib.load(built / "build/sample/work" / case / "ct/labels.nii.gz")
+    ref = nib.as_closest_canonical(seg)
+    np.testing.assert_array_equal(np.asanyarray(out.dataobj), np.asanyarray(ref.dataobj))
+    record = json.loads((built / "build/sample/work" / case / "ct/record.json").read_text())
+    labels = np.asanyarray(out.dataobj)
+    voxel_ml = abs(np.linalg.det(out.affine[:3, :3])) / 1000.0
+    for value, entry in record["metrics"]["labels"].items():
+        count = int((labels == int(value)).sum())
+        assert entry["voxels"] == count
+        assert entry["volume_ml"] == pytest.approx(count * voxel_ml, rel=1e-9)
+    assert record["metrics"]["labels"]["1"]["name"] == "kidney"
+    assert record["metrics"]["shape"] == list(labels.shape)
