@@ -6,6 +6,8 @@
 //! Guarantees: a label map is put through the very same reorientation and must lie on its CT's grid;
 //! the same input bytes and parameters give the same output bytes.
 
+pub mod dicom;
+pub mod inspect;
 pub mod nifti;
 pub mod orient;
 pub mod phantom;

@@ -1,0 +1,543 @@
+//! DICOM CT series: a folder of single-frame slices → one [`Volume<i16>`] in Hounsfield units with a
+//! RAS+ world affine, as dcm2niix would make it.
+//!
+//! - Files are grouped by SeriesInstanceUID. A folder with several series is an error that lists them;
+//!   [`read_series_uid`] picks one. Files that are not DICOM (or lack image geometry) are skipped and
+//!   counted.
+//! - Slices are sorted by their ImagePositionPatient projected on the normal of
+//!   ImageOrientationPatient (never by file name or InstanceNumber). The slice step is the mean
+//!   difference of those positions; spacings that vary by more than 1 % (or 0.01 mm) are an error, which
+//!   says "missing slices" when the gaps are whole multiples of the usual step.
+//! - Gantry tilt (positions that step off the normal) is an error: the grid would be sheared, and
+//!   dcm2niix resamples such series, which this reader does not.
+//! - Pixel values get each slice's RescaleSlope/RescaleIntercept, rounded to i16 like the NIfTI reader.
+//! - DICOM's patient coordinates are LPS; the affine is converted to RAS by negating its first two rows.
+//!   Voxel `(i, j, k)` is column `i`, row `j` of the `k`-th slice along the normal.
+
+use crate::inspect::ValueStats;
+use crate::volume::{Affine, IDENTITY, Volume};
+use dicom_object::{OpenFileOptions, Tag};
+use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+const SERIES_INSTANCE_UID: Tag = Tag(0x0020, 0x000E);
+const SERIES_DESCRIPTION: Tag = Tag(0x0008, 0x103E);
+const MODALITY: Tag = Tag(0x0008, 0x0060);
+const IMAGE_POSITION: Tag = Tag(0x0020, 0x0032);
+const IMAGE_ORIENTATION: Tag = Tag(0x0020, 0x0037);
+const PIXEL_SPACING: Tag = Tag(0x0028, 0x0030);
+const ROWS: Tag = Tag(0x0028, 0x0010);
+const COLUMNS: Tag = Tag(0x0028, 0x0011);
+const SAMPLES_PER_PIXEL: Tag = Tag(0x0028, 0x0002);
+const NUMBER_OF_FRAMES: Tag = Tag(0x0028, 0x0008);
+const RESCALE_SLOPE: Tag = Tag(0x0028, 0x1053);
+const RESCALE_INTERCEPT: Tag = Tag(0x0028, 0x1052);
+const SLICE_THICKNESS: Tag = Tag(0x0018, 0x0050);
+const SPACING_BETWEEN_SLICES: Tag = Tag(0x0018, 0x0088);
+const GANTRY_TILT: Tag = Tag(0x0018, 0x1120);
+const PIXEL_DATA: Tag = Tag(0x7FE0, 0x0010);
+
+/// Relative and absolute tolerances (mm) on slice spacing and on how far positions step off the normal.
+const SPACING_REL_TOL: f64 = 0.01;
+const SPACING_ABS_TOL: f64 = 0.01;
+/// Tolerance on direction cosines agreeing between slices.
+const ORIENTATION_TOL: f64 = 1e-4;
+
+/// A DICOM series that could not be read: the folder or file, and what is wrong.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {problem}", path.display())]
+pub struct DicomError {
+    pub path: PathBuf,
+    pub problem: String,
+}
+
+impl DicomError {
+    fn new(path: &Path, problem: impl Into<String>) -> Self {
+        DicomError { path: path.to_path_buf(), problem: problem.into() }
+    }
+}
+
+/// One series found in a folder.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeriesSummary {
+    pub series_uid: String,
+    pub description: String,
+    pub modality: String,
+    pub files: usize,
+}
+
+/// What a series makes: the volume's geometry and its HU range.
+#[derive(Debug, Clone, Serialize)]
+pub struct DicomReport {
+    pub dir: String,
+    pub series_uid: String,
+    pub description: String,
+    pub modality: String,
+    /// Voxel counts along i (columns), j (rows), k (slices).
+    pub shape: [usize; 3],
+    /// Voxel → RAS+ mm, rows.
+    pub affine: Affine,
+    /// mm along i, j, k.
+    pub spacing: [f64; 3],
+    pub axcodes: String,
+    /// The distinct (slope, intercept) pairs applied, in slice order.
+    pub rescale: Vec<(f64, f64)>,
+    pub hu: ValueStats,
+    /// Files in the folder that were not slices of any series (not DICOM, or no image geometry).
+    pub skipped_files: usize,
+    /// Every series in the folder, the chosen one included.
+    pub series: Vec<SeriesSummary>,
+}
+
+/// A series read into a volume.
+#[derive(Debug, Clone)]
+pub struct DicomVolume {
+    /// HU, RAS+ world affine, `i` fastest.
+    pub volume: Volume<i16>,
+    pub series_uid: String,
+    pub report: DicomReport,
+}
+
+/// The geometry of one slice file, read without its pixel data.
+#[derive(Debug, Clone)]
+struct SliceInfo {
+    path: PathBuf,
+    series_uid: String,
+    description: String,
+    modality: String,
+    position: [f64; 3],
+    orientation: [f64; 6],
+    /// (between rows, between columns), mm.
+    pixel_spacing: [f64; 2],
+    rows: usize,
+    columns: usize,
+    thickness: Option<f64>,
+    spacing_between: Option<f64>,
+    gantry_tilt: Option<f64>,
+}
+
+/// Lists the series in `dir`.
+pub fn list_series(dir: &Path) -> Result<Vec<SeriesSummary>, DicomError> {
+    let (slices, _) = scan(dir)?;
+    Ok(summaries(&slices))
+}
+
+/// Reads the only series in `dir`; several series are an error that lists them (use
+/// [`read_series_uid`] to choose).
+pub fn read_series(dir: &Path) -> Result<DicomVolume, DicomError> {
+    read_chosen(dir, None)
+}
+
+/// Reads the series `series_uid` from `dir`.
+pub fn read_series_uid(dir: &Path, series_uid: &str) -> Result<DicomVolume, DicomError> {
+    read_chosen(dir, Some(series_uid))
+}
+
+/// The report of the volume [`read_series`] makes.
+pub fn inspect_dicom(dir: &Path) -> Result<DicomReport, DicomError> {
+    read_series(dir).map(|v| v.report)
+}
+
+fn summaries(slices: &[SliceInfo]) -> Vec<SeriesSummary> {
+    let mut out: Vec<SeriesSummary> = Vec::new();
+    for s in slices {
+        match out.iter_mut().find(|x| x.series_uid == s.series_uid) {
+            Some(x) => x.files += 1,
+            None => out.push(SeriesSummary {
+                series_uid: s.series_uid.clone(),
+                description: s.description.clone(),
+                modality: s.modality.clone(),
+                files: 1,
+            }),
+        }
+    }
+    out.sort_by(|a, b| a.series_uid.cmp(&b.series_uid));
+    out
+}
+
+fn read_chosen(dir: &Path, uid: Option<&str>) -> Result<DicomVolume, DicomError> {
+    let (slices, skipped) = scan(dir)?;
+    let series = summaries(&slices);
+    let list = || {
+        series
+            .iter()
+            .map(|s| format!("{} ({} files, {:?})", s.series_uid, s.files, s.description))
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    let chosen = match uid {
+        Some(u) => series
+            .iter()
+            .find(|s| s.series_uid == u)
+            .ok_or_else(|| DicomError::new(dir, format!("no series {u} here; the folder holds: {}", list())))?,
+        None if series.len() == 1 => &series[0],
+        None => {
+            return Err(DicomError::new(
+                dir,
+                format!("{} series in one folder, choose one by SeriesInstanceUID: {}", series.len(), list()),
+            ));
+        }
+    };
+    let uid = chosen.series_uid.clone();
+    let mut members: Vec<SliceInfo> = slices.into_iter().filter(|s| s.series_uid == uid).collect();
+    let geometry = geometry(dir, &mut members)?;
+    let [columns, rows, count] = geometry.shape;
+    let mut data: Vec<i16> = Vec::with_capacity(columns * rows * count);
+    let mut rescale: Vec<(f64, f64)> = Vec::new();
+    for s in &members {
+        let (values, slope_inter) = read_pixels(s)?;
+        if rescale.last() != Some(&slope_inter) {
+            rescale.push(slope_inter);
+        }
+        let (slope, inter) = slope_inter;
+        data.extend(values.iter().map(|&v| hu_of(v * slope + inter)));
+    }
+    let volume = Volume { dims: geometry.shape, affine: geometry.affine, data };
+    let report = DicomReport {
+        dir: dir.display().to_string(),
+        series_uid: uid.clone(),
+        description: chosen.description.clone(),
+        modality: chosen.modality.clone(),
+        shape: volume.dims,
+        affine: volume.affine,
+        spacing: volume.spacing(),
+        axcodes: crate::orient::axcodes(&volume.affine),
+        rescale,
+        hu: ValueStats::of(volume.data.iter().map(|&v| v as f64)),
+        skipped_files: skipped,
+        series,
+    };
+    Ok(DicomVolume { volume, series_uid: uid, report })
+}
+
+fn hu_of(v: f64) -> i16 {
+    if v.is_nan() { -1024 } else { v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16 }
+}
+
+/// Reads the header of every file in `dir` (sorted by name, not recursing); returns the slices with
+/// image geometry and the number of other files.
+fn scan(dir: &Path) -> Result<(Vec<SliceInfo>, usize), DicomError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| DicomError::new(dir, format!("cannot list the folder: {e}")))?;
+    let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.is_file()).collect();
+    paths.sort();
+    let mut slices = Vec::new();
+    let mut skipped = 0;
+    let mut first_problem: Option<String> = None;
+    for p in paths {
+        match slice_info(&p) {
+            Ok(Some(s)) => slices.push(s),
+            Ok(None) => skipped += 1,
+            Err(problem) => {
+                skipped += 1;
+                first_problem.get_or_insert_with(|| format!("{}: {problem}", p.display()));
+            }
+        }
+    }
+    if slices.is_empty() {
+        let why = first_problem.map(|p| format!(" (first problem: {p})")).unwrap_or_default();
+        return Err(DicomError::new(dir, format!("no DICOM image slices in the folder{why}")));
+    }
+    Ok((slices, skipped))
+}
+
+/// The geometry of one file; `Ok(None)` for a DICOM file that is not an image slice (no pixel data
+/// geometry, e.g. a DICOMDIR or a report), `Err` for a file that is not DICOM or is malformed.
+fn slice_info(path: &Path) -> Result<Option<SliceInfo>, String> {
+    let obj = OpenFileOptions::new().read_until(PIXEL_DATA).open_file(path).map_err(|e| format!("not DICOM: {e}"))?;
+    let text = |tag: Tag| obj.get(tag).and_then(|e| e.to_str().ok()).map(|s| s.trim().to_string()).unwrap_or_default();
+    let floats = |tag: Tag| obj.get(tag).and_then(|e| e.to_multi_float64().ok());
+    let float = |tag: Tag| obj.get(tag).and_then(|e| e.to_float64().ok());
+    let int = |tag: Tag| obj.get(tag).and_then(|e| e.to_int::<i64>().ok());
+    let (Some(position), Some(orientation), Some(rows), Some(columns)) =
+        (floats(IMAGE_POSITION), floats(IMAGE_ORIENTATION), int(ROWS), int(COLUMNS))
+    else {
+        return Ok(None);
+    };
+    let bad = |what: &str| Err(format!("{what} is malformed"));
+    if position.len() != 3 {
+        return bad("ImagePositionPatient");
+    }
+    if orientation.len() != 6 {
+        return bad("ImageOrientationPatient");
+    }
+    if rows <= 0 || columns <= 0 {
+        return bad("Rows/Columns");
+    }
+    if let Some(frames) = int(NUMBER_OF_FRAMES).filter(|&n| n > 1) {
+        return Err(format!("a multi-frame object ({frames} frames): only single-frame slices are supported"));
+    }
+    if let Some(spp) = int(SAMPLES_PER_PIXEL).filter(|&n| n != 1) {
+        return Err(format!("SamplesPerPixel is {spp}: a CT slice must be greyscale"));
+    }
+    let pixel_spacing = match floats(PIXEL_SPACING) {
+        Some(v) if v.len() == 2 && v.iter().all(|&x| x > 0.0 && x.is_finite()) => [v[0], v[1]],
+        Some(_) => return bad("PixelSpacing"),
+        None => [1.0, 1.0],
+    };
+    Ok(Some(SliceInfo {
+        path: path.to_path_buf(),
+        series_uid: text(SERIES_INSTANCE_UID),
+        description: text(SERIES_DESCRIPTION),
+        modality: text(MODALITY),
+        position: [position[0], position[1], position[2]],
+        orientation: std::array::from_fn(|n| orientation[n]),
+        pixel_spacing,
+        rows: rows as usize,
+        columns: columns as usize,
+        thickness: float(SLICE_THICKNESS).filter(|v| *v > 0.0),
+        spacing_between: float(SPACING_BETWEEN_SLICES).filter(|v| *v > 0.0),
+        gantry_tilt: float(GANTRY_TILT),
+    }))
+}
+
+struct Geometry {
+    shape: [usize; 3],
+    affine: Affine,
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+fn normalized(a: [f64; 3]) -> [f64; 3] {
+    let n = dot(a, a).sqrt();
+    if n > 0.0 { a.map(|v| v / n) } else { a }
+}
+
+/// Checks that the slices form one regular grid, sorts them along the normal, and gives the grid.
+fn geometry(dir: &Path, slices: &mut [SliceInfo]) -> Result<Geometry, DicomError> {
+    let first = slices[0].clone();
+    for s in slices.iter() {
+        if (s.rows, s.columns) != (first.rows, first.columns) {
+            return Err(DicomError::new(
+                &s.path,
+                format!("slice is {}×{}, the series' first is {}×{}", s.columns, s.rows, first.columns, first.rows),
+            ));
+        }
+        if s.orientation.iter().zip(&first.orientation).any(|(a, b)| (a - b).abs() > ORIENTATION_TOL) {
+            return Err(DicomError::new(
+                &s.path,
+                format!(
+                    "ImageOrientationPatient {:?} differs from the series' {:?}: not one stack",
+                    s.orientation, first.orientation
+                ),
+            ));
+        }
+        if s.pixel_spacing.iter().zip(&first.pixel_spacing).any(|(a, b)| (a - b).abs() > 1e-4) {
+            return Err(DicomError::new(&s.path, "PixelSpacing differs between slices"));
+        }
+    }
+    let row_dir = normalized([first.orientation[0], first.orientation[1], first.orientation[2]]);
+    let col_dir = normalized([first.orientation[3], first.orientation[4], first.orientation[5]]);
+    let normal = normalized(cross(row_dir, col_dir));
+    if dot(normal, normal) < 0.5 {
+        return Err(DicomError::new(&first.path, "ImageOrientationPatient has parallel or zero direction cosines"));
+    }
+    slices.sort_by(|a, b| dot(a.position, normal).total_cmp(&dot(b.position, normal)));
+    let along: Vec<f64> = slices.iter().map(|s| dot(s.position, normal)).collect();
+    let steps: Vec<f64> = along.windows(2).map(|w| w[1] - w[0]).collect();
+    for (n, &d) in steps.iter().enumerate() {
+        if d.abs() < SPACING_ABS_TOL {
+            return Err(DicomError::new(
+                dir,
+                format!(
+                    "two slices at the same position {:.3} mm along the normal ({} and {}): several acquisitions in one series?",
+                    along[n],
+                    slices[n].path.display(),
+                    slices[n + 1].path.display()
+                ),
+            ));
+        }
+    }
+    let step = if steps.is_empty() {
+        first.spacing_between.or(first.thickness).unwrap_or(1.0)
+    } else {
+        (along[along.len() - 1] - along[0]) / steps.len() as f64
+    };
+    if !steps.is_empty() {
+        let mut sorted = steps.clone();
+        sorted.sort_by(f64::total_cmp);
+        let usual = sorted[0];
+        let tol = |d: f64| SPACING_ABS_TOL.max(SPACING_REL_TOL * d);
+        if sorted[sorted.len() - 1] - usual > tol(usual) {
+            let gaps: Vec<String> = steps
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| (**d - usual) > tol(usual))
+                .map(|(n, d)| format!("{d:.3} mm after {:.3}", along[n]))
+                .collect();
+            let whole = steps.iter().all(|d| {
+                let m = (d / usual).round();
+                (d - m * usual).abs() <= tol(usual) * m
+            });
+            let problem = if whole {
+                format!(
+                    "missing slices: the usual spacing is {usual:.3} mm but there are gaps of {} ({} slices present)",
+                    gaps.join(", "),
+                    slices.len()
+                )
+            } else {
+                format!(
+                    "uneven slice spacing: from {usual:.3} to {:.3} mm ({}); resample or split the series first",
+                    sorted[sorted.len() - 1],
+                    gaps.join(", ")
+                )
+            };
+            return Err(DicomError::new(dir, problem));
+        }
+        // Gantry tilt: the positions step off the normal.
+        let total = std::array::from_fn::<f64, 3, _>(|d| slices[slices.len() - 1].position[d] - first_pos(slices)[d]);
+        let off: [f64; 3] = std::array::from_fn(|d| total[d] - dot(total, normal) * normal[d]);
+        let off_mm = dot(off, off).sqrt();
+        if off_mm > SPACING_ABS_TOL.max(SPACING_REL_TOL * step) * steps.len() as f64 {
+            let angle = (off_mm / dot(total, normal).abs()).atan().to_degrees();
+            let stated = first.gantry_tilt.map(|t| format!(", GantryDetectorTilt {t}°")).unwrap_or_default();
+            return Err(DicomError::new(
+                dir,
+                format!(
+                    "gantry tilt: slice positions step {angle:.2}° off the slice normal{stated}; the grid would be sheared (dcm2niix resamples such series, this reader does not)"
+                ),
+            ));
+        }
+    }
+    // LPS affine: column i along the row direction (spacing between columns), j along the column
+    // direction (spacing between rows), k along the normal.
+    let origin = first_pos(slices);
+    let cols = [row_dir.map(|v| v * first.pixel_spacing[1]), col_dir.map(|v| v * first.pixel_spacing[0])];
+    let kcol = if slices.len() > 1 {
+        let last = slices[slices.len() - 1].position;
+        std::array::from_fn(|d| (last[d] - origin[d]) / (slices.len() - 1) as f64)
+    } else {
+        normal.map(|v| v * step)
+    };
+    let mut affine = IDENTITY;
+    for r in 0..3 {
+        affine[r][0] = cols[0][r];
+        affine[r][1] = cols[1][r];
+        affine[r][2] = kcol[r];
+        affine[r][3] = origin[r];
+    }
+    // LPS → RAS
+    for row in affine.iter_mut().take(2) {
+        for v in row.iter_mut() {
+            *v = -*v;
+        }
+    }
+    Ok(Geometry { shape: [first.columns, first.rows, slices.len()], affine })
+}
+
+fn first_pos(slices: &[SliceInfo]) -> [f64; 3] {
+    slices[0].position
+}
+
+/// The stored pixel values of one slice (row-major: column index fastest) and its rescale.
+fn read_pixels(s: &SliceInfo) -> Result<(Vec<f64>, (f64, f64)), DicomError> {
+    let err = |what: String| DicomError::new(&s.path, what);
+    let obj = OpenFileOptions::new().open_file(&s.path).map_err(|e| err(format!("cannot read: {e}")))?;
+    let float = |tag: Tag| obj.get(tag).and_then(|e| e.to_float64().ok());
+    let slope = float(RESCALE_SLOPE).filter(|v| v.is_finite() && *v != 0.0).unwrap_or(1.0);
+    let inter = float(RESCALE_INTERCEPT).filter(|v| v.is_finite()).unwrap_or(0.0);
+    let decoded = obj.decode_pixel_data().map_err(|e| err(format!("cannot decode the pixel data: {e}")))?;
+    let options = ConvertOptions::new().with_modality_lut(ModalityLutOption::None);
+    let values: Vec<f64> =
+        decoded.to_vec_with_options(&options).map_err(|e| err(format!("cannot convert the pixel data: {e}")))?;
+    if values.len() != s.rows * s.columns {
+        return Err(err(format!("pixel data holds {} values, Rows × Columns is {}", values.len(), s.rows * s.columns)));
+    }
+    Ok((values, (slope, inter)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn slice(z: f64, x_shift: f64) -> SliceInfo {
+        SliceInfo {
+            path: PathBuf::from(format!("s{z}")),
+            series_uid: "1.2.3".into(),
+            description: String::new(),
+            modality: "CT".into(),
+            position: [-100.0 + x_shift, -120.0, z],
+            orientation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            pixel_spacing: [0.5, 0.75],
+            rows: 4,
+            columns: 3,
+            thickness: Some(2.0),
+            spacing_between: None,
+            gantry_tilt: None,
+        }
+    }
+
+    fn problem(slices: &mut [SliceInfo]) -> String {
+        match geometry(Path::new("dir"), slices) {
+            Ok(_) => panic!("expected an error"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn slices_sort_along_the_normal_and_lps_becomes_ras() {
+        let mut s = vec![slice(5.0, 0.0), slice(1.0, 0.0), slice(3.0, 0.0)];
+        let g = geometry(Path::new("dir"), &mut s).unwrap();
+        assert_eq!(s.iter().map(|x| x.position[2]).collect::<Vec<_>>(), vec![1.0, 3.0, 5.0]);
+        assert_eq!(g.shape, [3, 4, 3]);
+        assert_eq!(
+            g.affine,
+            [[-0.75, -0.0, -0.0, 100.0], [-0.0, -0.5, -0.0, 120.0], [0.0, 0.0, 2.0, 1.0], [0.0, 0.0, 0.0, 1.0]]
+        );
+        assert_eq!(crate::orient::axcodes(&g.affine), "LPS");
+    }
+
+    #[test]
+    fn feet_first_normal_sorts_the_other_way() {
+        // Column direction flipped: the normal points to -z, so slices run from high z to low z.
+        let mut s = vec![slice(1.0, 0.0), slice(3.0, 0.0)];
+        for x in s.iter_mut() {
+            x.orientation = [1.0, 0.0, 0.0, 0.0, -1.0, 0.0];
+        }
+        let g = geometry(Path::new("dir"), &mut s).unwrap();
+        assert_eq!(s[0].position[2], 3.0);
+        assert_eq!(g.affine[2][2], -2.0);
+    }
+
+    #[test]
+    fn single_slice_uses_the_thickness() {
+        let g = geometry(Path::new("dir"), &mut [slice(7.0, 0.0)]).unwrap();
+        assert_eq!(g.affine[2][2], 2.0);
+        assert_eq!(g.affine[2][3], 7.0);
+    }
+
+    #[test]
+    fn irregular_series_are_named() {
+        let msg = problem(&mut [slice(0.0, 0.0), slice(2.0, 0.0), slice(8.0, 0.0), slice(10.0, 0.0)]);
+        assert!(msg.contains("missing slices: the usual spacing is 2.000 mm but there are gaps of 6.000 mm"), "{msg}");
+        let msg = problem(&mut [slice(0.0, 0.0), slice(2.0, 0.0), slice(5.0, 0.0)]);
+        assert!(msg.contains("uneven slice spacing: from 2.000 to 3.000 mm"), "{msg}");
+        let msg = problem(&mut [slice(0.0, 0.0), slice(2.0, 0.5), slice(4.0, 1.0)]);
+        assert!(msg.contains("gantry tilt: slice positions step 14.04° off the slice normal"), "{msg}");
+        let msg = problem(&mut [slice(0.0, 0.0), slice(0.0, 0.0)]);
+        assert!(msg.contains("two slices at the same position"), "{msg}");
+        let mut odd = vec![slice(0.0, 0.0), slice(2.0, 0.0)];
+        odd[1].orientation = [0.0, 1.0, 0.0, 1.0, 0.0, 0.0];
+        assert!(problem(&mut odd).contains("not one stack"));
+        let mut odd = vec![slice(0.0, 0.0), slice(2.0, 0.0)];
+        odd[1].rows = 5;
+        assert!(problem(&mut odd).contains("slice is 3×5"));
+    }
+
+    #[test]
+    fn folders_without_dicom_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let msg = read_series(dir.path()).unwrap_err().to_string();
+        assert!(msg.ends_with("no DICOM image slices in the folder"), "{msg}");
+        std::fs::write(dir.path().join("notes.txt"), "hello").unwrap();
+        let msg = read_series(dir.path()).unwrap_err().to_string();
+        assert!(msg.contains("no DICOM image slices in the folder (first problem:") && msg.contains("notes.txt"));
+        assert!(read_series(&dir.path().join("absent")).unwrap_err().to_string().contains("cannot list the folder"));
+    }
+}
