@@ -50,6 +50,8 @@ struct RawDataset {
 struct RawStages {
     #[allow(dead_code)]
     ct: Option<CtParams>,
+    #[allow(dead_code)]
+    mesh: Option<surgforge_mesh::MeshParams>,
 }
 
 #[derive(Debug, Deserialize)]

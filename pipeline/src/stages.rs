@@ -75,9 +75,89 @@ impl Stage for CtStage {
     }
 }
 
+/// `mesh`: one closed surface per organ of the manifest's `[labels]`, from the ct stage's labels.
+pub struct MeshStage;
+
+impl Stage for MeshStage {
+    fn name(&self) -> &'static str {
+        surgforge_mesh::STAGE
+    }
+    fn version(&self) -> u32 {
+        surgforge_mesh::VERSION
+    }
+    fn deps(&self) -> &'static [&'static str] {
+        &["ct"]
+    }
+    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+        let p: surgforge_mesh::MeshParams = typed(table)?;
+        p.validate().map_err(|e| e.to_string())?;
+        serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn input_files(&self, _patient: &Patient) -> Vec<(&'static str, PathBuf)> {
+        Vec::new()
+    }
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
+        let params: surgforge_mesh::MeshParams = serde_json::from_value(ctx.params.clone())?;
+        let ct_dir = &ctx.upstream["ct"];
+        let labels_path = ct_dir.join(surgforge_ct::stage::LABELS_FILE);
+        if !labels_path.exists() {
+            anyhow::bail!(
+                "{}: no label map: patient {} has no `labels` in the manifest, and the segment stage is not built yet",
+                labels_path.display(),
+                ctx.patient.id
+            );
+        }
+        let labels = surgforge_ct::nifti::read(&labels_path)?
+            .to_labels()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", labels_path.display()))?;
+        mesh_labels(&labels, &ctx.manifest.labels, &params, ctx.out_dir)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", labels_path.display()))
+    }
+}
+
+/// Meshes every organ of `organs` found in `labels` into `out_dir/<organ>.<ext>`; organs absent from
+/// the label map (or only specks) are noted in the metrics, and it is an error only when no organ at
+/// all gives a mesh.
+pub fn mesh_labels(
+    labels: &surgforge_ct::LabelMap,
+    organs: &BTreeMap<String, u8>,
+    params: &surgforge_mesh::MeshParams,
+    out_dir: &Path,
+) -> Result<serde_json::Value, String> {
+    use surgforge_mesh::MeshError;
+    let mut meshes = serde_json::Map::new();
+    let mut skipped = serde_json::Map::new();
+    for (organ, &value) in organs {
+        match surgforge_mesh::mesh_organ(labels, value, params) {
+            Ok(m) => {
+                let mut files = Vec::new();
+                for &format in &params.formats {
+                    let name = format!("{organ}.{}", format.extension());
+                    surgforge_mesh::write_mesh(&out_dir.join(&name), &m.mesh, format).map_err(|e| e.to_string())?;
+                    files.push(name);
+                }
+                let mut report = serde_json::to_value(&m.report).map_err(|e| e.to_string())?;
+                report["files"] = serde_json::json!(files);
+                meshes.insert(organ.clone(), report);
+            }
+            Err(
+                e @ (MeshError::LabelAbsent { .. } | MeshError::OnlySpecks { .. } | MeshError::SmoothedAway { .. }),
+            ) => {
+                skipped.insert(organ.clone(), serde_json::json!(e.to_string()));
+            }
+            Err(e) => return Err(format!("{organ} (label {value}): {e}")),
+        }
+    }
+    if meshes.is_empty() {
+        let why: Vec<String> = skipped.iter().map(|(o, e)| format!("{o}: {}", e.as_str().unwrap_or(""))).collect();
+        return Err(format!("no organ gave a mesh ({})", why.join("; ")));
+    }
+    Ok(serde_json::json!({ "meshes": meshes, "skipped": skipped }))
+}
+
 /// Every stage, in an order where each comes after its dependencies.
 pub fn all() -> Vec<&'static dyn Stage> {
-    vec![&CtStage]
+    vec![&CtStage, &MeshStage]
 }
 
 /// `name` and everything it depends on, in run order.

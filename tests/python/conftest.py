@@ -28,3 +28,22 @@ def cargo_built(package: str, binary: str, example: bool = False) -> pathlib.Pat
 @pytest.fixture(scope="session")
 def repo() -> pathlib.Path:
     return REPO
+
+
+CASES = ["case_00000", "case_00001", "case_00002", "case_00003"]
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory, pipeline_bin) -> pathlib.Path:
+    """A copy of manifests/sample.toml run to completion; results under build/sample/ in the copy."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("sample")
+    (root / "manifests").mkdir()
+    shutil.copy(REPO / "manifests/sample.toml", root / "manifests/sample.toml")
+    (root / "sample-data").symlink_to(REPO / "sample-data")
+    r = subprocess.run(
+        [pipeline_bin, "run", "--manifest", root / "manifests/sample.toml"], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    return root

@@ -2,33 +2,17 @@
 voxel kept, labels preserved, and the record agreeing with what nibabel sees."""
 
 import json
-import shutil
-import subprocess
 
 import nibabel as nib
 import numpy as np
 import pytest
 
-from conftest import REPO
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory, pipeline_bin):
-    root = tmp_path_factory.mktemp("sample")
-    shutil.copytree(REPO / "sample-data", root / "sample-data")
-    (root / "manifests").mkdir()
-    shutil.copy(REPO / "manifests/sample.toml", root / "manifests/sample.toml")
-    r = subprocess.run([pipeline_bin, "run", "--manifest", root / "manifests/sample.toml"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return root
-
-
-CASES = ["case_00000", "case_00001", "case_00002", "case_00003"]
+from conftest import CASES, REPO
 
 
 @pytest.mark.parametrize("case", CASES)
 def test_canonical_ct_is_ras_and_world_positions_are_kept(built, case):
-    src = nib.load(built / "sample-data/kits23" / case / "imaging.nii.gz")
+    src = nib.load(REPO / "sample-data/kits23" / case / "imaging.nii.gz")
     out = nib.load(built / "build/sample/work" / case / "ct/ct.nii.gz")
     assert nib.aff2axcodes(out.affine) == ("R", "A", "S")
     # nibabel's own reorientation to RAS must give the same voxels and affine.
@@ -45,7 +29,7 @@ def test_canonical_ct_is_ras_and_world_positions_are_kept(built, case):
 
 @pytest.mark.parametrize("case", CASES)
 def test_labels_follow_the_ct_and_record_counts_match(built, case):
-    seg = nib.load(built / "sample-data/kits23" / case / "segmentation.nii.gz")
+    seg = nib.load(REPO / "sample-data/kits23" / case / "segmentation.nii.gz")
     out = nib.load(built / "build/sample/work" / case / "ct/labels.nii.gz")
     ref = nib.as_closest_canonical(seg)
     np.testing.assert_array_equal(np.asanyarray(out.dataobj), np.asanyarray(ref.dataobj))

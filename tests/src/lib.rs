@@ -78,9 +78,14 @@ impl Sandbox {
     }
 
     pub fn write_manifest(&self, stage_ct: &str) {
+        self.write_manifest_with(stage_ct, "");
+    }
+
+    /// Writes the manifest with `stage_ct` and `stage_mesh` as the bodies of `[stages.ct]` and `[stages.mesh]`.
+    pub fn write_manifest_with(&self, stage_ct: &str, stage_mesh: &str) {
         let m = format!(
             "[dataset]\nname = \"t\"\nversion = \"0.1.0\"\nout = \"out\"\n\n[labels]\nkidney = 1\ntumor = 2\ncyst = 3\n\n\
-             [stages.ct]\n{stage_ct}\n\n[[patient_sets]]\nglob = \"data/case_*/imaging.nii.gz\"\nid_from = \"{{parent}}\"\n\
+             [stages.ct]\n{stage_ct}\n\n[stages.mesh]\n{stage_mesh}\n\n[[patient_sets]]\nglob = \"data/case_*/imaging.nii.gz\"\nid_from = \"{{parent}}\"\n\
              labels = \"{{dir}}/segmentation.nii.gz\"\n"
         );
         std::fs::write(self.manifest(), m).expect("write manifest");

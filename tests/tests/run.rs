@@ -8,12 +8,12 @@ fn second_run_does_nothing_and_says_so() {
     let first = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     assert!(first.status.success(), "{}", text(&first));
     let done = of_kind(&events(&first), "done");
-    assert_eq!(done.len(), 4, "{done:?}");
+    assert_eq!(done.len(), 8, "{done:?}");
     let second = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     assert!(second.status.success());
     let ev = events(&second);
     assert!(of_kind(&ev, "done").is_empty());
-    assert_eq!(of_kind(&ev, "cached").len(), 4);
+    assert_eq!(of_kind(&ev, "cached").len(), 8);
     let plain = pipeline(&["run", "--manifest", &sb.m()]);
     assert!(text(&plain).contains("nothing to do"), "{}", text(&plain));
 }
@@ -26,7 +26,10 @@ fn changing_one_ct_reruns_only_that_patient() {
     std::fs::copy(sb.case("case_00001").join("imaging.nii.gz"), sb.case("case_00000").join("imaging.nii.gz")).unwrap();
     let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(of_kind(&events(&o), "done"), vec![("case_00000".into(), "ct".into())]);
+    assert_eq!(
+        of_kind(&events(&o), "done"),
+        vec![("case_00000".into(), "ct".into()), ("case_00000".into(), "mesh".into())]
+    );
     // Touching a file without changing it rehashes it but reruns nothing.
     let f = std::fs::File::options().append(true).open(sb.case("case_00002").join("imaging.nii.gz")).unwrap();
     f.set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5)).unwrap();
@@ -43,16 +46,17 @@ fn changing_stage_parameters_reruns_every_patient_and_status_says_why() {
     let rows: serde_json::Value = serde_json::from_slice(&st.stdout).unwrap();
     for r in rows.as_array().unwrap() {
         assert_eq!(r["state"], "stale");
-        assert!(r["reasons"][0].as_str().unwrap().contains("parameter spacing"), "{r}");
+        let why = if r["stage"] == "ct" { "parameter spacing" } else { "upstream ct changed" };
+        assert!(r["reasons"][0].as_str().unwrap().contains(why), "{r}");
     }
     let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
-    assert_eq!(of_kind(&events(&o), "done").len(), 4);
+    assert_eq!(of_kind(&events(&o), "done").len(), 8);
     let rec: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sb.work("case_00000", "ct").join("record.json")).unwrap()).unwrap();
     assert_eq!(rec["metrics"]["shape"], serde_json::json!([64, 48, 40]));
     assert_eq!(rec["metrics"]["orientation"], "RAS");
     let st = pipeline(&["status", "--manifest", &sb.m()]);
-    assert_eq!(text(&st).matches("fresh").count(), 4, "{}", text(&st));
+    assert_eq!(text(&st).matches("fresh").count(), 8, "{}", text(&st));
 }
 
 #[test]
@@ -60,8 +64,8 @@ fn patient_flag_runs_only_those_patients() {
     let sb = Sandbox::new("");
     let o = pipeline(&["run", "--manifest", &sb.m(), "--patient", "case_00002", "--patient", "case_00003", "--json"]);
     assert!(o.status.success());
-    let done = of_kind(&events(&o), "done");
-    assert_eq!(done, vec![("case_00002".into(), "ct".into()), ("case_00003".into(), "ct".into())]);
+    let done: Vec<_> = of_kind(&events(&o), "done").into_iter().map(|(p, _)| p).collect();
+    assert_eq!(done, ["case_00002", "case_00002", "case_00003", "case_00003"]);
     assert!(!sb.work("case_00000", "ct").exists());
     let o = pipeline(&["run", "--manifest", &sb.m(), "--patient", "nobody"]);
     assert_eq!(o.status.code(), Some(2));
@@ -137,4 +141,53 @@ fn labels_on_another_grid_are_an_error_with_both_shapes() {
     assert_eq!(o.status.code(), Some(1));
     let t = text(&o);
     assert!(t.contains("[8, 8, 4]") && t.contains("[128, 96, 40]") && t.contains("case_00003"), "{t}");
+}
+
+#[test]
+fn stage_flag_stops_there_and_mesh_parameters_rerun_only_mesh() {
+    let sb = Sandbox::new("");
+    let o = pipeline(&["run", "--manifest", &sb.m(), "--stage", "ct", "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(of_kind(&events(&o), "done").iter().all(|(_, s)| s == "ct"));
+    assert!(!sb.work("case_00000", "mesh").exists());
+    let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
+    let ev = events(&o);
+    assert!(of_kind(&ev, "done").iter().all(|(_, s)| s == "mesh") && of_kind(&ev, "done").len() == 4);
+    sb.write_manifest_with("", "decimate_ratio = 0.5");
+    let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
+    let ev = events(&o);
+    assert_eq!(of_kind(&ev, "cached").len(), 4, "ct is reused");
+    assert!(of_kind(&ev, "done").iter().all(|(_, s)| s == "mesh"));
+    let rec: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sb.work("case_00001", "mesh").join("record.json")).unwrap()).unwrap();
+    assert_eq!(rec["metrics"]["meshes"]["kidney"]["qa"]["watertight"], true);
+    let o = pipeline(&["run", "--manifest", &sb.m(), "--stage", "nope"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn single_file_mesh_prints_qa_and_refuses_absent_labels() {
+    let sb = Sandbox::new("");
+    let seg = sb.case("case_00000").join("segmentation.nii.gz");
+    let out = sb.dir.path().join("kidney.stl");
+    let o = pipeline(&[
+        "mesh",
+        "--labels",
+        &seg.to_string_lossy(),
+        "--label",
+        "1",
+        "--out",
+        &out.to_string_lossy(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["qa"]["watertight"], true);
+    assert!(report["seconds"]["marching_cubes"].as_f64().unwrap() >= 0.0);
+    assert!(std::fs::metadata(&out).unwrap().len() > 84);
+    let absent = sb.dir.path().join("absent.ply");
+    let o = pipeline(&["mesh", "--labels", &seg.to_string_lossy(), "--label", "9", "--out", &absent.to_string_lossy()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).contains("label 9") && text(&o).contains("segmentation.nii.gz"), "{}", text(&o));
+    assert!(!absent.exists(), "no empty file");
 }
