@@ -1,0 +1,236 @@
+//! The episode: frames on the camera clock, the 16-value states, the actions, the calibration,
+//! and the report; and [`write_episode_dir`], its on-disk form.
+//!
+//! Layout of `<out>/<id>/` (written into a temporary sibling, then renamed into place):
+//!
+//! ```text
+//! color/000000.png      RGB 8-bit PNG per frame (fast compression, adaptive filter)
+//! depth/000000.png      16-bit grey PNG per frame, millimetres (0 = no return), if depth
+//! states.csv            frame, timestamp_ns, the 16 state columns, the 16 action_ columns
+//! camera_info.json      sensor_msgs/CameraInfo fields, if recorded
+//! report.json           the SyncReport
+//! episode.json          id, frame count, units, state names, crate VERSION
+//! ```
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+
+use crate::error::{DemoError, Result, io_err};
+use crate::messages::CameraInfo;
+use crate::pixels::{DepthImage, RgbImage, encode_png_depth, encode_png_rgb};
+use crate::sync::SyncReport;
+
+/// The state vector's columns, in the order of the source paper (DESIGN.md): positions in
+/// millimetres in the scene frame, quaternions x, y, z, w, cutting 0/1, jaw opening radians.
+pub const STATE_NAMES: [&str; 16] = [
+    "cauter_x",
+    "cauter_y",
+    "cauter_z",
+    "cauter_qx",
+    "cauter_qy",
+    "cauter_qz",
+    "cauter_qw",
+    "grasper_x",
+    "grasper_y",
+    "grasper_z",
+    "grasper_qx",
+    "grasper_qy",
+    "grasper_qz",
+    "grasper_qw",
+    "cauter_cutting",
+    "grasper_jaw_rad",
+];
+
+/// One camera frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Camera clock, ns.
+    pub timestamp_ns: i64,
+    pub color: RgbImage,
+    /// Millimetres; `None` when the recording has no depth.
+    pub depth: Option<DepthImage>,
+}
+
+/// An episode on the camera clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// The recording's file stem, with `-1`, `-2`, … after a split at a gap.
+    pub id: String,
+    pub frames: Vec<Frame>,
+    /// One per frame, see [`STATE_NAMES`].
+    pub states: Vec<[f32; 16]>,
+    /// `actions[t] = states[t + 1]`; the last frame's action is its own state (hold still), so
+    /// that every frame has one.
+    pub actions: Vec<[f32; 16]>,
+    pub camera_info: Option<CameraInfo>,
+    pub report: SyncReport,
+}
+
+/// The actions of a state sequence: the next state, the last one held.
+pub fn actions_from_states(states: &[[f32; 16]]) -> Vec<[f32; 16]> {
+    (0..states.len()).map(|i| states[(i + 1).min(states.len() - 1)]).collect()
+}
+
+#[derive(serde::Serialize)]
+struct EpisodeJson<'a> {
+    id: &'a str,
+    frames: usize,
+    has_depth: bool,
+    depth_unit: &'static str,
+    position_unit: &'static str,
+    state_names: &'a [&'a str; 16],
+    first_timestamp_ns: Option<i64>,
+    last_timestamp_ns: Option<i64>,
+    demos_version: u32,
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = std::fs::File::create(path).map_err(io_err(path))?;
+    f.write_all(bytes).map_err(io_err(path))
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> Vec<u8> {
+    // Serializing our own plain structs cannot fail.
+    let mut out = serde_json::to_vec_pretty(v).unwrap_or_default();
+    out.push(b'\n');
+    out
+}
+
+/// The text of `states.csv`.
+pub fn states_csv(ep: &Episode) -> String {
+    let mut s = String::from("frame,timestamp_ns");
+    for n in STATE_NAMES {
+        s.push(',');
+        s.push_str(n);
+    }
+    for n in STATE_NAMES {
+        s.push_str(",action_");
+        s.push_str(n);
+    }
+    s.push('\n');
+    for (i, f) in ep.frames.iter().enumerate() {
+        s.push_str(&format!("{i},{}", f.timestamp_ns));
+        for v in ep.states[i].iter().chain(&ep.actions[i]) {
+            s.push_str(&format!(",{v}"));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// Writes `episode` to `out_dir/<id>/` (see the module doc) and returns that path. Same episode,
+/// same bytes. The directory appears whole: it is written beside and renamed into place,
+/// replacing an older one.
+pub fn write_episode_dir(episode: &Episode, out_dir: &Path) -> Result<PathBuf> {
+    let final_dir = out_dir.join(&episode.id);
+    let tmp = out_dir.join(format!(".{}.tmp-{}", episode.id, std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    let has_depth = episode.frames.iter().any(|f| f.depth.is_some());
+    std::fs::create_dir_all(tmp.join("color")).map_err(io_err(&tmp))?;
+    if has_depth {
+        std::fs::create_dir_all(tmp.join("depth")).map_err(io_err(&tmp))?;
+    }
+    let img_err = |p: &Path, e: image::ImageError| DemoError::Image { path: p.to_path_buf(), reason: e.to_string() };
+    let result = (|| {
+        episode.frames.par_iter().enumerate().try_for_each(|(i, f)| -> Result<()> {
+            let p = tmp.join("color").join(format!("{i:06}.png"));
+            write_file(&p, &encode_png_rgb(&f.color).map_err(|e| img_err(&p, e))?)?;
+            if let Some(d) = &f.depth {
+                let p = tmp.join("depth").join(format!("{i:06}.png"));
+                write_file(&p, &encode_png_depth(d).map_err(|e| img_err(&p, e))?)?;
+            }
+            Ok(())
+        })?;
+        write_file(&tmp.join("states.csv"), states_csv(episode).as_bytes())?;
+        if let Some(ci) = &episode.camera_info {
+            write_file(&tmp.join("camera_info.json"), &to_json(ci))?;
+        }
+        write_file(&tmp.join("report.json"), &to_json(&episode.report))?;
+        let meta = EpisodeJson {
+            id: &episode.id,
+            frames: episode.frames.len(),
+            has_depth,
+            depth_unit: "mm",
+            position_unit: "mm",
+            state_names: &STATE_NAMES,
+            first_timestamp_ns: episode.frames.first().map(|f| f.timestamp_ns),
+            last_timestamp_ns: episode.frames.last().map(|f| f.timestamp_ns),
+            demos_version: crate::VERSION,
+        };
+        write_file(&tmp.join("episode.json"), &to_json(&meta))?;
+        if final_dir.exists() {
+            std::fs::remove_dir_all(&final_dir).map_err(io_err(&final_dir))?;
+        }
+        std::fs::rename(&tmp, &final_dir).map_err(io_err(&final_dir))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result.map(|()| final_dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode() -> Episode {
+        let frames: Vec<Frame> = (0..3)
+            .map(|i| Frame {
+                timestamp_ns: i * 33_000_000,
+                color: RgbImage { width: 2, height: 1, data: vec![i as u8; 6] },
+                depth: Some(DepthImage { width: 2, height: 1, data: vec![1000, i as u16] }),
+            })
+            .collect();
+        let states: Vec<[f32; 16]> = (0..3).map(|i| [i as f32 * 0.5; 16]).collect();
+        Episode {
+            id: "ep".into(),
+            actions: actions_from_states(&states),
+            states,
+            frames,
+            camera_info: Some(CameraInfo { width: 2, height: 1, ..Default::default() }),
+            report: SyncReport::default(),
+        }
+    }
+
+    #[test]
+    fn actions_are_the_next_state_and_the_last_holds() {
+        let a = actions_from_states(&[[1.0; 16], [2.0; 16], [3.0; 16]]);
+        assert_eq!(a, vec![[2.0; 16], [3.0; 16], [3.0; 16]]);
+        assert!(actions_from_states(&[]).is_empty());
+    }
+
+    #[test]
+    fn writes_a_deterministic_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let ep = episode();
+        let p = write_episode_dir(&ep, dir.path()).unwrap();
+        let read = |p: &Path| std::fs::read(p).unwrap();
+        let first: Vec<Vec<u8>> =
+            ["color/000002.png", "depth/000001.png", "states.csv", "report.json", "episode.json", "camera_info.json"]
+                .iter()
+                .map(|f| read(&p.join(f)))
+                .collect();
+        // Rewriting replaces the directory with identical bytes and leaves no temporary.
+        let p2 = write_episode_dir(&ep, dir.path()).unwrap();
+        assert_eq!(p, p2);
+        for (f, bytes) in
+            ["color/000002.png", "depth/000001.png", "states.csv", "report.json", "episode.json", "camera_info.json"]
+                .iter()
+                .zip(&first)
+        {
+            assert_eq!(&read(&p.join(f)), bytes, "{f}");
+        }
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        let csv = String::from_utf8(first[2].clone()).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 4);
+        assert!(lines[0].starts_with("frame,timestamp_ns,cauter_x,"));
+        assert!(lines[3].starts_with("2,66000000,1,1,"));
+        let depth = crate::pixels::decode_depth_file(&first[1], 1.0).unwrap();
+        assert_eq!(depth.data, vec![1000, 1]);
+    }
+}

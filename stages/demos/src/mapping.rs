@@ -1,0 +1,200 @@
+//! Which topic (or column) plays which role. Defaults fit the bags of the scripted expert;
+//! [`DemoMapping::dvrk`] and [`DemoMapping::jigsaws`] are presets.
+
+use crate::geometry::RigidTransform;
+
+/// A tool pose stream: `geometry_msgs/PoseStamped` or `TransformStamped`, or a
+/// `tf2_msgs/TFMessage` topic filtered by `child_frame_id`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSource {
+    pub topic: String,
+    /// For TFMessage topics: the transform whose child frame this is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub child_frame_id: Option<String>,
+}
+
+impl PoseSource {
+    pub fn topic(topic: &str) -> Self {
+        Self { topic: topic.into(), child_frame_id: None }
+    }
+}
+
+/// Where the grasper opening angle (radians) comes from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, tag = "type", rename_all = "snake_case")]
+pub enum JawSource {
+    /// `sensor_msgs/JointState`, `position[index]`.
+    JointState { topic: String, index: usize },
+    /// `std_msgs/Float64`.
+    Float64 { topic: String },
+}
+
+impl JawSource {
+    pub fn topic(&self) -> &str {
+        match self {
+            JawSource::JointState { topic, .. } | JawSource::Float64 { topic } => topic,
+        }
+    }
+}
+
+/// Where the cauter cutting flag comes from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, tag = "type", rename_all = "snake_case")]
+pub enum CuttingSource {
+    /// `std_msgs/Bool`.
+    Bool { topic: String },
+    /// `sensor_msgs/Joy`: pressed when `buttons[button] != 0` (a foot pedal).
+    JoyButton { topic: String, button: usize },
+}
+
+impl CuttingSource {
+    pub fn topic(&self) -> &str {
+        match self {
+            CuttingSource::Bool { topic } | CuttingSource::JoyButton { topic, .. } => topic,
+        }
+    }
+}
+
+/// Which timestamp a message is placed at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeSource {
+    /// `header.stamp`; the bag's log time for types without a header or a zero stamp.
+    #[default]
+    Header,
+    /// The bag's log (receive) time.
+    Log,
+}
+
+/// The mapping from a recording's topics to the episode's roles.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DemoMapping {
+    /// `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8) or `CompressedImage` (jpeg, png).
+    pub color_topic: String,
+    /// `sensor_msgs/Image` (16UC1, 32FC1) or `CompressedImage` (16-bit PNG); none: no depth.
+    pub depth_topic: Option<String>,
+    pub camera_info_topic: Option<String>,
+    pub cauter_pose: PoseSource,
+    pub grasper_pose: PoseSource,
+    pub grasper_jaw: Option<JawSource>,
+    pub cutting: Option<CuttingSource>,
+    /// Millimetres per unit of a 16UC1 depth image (1: the camera writes millimetres).
+    pub depth_mm_per_unit: f64,
+    /// Millimetres per unit of the recorded tool positions (1000: ROS metres).
+    pub position_mm_per_unit: f64,
+    /// Recording frame → scene frame, applied to tool poses after the unit change.
+    pub to_scene: RigidTransform,
+    pub time_source: TimeSource,
+}
+
+impl Default for DemoMapping {
+    fn default() -> Self {
+        Self {
+            color_topic: "/camera/color/image_raw".into(),
+            depth_topic: Some("/camera/depth/image_raw".into()),
+            camera_info_topic: Some("/camera/color/camera_info".into()),
+            cauter_pose: PoseSource::topic("/tools/cauter/pose"),
+            grasper_pose: PoseSource::topic("/tools/grasper/pose"),
+            grasper_jaw: Some(JawSource::JointState { topic: "/tools/grasper/jaw".into(), index: 0 }),
+            cutting: Some(CuttingSource::Bool { topic: "/tools/cauter/cutting".into() }),
+            depth_mm_per_unit: 1.0,
+            position_mm_per_unit: 1000.0,
+            to_scene: RigidTransform::default(),
+            time_source: TimeSource::Header,
+        }
+    }
+}
+
+impl DemoMapping {
+    /// The da Vinci Research Kit (dVRK 2.x names): PSM1 holds the cautery, PSM2 the grasper,
+    /// the coagulation foot pedal is the cutting flag; the endoscope has no depth.
+    pub fn dvrk() -> Self {
+        Self {
+            depth_topic: None,
+            cauter_pose: PoseSource::topic("/PSM1/measured_cp"),
+            grasper_pose: PoseSource::topic("/PSM2/measured_cp"),
+            grasper_jaw: Some(JawSource::JointState { topic: "/PSM2/jaw/measured_js".into(), index: 0 }),
+            cutting: Some(CuttingSource::JoyButton { topic: "/footpedals/coag".into(), button: 0 }),
+            ..Self::default()
+        }
+    }
+
+    /// JIGSAWS: no topics; the columns are fixed (see [`crate::jigsaws`]). Positions in metres.
+    pub fn jigsaws() -> Self {
+        Self {
+            color_topic: "frames".into(),
+            depth_topic: None,
+            camera_info_topic: None,
+            cauter_pose: PoseSource::topic("kinematics:slave_right"),
+            grasper_pose: PoseSource::topic("kinematics:slave_left"),
+            grasper_jaw: Some(JawSource::Float64 { topic: "kinematics:slave_left_gripper".into() }),
+            cutting: None,
+            ..Self::default()
+        }
+    }
+
+    /// A preset by name: `surgforge` (the default), `dvrk`, `jigsaws`.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "surgforge" | "default" => Some(Self::default()),
+            "dvrk" => Some(Self::dvrk()),
+            "jigsaws" => Some(Self::jigsaws()),
+            _ => None,
+        }
+    }
+
+    /// Every topic the mapping reads, with its role, required ones first.
+    pub fn topics(&self) -> Vec<(&'static str, &str, bool)> {
+        let mut v = vec![
+            ("color", self.color_topic.as_str(), true),
+            ("cauter_pose", self.cauter_pose.topic.as_str(), true),
+            ("grasper_pose", self.grasper_pose.topic.as_str(), true),
+        ];
+        if let Some(d) = &self.depth_topic {
+            v.push(("depth", d, true));
+        }
+        if let Some(c) = &self.camera_info_topic {
+            v.push(("camera_info", c, false));
+        }
+        if let Some(j) = &self.grasper_jaw {
+            v.push(("grasper_jaw", j.topic(), false));
+        }
+        if let Some(c) = &self.cutting {
+            v.push(("cutting", c.topic(), false));
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serde_defaults_and_unknown_fields() {
+        let m: DemoMapping = serde_json::from_str("{}").unwrap();
+        assert_eq!(m, DemoMapping::default());
+        let m: DemoMapping = serde_json::from_str(
+            r#"{"cutting": {"type": "joy_button", "topic": "/footpedals/coag", "button": 0}, "depth_topic": null}"#,
+        )
+        .unwrap();
+        assert_eq!(m.depth_topic, None);
+        assert_eq!(m.cutting, DemoMapping::dvrk().cutting);
+        let e = serde_json::from_str::<DemoMapping>(r#"{"colour_topic": "/x"}"#).unwrap_err();
+        assert!(e.to_string().contains("colour_topic"), "{e}");
+        let back: DemoMapping = serde_json::from_str(&serde_json::to_string(&DemoMapping::dvrk()).unwrap()).unwrap();
+        assert_eq!(back, DemoMapping::dvrk());
+    }
+
+    #[test]
+    fn presets() {
+        assert_eq!(DemoMapping::preset("dvrk").unwrap().cauter_pose.topic, "/PSM1/measured_cp");
+        assert!(DemoMapping::preset("nope").is_none());
+        let m = DemoMapping::default();
+        let t = m.topics();
+        assert_eq!(t[0], ("color", "/camera/color/image_raw", true));
+        assert_eq!(t.len(), 7);
+    }
+}

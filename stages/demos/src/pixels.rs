@@ -1,0 +1,267 @@
+//! Frame pixels: 8-bit RGB colour and u16 millimetre depth, converted from `sensor_msgs/Image`
+//! encodings and from compressed (PNG/JPEG) images, and encoded as PNG with fixed settings.
+
+use crate::error::DecodeError;
+use crate::messages::{CompressedImage, Image};
+
+/// Row-major interleaved RGB, 8 bits per channel.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RgbImage {
+    pub width: u32,
+    pub height: u32,
+    /// `width * height * 3` bytes.
+    pub data: Vec<u8>,
+}
+
+/// Row-major depth in millimetres; 0 = no return.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DepthImage {
+    pub width: u32,
+    pub height: u32,
+    /// `width * height` values, millimetres.
+    pub data: Vec<u16>,
+}
+
+type R<T> = Result<T, DecodeError>;
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> DecodeError {
+    DecodeError::Invalid { field, reason: reason.into() }
+}
+
+/// Checks `step` and the data length for `bpp` bytes per pixel; returns the row stride.
+fn stride(img: &Image, bpp: usize) -> R<usize> {
+    let row = img.width as usize * bpp;
+    let step = img.step as usize;
+    if step < row {
+        return Err(invalid("step", format!("{step} < width {} × {bpp} bytes", img.width)));
+    }
+    let need = step * img.height.saturating_sub(1) as usize + row;
+    if img.height > 0 && img.data.len() < need {
+        return Err(DecodeError::Truncated { field: "data", offset: 0, needed: need, available: img.data.len() });
+    }
+    Ok(step)
+}
+
+/// Converts a raw image in `rgb8`, `bgr8`, `rgba8`, `bgra8` or `mono8` to RGB.
+pub fn image_to_rgb(img: &Image) -> R<RgbImage> {
+    let (bpp, order): (usize, [usize; 3]) = match img.encoding.as_str() {
+        "rgb8" => (3, [0, 1, 2]),
+        "bgr8" => (3, [2, 1, 0]),
+        "rgba8" => (4, [0, 1, 2]),
+        "bgra8" => (4, [2, 1, 0]),
+        "mono8" | "8UC1" => (1, [0, 0, 0]),
+        other => {
+            return Err(invalid(
+                "encoding",
+                format!("{other:?} is not a colour encoding (rgb8, bgr8, rgba8, bgra8, mono8)"),
+            ));
+        }
+    };
+    let step = stride(img, bpp)?;
+    let (w, h) = (img.width as usize, img.height as usize);
+    let mut data = Vec::with_capacity(w * h * 3);
+    if bpp == 3 && order == [0, 1, 2] && step == w * 3 {
+        data.extend_from_slice(&img.data[..w * h * 3]);
+    } else {
+        for y in 0..h {
+            let row = &img.data[y * step..y * step + w * bpp];
+            for px in row.chunks_exact(bpp) {
+                data.extend(order.iter().map(|&c| px[c]));
+            }
+        }
+    }
+    Ok(RgbImage { width: img.width, height: img.height, data })
+}
+
+/// Converts a raw depth image to millimetres: `16UC1`/`mono16` are multiplied by `mm_per_unit`
+/// (1 for millimetre cameras); `32FC1` is metres (REP 118). NaN, Inf and values ≤ 0 become 0
+/// (no return); values past 65535 mm saturate.
+pub fn image_to_depth_mm(img: &Image, mm_per_unit: f64) -> R<DepthImage> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let mut data = Vec::with_capacity(w * h);
+    match img.encoding.as_str() {
+        "16UC1" | "mono16" => {
+            let step = stride(img, 2)?;
+            for y in 0..h {
+                for px in img.data[y * step..y * step + w * 2].chunks_exact(2) {
+                    let v = if img.is_bigendian {
+                        u16::from_be_bytes([px[0], px[1]])
+                    } else {
+                        u16::from_le_bytes([px[0], px[1]])
+                    };
+                    data.push(if mm_per_unit == 1.0 { v } else { to_mm(f64::from(v) * mm_per_unit) });
+                }
+            }
+        }
+        "32FC1" => {
+            let step = stride(img, 4)?;
+            for y in 0..h {
+                for px in img.data[y * step..y * step + w * 4].chunks_exact(4) {
+                    let b = [px[0], px[1], px[2], px[3]];
+                    let v = if img.is_bigendian { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
+                    data.push(to_mm(f64::from(v) * 1000.0));
+                }
+            }
+        }
+        other => {
+            return Err(invalid("encoding", format!("{other:?} is not a depth encoding (16UC1, mono16, 32FC1)")));
+        }
+    }
+    Ok(DepthImage { width: img.width, height: img.height, data })
+}
+
+fn to_mm(v: f64) -> u16 {
+    if v.is_finite() && v > 0.0 { v.round().min(65535.0) as u16 } else { 0 }
+}
+
+/// The payload of a compressed image: image_transport's `compressedDepth` prefixes the PNG with
+/// a 12-byte configuration header (format i32, depth quantisation f32 × 2).
+fn compressed_payload(msg: &CompressedImage) -> R<&[u8]> {
+    if msg.format.contains("compressedDepth") {
+        let png = msg.data.get(12..).ok_or(DecodeError::Truncated {
+            field: "data (compressedDepth header)",
+            offset: 0,
+            needed: 12,
+            available: msg.data.len(),
+        })?;
+        Ok(png)
+    } else {
+        Ok(&msg.data)
+    }
+}
+
+fn decode_image(bytes: &[u8]) -> R<image::DynamicImage> {
+    image::load_from_memory(bytes).map_err(|e| invalid("data", format!("cannot decode image: {e}")))
+}
+
+/// Decodes a JPEG or PNG `CompressedImage` to RGB.
+pub fn compressed_to_rgb(msg: &CompressedImage) -> R<RgbImage> {
+    let img = decode_image(compressed_payload(msg)?)?.to_rgb8();
+    Ok(RgbImage { width: img.width(), height: img.height(), data: img.into_raw() })
+}
+
+/// Decodes a 16-bit PNG `CompressedImage` (plain or `compressedDepth`) to millimetres.
+pub fn compressed_to_depth_mm(msg: &CompressedImage, mm_per_unit: f64) -> R<DepthImage> {
+    let img = decode_image(compressed_payload(msg)?)?;
+    if !matches!(img, image::DynamicImage::ImageLuma16(_)) {
+        return Err(invalid("data", format!("depth must be a 16-bit grey PNG, found {:?}", img.color())));
+    }
+    let img = img.into_luma16();
+    let data = if mm_per_unit == 1.0 {
+        img.as_raw().clone()
+    } else {
+        img.as_raw().iter().map(|&v| to_mm(f64::from(v) * mm_per_unit)).collect()
+    };
+    Ok(DepthImage { width: img.width(), height: img.height(), data })
+}
+
+fn png_encoder(out: &mut Vec<u8>) -> image::codecs::png::PngEncoder<&mut Vec<u8>> {
+    // Fixed settings so that the same pixels give the same bytes.
+    image::codecs::png::PngEncoder::new_with_quality(
+        out,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Adaptive,
+    )
+}
+
+/// PNG bytes of an RGB image (fast compression, deterministic).
+pub fn encode_png_rgb(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    png_encoder(&mut out).write_image(&img.data, img.width, img.height, image::ExtendedColorType::Rgb8)?;
+    Ok(out)
+}
+
+/// 16-bit grey PNG bytes of a depth image.
+pub fn encode_png_depth(img: &DepthImage) -> Result<Vec<u8>, image::ImageError> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    // `write_image` takes native-endian 16-bit samples.
+    let native: Vec<u8> = img.data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+    png_encoder(&mut out).write_image(&native, img.width, img.height, image::ExtendedColorType::L16)?;
+    Ok(out)
+}
+
+/// Reads a colour image file's bytes (PNG or JPEG) as RGB.
+pub fn decode_rgb_file(bytes: &[u8]) -> R<RgbImage> {
+    let img = decode_image(bytes)?.to_rgb8();
+    Ok(RgbImage { width: img.width(), height: img.height(), data: img.into_raw() })
+}
+
+/// Reads a 16-bit grey PNG (or TIFF where enabled) as millimetres × `mm_per_unit`.
+pub fn decode_depth_file(bytes: &[u8], mm_per_unit: f64) -> R<DepthImage> {
+    compressed_to_depth_mm(
+        &CompressedImage { format: "png".into(), data: bytes.to_vec(), ..Default::default() },
+        mm_per_unit,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raw(encoding: &str, w: u32, h: u32, step: u32, data: Vec<u8>) -> Image {
+        Image { encoding: encoding.into(), width: w, height: h, step, data, ..Default::default() }
+    }
+
+    #[test]
+    fn colour_encodings() {
+        let rgb = image_to_rgb(&raw("rgb8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
+        assert_eq!(rgb.data, vec![1, 2, 3, 4, 5, 6]);
+        let bgr = image_to_rgb(&raw("bgr8", 2, 1, 6, vec![1, 2, 3, 4, 5, 6])).unwrap();
+        assert_eq!(bgr.data, vec![3, 2, 1, 6, 5, 4]);
+        let mono = image_to_rgb(&raw("mono8", 2, 1, 2, vec![7, 9])).unwrap();
+        assert_eq!(mono.data, vec![7, 7, 7, 9, 9, 9]);
+        // Padded rows (step 4 for 1 px of rgb8).
+        let pad = image_to_rgb(&raw("rgb8", 1, 2, 4, vec![1, 2, 3, 0, 4, 5, 6, 0])).unwrap();
+        assert_eq!(pad.data, vec![1, 2, 3, 4, 5, 6]);
+        assert!(image_to_rgb(&raw("rgb8", 2, 2, 6, vec![0; 11])).is_err());
+        assert!(image_to_rgb(&raw("16UC1", 1, 1, 2, vec![0; 2])).is_err());
+    }
+
+    #[test]
+    fn depth_encodings() {
+        let d = image_to_depth_mm(&raw("16UC1", 2, 1, 4, vec![0x34, 0x12, 1, 0]), 1.0).unwrap();
+        assert_eq!(d.data, vec![0x1234, 1]);
+        let mut be = raw("16UC1", 1, 1, 2, vec![0x12, 0x34]);
+        be.is_bigendian = true;
+        assert_eq!(image_to_depth_mm(&be, 1.0).unwrap().data, vec![0x1234]);
+        let f: Vec<u8> = [0.25f32, f32::NAN, -1.0, 100.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let d = image_to_depth_mm(&raw("32FC1", 4, 1, 16, f), 1.0).unwrap();
+        assert_eq!(d.data, vec![250, 0, 0, 65535]);
+        assert!(image_to_depth_mm(&raw("rgb8", 1, 1, 3, vec![0; 3]), 1.0).is_err());
+    }
+
+    #[test]
+    fn png_round_trips_and_is_deterministic() {
+        let rgb = RgbImage { width: 3, height: 2, data: (0..18).map(|v| v * 13).collect() };
+        let a = encode_png_rgb(&rgb).unwrap();
+        assert_eq!(a, encode_png_rgb(&rgb).unwrap());
+        assert_eq!(decode_rgb_file(&a).unwrap(), rgb);
+        let depth = DepthImage { width: 2, height: 2, data: vec![0, 1, 1000, 65535] };
+        let png = encode_png_depth(&depth).unwrap();
+        assert_eq!(decode_depth_file(&png, 1.0).unwrap(), depth);
+        let msg = CompressedImage {
+            format: "16UC1; compressedDepth png".into(),
+            data: [vec![0u8; 12], png].concat(),
+            ..Default::default()
+        };
+        assert_eq!(compressed_to_depth_mm(&msg, 1.0).unwrap(), depth);
+        // A colour PNG is not depth.
+        assert!(decode_depth_file(&a, 1.0).is_err());
+    }
+
+    #[test]
+    fn jpeg_decodes() {
+        use image::ImageEncoder;
+        let px: Vec<u8> = std::iter::repeat_n([200u8, 100, 50], 64).flatten().collect();
+        let mut jpg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpg, 95)
+            .write_image(&px, 8, 8, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        let img =
+            compressed_to_rgb(&CompressedImage { format: "jpeg".into(), data: jpg, ..Default::default() }).unwrap();
+        assert_eq!((img.width, img.height), (8, 8));
+        assert!(img.data.iter().zip(&px).all(|(a, b)| a.abs_diff(*b) < 8));
+    }
+}
