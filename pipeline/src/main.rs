@@ -61,6 +61,13 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Describe a file: a NIfTI image (header as stored, affine as nibabel reports it, value statistics)
+    /// or a DICOM series folder (the volume it makes).
+    Inspect {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Mesh one organ of a label map into one file, the mesh stage on a single file; prints the QA record
     /// and the seconds of each step.
     Mesh {
@@ -195,6 +202,24 @@ fn mesh_one(
     Ok(ExitCode::SUCCESS)
 }
 
+/// A JSON report as indented `key: value` lines.
+fn print_plain(v: &serde_json::Value, indent: &str) {
+    match v {
+        serde_json::Value::Object(map) => {
+            for (k, v) in map {
+                match v {
+                    serde_json::Value::Object(_) => {
+                        println!("{indent}{k}:");
+                        print_plain(v, &format!("{indent}  "));
+                    }
+                    _ => println!("{indent}{k}: {v}"),
+                }
+            }
+        }
+        other => println!("{indent}{other}"),
+    }
+}
+
 fn load(path: &PathBuf) -> anyhow::Result<Manifest> {
     Ok(Manifest::load(path)?)
 }
@@ -280,6 +305,20 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             }
             Ok(if problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(2) })
         }
+        Command::Inspect { file, json } => match pipeline::inspect::inspect(&file) {
+            Ok(v) => {
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&v)?);
+                } else {
+                    print_plain(&v, "");
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                Ok(ExitCode::from(1))
+            }
+        },
         Command::Mesh { labels, label, out, set, json } => mesh_one(&labels, label, &out, &set, json),
         Command::SynthCt { out, cases, first, seed, shape, spacing, cyst, noise, json } => {
             let shape: [usize; 3] = shape.try_into().map_err(|_| anyhow::anyhow!("--shape needs three numbers"))?;

@@ -21,7 +21,12 @@ pub fn validate(manifest: &Manifest) -> Vec<String> {
             files.push(("labels", l));
         }
         for (key, path) in files {
-            if let Err(e) = check_nifti(path) {
+            let checked = if path.is_dir() {
+                surgforge_ct::dicom::list_series(path).map(|_| ()).map_err(|e| e.problem)
+            } else {
+                check_nifti(path)
+            };
+            if let Err(e) = checked {
                 problems.push(format!("patient {}: key `{key}`: {}: {e}", patient.id, path.display()));
             }
         }

@@ -191,3 +191,22 @@ fn single_file_mesh_prints_qa_and_refuses_absent_labels() {
     assert!(text(&o).contains("label 9") && text(&o).contains("segmentation.nii.gz"), "{}", text(&o));
     assert!(!absent.exists(), "no empty file");
 }
+
+#[test]
+fn inspect_reports_nifti_like_nibabel_and_fails_in_one_line() {
+    let sb = Sandbox::new("");
+    let ct = sb.case("case_00000").join("imaging.nii.gz");
+    let o = pipeline(&["inspect", &ct.to_string_lossy(), "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["kind"], "nifti");
+    assert_eq!(v["axcodes"], "LPS");
+    assert_eq!(v["header"]["dim"], serde_json::json!([3, 128, 96, 40, 1, 1, 1, 1]));
+    let bad = sb.dir.path().join("bad.nii.gz");
+    std::fs::write(&bad, b"plain text").unwrap();
+    let o = pipeline(&["inspect", &bad.to_string_lossy()]);
+    assert_eq!(o.status.code(), Some(1));
+    let t = text(&o);
+    assert_eq!(t.trim().lines().count(), 1, "{t}");
+    assert!(t.contains("bad.nii.gz"), "{t}");
+}

@@ -69,8 +69,14 @@ fn fmt_affine(a: &Affine) -> String {
 /// `out_dir`. Returns the record's metrics.
 pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde_json::Value, CtError> {
     let nifti_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
-    let image = nifti::read(inputs.ct).map_err(nifti_err)?;
-    let source = image.to_hu().map_err(err(inputs.ct))?;
+    let source = if inputs.ct.is_dir() {
+        // A DICOM series: already HU on a RAS+ world affine (LPS converted by the reader).
+        crate::dicom::read_series(inputs.ct)
+            .map_err(|e| CtError { file: e.path, problem: e.problem })?
+            .volume
+    } else {
+        nifti::read(inputs.ct).map_err(nifti_err)?.to_hu().map_err(err(inputs.ct))?
+    };
     let labels = match inputs.labels {
         Some(path) => {
             let lab = nifti::read(path).map_err(nifti_err)?.to_labels().map_err(err(path))?;

@@ -1,0 +1,46 @@
+//! `pipeline inspect FILE`: what a file holds, as the tools users know would report it.
+
+use std::path::Path;
+
+/// The kinds of file `inspect` understands, told apart by name and content.
+fn kind(path: &Path) -> &'static str {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    if path.is_dir() {
+        return "dicom";
+    }
+    if name.ends_with(".nii")
+        || name.ends_with(".nii.gz")
+        || name.ends_with(".hdr")
+        || name.ends_with(".img")
+        || name.ends_with(".img.gz")
+        || name.ends_with(".hdr.gz")
+    {
+        return "nifti";
+    }
+    "unknown"
+}
+
+/// Describes `path` as JSON, or says in one line why it cannot.
+pub fn inspect(path: &Path) -> Result<serde_json::Value, String> {
+    if !path.exists() {
+        return Err(format!("{}: no such file or directory", path.display()));
+    }
+    match kind(path) {
+        "nifti" => {
+            let report = surgforge_ct::inspect::inspect_nifti(path).map_err(|e| e.to_string())?;
+            let mut v = serde_json::to_value(report).map_err(|e| e.to_string())?;
+            v["kind"] = "nifti".into();
+            Ok(v)
+        }
+        "dicom" => {
+            let report = surgforge_ct::dicom::inspect_dicom(path).map_err(|e| e.to_string())?;
+            let mut v = serde_json::to_value(report).map_err(|e| e.to_string())?;
+            v["kind"] = "dicom".into();
+            Ok(v)
+        }
+        _ => Err(format!(
+            "{}: not a file inspect knows (NIfTI .nii/.nii.gz/.hdr/.img, or a DICOM series folder)",
+            path.display()
+        )),
+    }
+}
