@@ -250,6 +250,10 @@ pub fn crop_label(labels: &LabelMap, label: u8) -> Option<Volume<u8>> {
             let mut lo = [usize::MAX, usize::MAX, k];
             let mut hi = [0, 0, k + 1];
             for (j, row) in slice.chunks_exact(nx).enumerate() {
+                // `contains` on bytes is memchr: most rows hold no voxel of the label.
+                if !row.contains(&label) {
+                    continue;
+                }
                 let Some(first) = row.iter().position(|&v| v == label) else { continue };
                 let last = row.iter().rposition(|&v| v == label).unwrap_or(first);
                 lo = [lo[0].min(first), lo[1].min(j), k];
