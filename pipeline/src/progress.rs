@@ -31,6 +31,12 @@ pub enum Event {
         stage: String,
         error: String,
     },
+    /// A stage finished but says something deserves a look (its record's `warnings`).
+    Warning {
+        patient: String,
+        stage: String,
+        message: String,
+    },
     /// The patient is locked by another run and `--wait` was not given.
     Locked {
         patient: String,
@@ -86,7 +92,7 @@ impl Reporter {
                     bar.inc(1);
                     bar.set_message(format!("{patient} {stage}"));
                 }
-                Event::Failed { .. } | Event::Locked { .. } | Event::Waiting { .. } => {
+                Event::Failed { .. } | Event::Warning { .. } | Event::Locked { .. } | Event::Waiting { .. } => {
                     bar.println(plain(event));
                 }
                 Event::Finished { .. } => {
@@ -109,6 +115,7 @@ fn plain(event: &Event) -> String {
         Event::Cached { patient, stage, .. } => format!("{patient} {stage}: up to date"),
         Event::Done { patient, stage, seconds, .. } => format!("{patient} {stage}: done in {seconds:.2} s"),
         Event::Failed { patient, stage, error } => format!("{patient} {stage}: FAILED: {error}"),
+        Event::Warning { patient, stage, message } => format!("{patient} {stage}: warning: {message}"),
         Event::Locked { patient, holder } => {
             format!("{patient}: locked by {holder}; skipped (run with --wait to wait for it)")
         }

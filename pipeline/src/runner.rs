@@ -141,7 +141,10 @@ fn run_patient(manifest: &Manifest, patient: &Patient, opts: &RunOptions, report
             continue;
         }
         match run_stage(manifest, patient, &store, planned) {
-            Ok(seconds) => {
+            Ok((seconds, warnings)) => {
+                for message in warnings {
+                    reporter.emit(&Event::Warning { patient: patient.id.clone(), stage: name.into(), message });
+                }
                 outcome.ran += 1;
                 reporter.emit(&Event::Done {
                     patient: patient.id.clone(),
@@ -160,7 +163,14 @@ fn run_patient(manifest: &Manifest, patient: &Patient, opts: &RunOptions, report
     outcome
 }
 
-fn run_stage(manifest: &Manifest, patient: &Patient, store: &PatientStore, planned: &Planned) -> Result<f64, String> {
+/// Runs and commits one stage; gives its seconds and the warnings its metrics list (`warnings`, at the
+/// top level or under any first-level entry, as the mesh stage's per-organ reports have them).
+fn run_stage(
+    manifest: &Manifest,
+    patient: &Patient,
+    store: &PatientStore,
+    planned: &Planned,
+) -> Result<(f64, Vec<String>), String> {
     let name = planned.stage.name();
     let _span = tracing::info_span!("stage", patient = %patient.id, stage = name).entered();
     let started = Instant::now();
@@ -193,5 +203,25 @@ fn run_stage(manifest: &Manifest, patient: &Patient, store: &PatientStore, plann
         format!("{}: cannot commit the result: {e}", store.stage_dir(name).display())
     })?;
     tracing::info!(seconds, "committed");
-    Ok(seconds)
+    Ok((seconds, warnings_of(&record.metrics)))
+}
+
+fn warnings_of(metrics: &serde_json::Value) -> Vec<String> {
+    let list = |v: &serde_json::Value, prefix: &str| -> Vec<String> {
+        v.get("warnings")
+            .and_then(|w| w.as_array())
+            .map(|w| w.iter().filter_map(|m| m.as_str()).map(|m| format!("{prefix}{m}")).collect())
+            .unwrap_or_default()
+    };
+    let mut out = list(metrics, "");
+    if let Some(map) = metrics.as_object() {
+        for (k, v) in map {
+            if let Some(inner) = v.as_object() {
+                for (name, entry) in inner {
+                    out.extend(list(entry, &format!("{k}.{name}: ")));
+                }
+            }
+        }
+    }
+    out
 }
