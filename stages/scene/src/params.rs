@@ -1,0 +1,353 @@
+//! The scene stage's parameters (the manifest's `[stages.scene]`) and the materials they resolve to.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use surgforge_mesh::MeshParams;
+
+use crate::SceneError;
+
+/// The length unit of the scene frame and of every file the stage writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Units {
+    /// Millimetres (the CT's unit).
+    Mm,
+    /// Metres (SOFA's SI convention).
+    M,
+}
+
+impl Units {
+    /// Scene units per millimetre.
+    pub fn per_mm(self) -> f64 {
+        match self {
+            Units::Mm => 1.0,
+            Units::M => 1e-3,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Units::Mm => "mm",
+            Units::M => "m",
+        }
+    }
+}
+
+/// What to do when the tumour label holds more than one connected component.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MultipleTumours {
+    /// The scene is built around the largest component that touches a kidney (ties: scan order);
+    /// the others are listed in scene.json under `tumour.other_components` and left out of the
+    /// simulation (the organ's full mesh is still written, transformed, as `<tumour organ>.*`).
+    Largest,
+    /// Fail with [`SceneError::MultipleTumours`].
+    Error,
+}
+
+/// One organ's mechanical and visual properties; every field optional, so that a manifest can
+/// override one value and keep the reference defaults for the rest.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaterialOverride {
+    /// Young's modulus, pascals.
+    pub youngs_modulus_pa: Option<f64>,
+    /// Poisson's ratio (dimensionless).
+    pub poisson_ratio: Option<f64>,
+    /// Density, kg/m³.
+    pub density_kg_m3: Option<f64>,
+    /// Display colour, RGBA in [0, 1].
+    pub colour_rgba: Option<[f64; 4]>,
+}
+
+/// A resolved material, as written to scene.json and the SOFA scene.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Material {
+    /// Young's modulus, pascals.
+    pub youngs_modulus_pa: f64,
+    /// Poisson's ratio (dimensionless).
+    pub poisson_ratio: f64,
+    /// Density, kg/m³.
+    pub density_kg_m3: f64,
+    /// RGBA in [0, 1].
+    pub colour_rgba: [f64; 4],
+    /// Where the mechanical values come from.
+    pub source: String,
+}
+
+/// The reference work's shear modulus of kidney tissue, pascals.
+pub const KIDNEY_SHEAR_MODULUS_PA: f64 = 95_640.0;
+/// The reference work's kidney Poisson ratio.
+pub const KIDNEY_POISSON_RATIO: f64 = -0.057;
+
+/// The default material of an organ by name. Kidney and tumour values are the reference work's
+/// empirically chosen ones: kidney E = 180.32 kPa and ν = −0.057, E being derived from its shear
+/// modulus G = 95.64 kPa through G = E / 2(1 + ν) (2 · 95.64 · 0.943 = 180.377 kPa; the reference
+/// quotes 180.32 kPa, which we keep as published); tumour E = 5 kPa and ν = −0.8. Densities
+/// (1050 kg/m³, soft tissue) and colours are ours, not the reference work's.
+pub fn default_material(organ: &str) -> Material {
+    let lower = organ.to_ascii_lowercase();
+    let reference = "reference work (empirical)".to_string();
+    if lower.contains("kidney") {
+        Material {
+            youngs_modulus_pa: 180_320.0,
+            poisson_ratio: KIDNEY_POISSON_RATIO,
+            density_kg_m3: 1050.0,
+            colour_rgba: [0.62, 0.22, 0.20, 1.0],
+            source: reference + ": G = 95.64 kPa, E = 2G(1 + ν)",
+        }
+    } else if lower.contains("tumo") {
+        Material {
+            youngs_modulus_pa: 5_000.0,
+            poisson_ratio: -0.8,
+            density_kg_m3: 1050.0,
+            colour_rgba: [0.90, 0.80, 0.45, 1.0],
+            source: reference,
+        }
+    } else {
+        Material {
+            youngs_modulus_pa: 10_000.0,
+            poisson_ratio: 0.45,
+            density_kg_m3: 1000.0,
+            colour_rgba: [0.55, 0.65, 0.85, 0.6],
+            source: "surgforge generic soft tissue (not from the reference work)".into(),
+        }
+    }
+}
+
+/// The scene stage's parameters. Every field has a default; lengths are millimetres whatever
+/// `units` says (they are converted when written).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneParams {
+    /// Organ name (key of the meshes and labels maps) of the kidney. Default "kidney".
+    pub kidney_organ: String,
+    /// Organ name of the tumour. Default "tumor" (KiTS spelling).
+    pub tumour_organ: String,
+    /// Unit of the scene frame and the written files: "mm" or "m". Default "mm".
+    pub units: Units,
+    /// Dilation of the tumour mask, in voxels (26-neighbourhood steps), before counting its contact
+    /// with each kidney component. Default 1.
+    pub contact_dilation_voxels: u32,
+    /// Several tumour components: "largest" or "error". Default "largest".
+    pub multiple_tumours: MultipleTumours,
+    /// A tumour surface point lies in contact with the kidney when it is closer than this to the
+    /// kidney surface (or inside the kidney's voxels), millimetres. Absent: half the largest voxel
+    /// spacing. Default absent.
+    pub contact_tolerance_mm: Option<f64>,
+    /// Arc length between cutting-path samples, millimetres; adjusted (by less than half) so that
+    /// a whole number of samples closes the loop. Default 1.0.
+    pub path_spacing_mm: f64,
+    /// Camera distance from the tumour centroid along the outward normal, millimetres. Default 150.
+    pub camera_distance_mm: f64,
+    /// Vertical field of view, degrees. Default 60.
+    pub camera_fov_y_deg: f64,
+    /// Image width, pixels. Default 640.
+    pub camera_width: u32,
+    /// Image height, pixels. Default 480.
+    pub camera_height: u32,
+    /// Near clip plane, millimetres. Default 10.
+    pub camera_z_near_mm: f64,
+    /// Far clip plane, millimetres. Default 1000.
+    pub camera_z_far_mm: f64,
+    /// Gap between the tumour's bounding radius and each tool's start position, sideways in the
+    /// image, millimetres. Default 10.
+    pub tool_clearance_mm: f64,
+    /// How far the tools start above the tumour centroid, toward the camera, millimetres. Default 20.
+    pub tool_height_mm: f64,
+    /// Radius of each tool tip's collision sphere, millimetres. Default 2.
+    pub tool_tip_radius_mm: f64,
+    /// Per-organ overrides of [`default_material`]. Default none.
+    pub materials: BTreeMap<String, MaterialOverride>,
+    /// Hexahedra of the SOFA sparse grid along each axis. Default [10, 10, 10].
+    pub sofa_grid: [u32; 3],
+    /// SOFA time step, seconds. Default 0.01.
+    pub sofa_dt_s: f64,
+    /// Gravity in the scene frame, m/s² (converted to the scene unit). Default [0, 0, 0]: the
+    /// tumour is held by contact only.
+    pub gravity_m_s2: [f64; 3],
+    /// Tumour placement variants to make besides the scene itself. Default 0.
+    pub variants: u32,
+    /// Seed of the variants' random placement. Default 0.
+    pub variant_seed: u64,
+    /// Nearest a variant's tumour site may lie to the original site, millimetres. Default 8.
+    pub variant_min_shift_mm: f64,
+    /// Farthest a variant's tumour site may lie from the original site, millimetres. Default 35.
+    pub variant_max_shift_mm: f64,
+    /// Spin each moved tumour by a random angle about the new surface normal. Default true.
+    pub variant_spin: bool,
+    /// How the variants' kidney and tumour are re-meshed after the tumour is moved in the label map.
+    /// Default: the mesh stage's defaults with `decimate_ratio` 0.5.
+    pub variant_mesh: MeshParams,
+}
+
+impl Default for SceneParams {
+    fn default() -> Self {
+        SceneParams {
+            kidney_organ: "kidney".into(),
+            tumour_organ: "tumor".into(),
+            units: Units::Mm,
+            contact_dilation_voxels: 1,
+            multiple_tumours: MultipleTumours::Largest,
+            contact_tolerance_mm: None,
+            path_spacing_mm: 1.0,
+            camera_distance_mm: 150.0,
+            camera_fov_y_deg: 60.0,
+            camera_width: 640,
+            camera_height: 480,
+            camera_z_near_mm: 10.0,
+            camera_z_far_mm: 1000.0,
+            tool_clearance_mm: 10.0,
+            tool_height_mm: 20.0,
+            tool_tip_radius_mm: 2.0,
+            materials: BTreeMap::new(),
+            sofa_grid: [10, 10, 10],
+            sofa_dt_s: 0.01,
+            gravity_m_s2: [0.0; 3],
+            variants: 0,
+            variant_seed: 0,
+            variant_min_shift_mm: 8.0,
+            variant_max_shift_mm: 35.0,
+            variant_spin: true,
+            variant_mesh: MeshParams { decimate_ratio: 0.5, ..MeshParams::default() },
+        }
+    }
+}
+
+impl SceneParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let bad = |name: &'static str, value: String, why: &'static str| {
+            Err(SceneError::InvalidParameter { name, value, why })
+        };
+        let positive = |x: f64| x > 0.0 && x.is_finite();
+        if self.kidney_organ.is_empty() || self.tumour_organ.is_empty() || self.kidney_organ == self.tumour_organ {
+            return bad(
+                "kidney_organ",
+                format!("{:?} / {:?}", self.kidney_organ, self.tumour_organ),
+                "kidney_organ and tumour_organ must be two different, non-empty names",
+            );
+        }
+        for (name, v) in [
+            ("path_spacing_mm", self.path_spacing_mm),
+            ("camera_distance_mm", self.camera_distance_mm),
+            ("camera_z_near_mm", self.camera_z_near_mm),
+            ("tool_tip_radius_mm", self.tool_tip_radius_mm),
+            ("sofa_dt_s", self.sofa_dt_s),
+        ] {
+            if !positive(v) {
+                return bad(name, v.to_string(), "must be a finite number > 0");
+            }
+        }
+        if !(self.camera_fov_y_deg > 1.0 && self.camera_fov_y_deg < 179.0) {
+            return bad("camera_fov_y_deg", self.camera_fov_y_deg.to_string(), "must lie in (1, 179) degrees");
+        }
+        if self.camera_width == 0 || self.camera_height == 0 {
+            return bad(
+                "camera_width",
+                format!("{}x{}", self.camera_width, self.camera_height),
+                "the image needs at least one pixel each way",
+            );
+        }
+        if self.camera_z_far_mm.partial_cmp(&self.camera_z_near_mm) != Some(std::cmp::Ordering::Greater) {
+            return bad("camera_z_far_mm", self.camera_z_far_mm.to_string(), "must exceed camera_z_near_mm");
+        }
+        if let Some(t) = self.contact_tolerance_mm
+            && !positive(t)
+        {
+            return bad("contact_tolerance_mm", t.to_string(), "must be a finite number > 0");
+        }
+        for (name, v) in [("tool_clearance_mm", self.tool_clearance_mm), ("tool_height_mm", self.tool_height_mm)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(name, v.to_string(), "must be a finite number ≥ 0");
+            }
+        }
+        if self.sofa_grid.contains(&0) {
+            return bad("sofa_grid", format!("{:?}", self.sofa_grid), "needs at least one hexahedron per axis");
+        }
+        if self.gravity_m_s2.iter().any(|g| !g.is_finite()) {
+            return bad("gravity_m_s2", format!("{:?}", self.gravity_m_s2), "must be finite");
+        }
+        if !(self.variant_min_shift_mm >= 0.0 && self.variant_max_shift_mm > self.variant_min_shift_mm) {
+            return bad(
+                "variant_max_shift_mm",
+                format!("{} (min {})", self.variant_max_shift_mm, self.variant_min_shift_mm),
+                "needs 0 ≤ variant_min_shift_mm < variant_max_shift_mm",
+            );
+        }
+        for (organ, m) in &self.materials {
+            if let Some(e) = m.youngs_modulus_pa
+                && !positive(e)
+            {
+                return bad("materials.youngs_modulus_pa", format!("{organ}: {e}"), "must be a finite number > 0");
+            }
+            if let Some(nu) = m.poisson_ratio
+                && !(nu > -1.0 && nu < 0.5)
+            {
+                return bad("materials.poisson_ratio", format!("{organ}: {nu}"), "must lie in (−1, 0.5)");
+            }
+            if let Some(d) = m.density_kg_m3
+                && !positive(d)
+            {
+                return bad("materials.density_kg_m3", format!("{organ}: {d}"), "must be a finite number > 0");
+            }
+            if let Some(c) = m.colour_rgba
+                && c.iter().any(|x| !(0.0..=1.0).contains(x))
+            {
+                return bad("materials.colour_rgba", format!("{organ}: {c:?}"), "every component must lie in [0, 1]");
+            }
+        }
+        self.variant_mesh.validate().map_err(|e| SceneError::InvalidParameter {
+            name: "variant_mesh",
+            value: e.to_string(),
+            why: "is not a valid mesh-stage parameter set",
+        })
+    }
+
+    /// The material of `organ`: [`default_material`] with this organ's overrides applied.
+    pub fn material(&self, organ: &str) -> Material {
+        let mut m = default_material(organ);
+        if let Some(o) = self.materials.get(organ) {
+            let overridden = o.youngs_modulus_pa.is_some() || o.poisson_ratio.is_some();
+            m.youngs_modulus_pa = o.youngs_modulus_pa.unwrap_or(m.youngs_modulus_pa);
+            m.poisson_ratio = o.poisson_ratio.unwrap_or(m.poisson_ratio);
+            m.density_kg_m3 = o.density_kg_m3.unwrap_or(m.density_kg_m3);
+            m.colour_rgba = o.colour_rgba.unwrap_or(m.colour_rgba);
+            if overridden {
+                m.source = "manifest override".into();
+            }
+        }
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reference_defaults_and_shear_modulus() {
+        let p = SceneParams::default();
+        let k = p.material("kidney");
+        assert_eq!((k.youngs_modulus_pa, k.poisson_ratio), (180_320.0, -0.057));
+        // G = E / 2(1 + ν) gives back the published shear modulus within the reference's rounding.
+        let g = k.youngs_modulus_pa / (2.0 * (1.0 + k.poisson_ratio));
+        assert!((g - KIDNEY_SHEAR_MODULUS_PA).abs() / KIDNEY_SHEAR_MODULUS_PA < 1e-3, "{g}");
+        let t = p.material("tumor");
+        assert_eq!((t.youngs_modulus_pa, t.poisson_ratio), (5_000.0, -0.8));
+        p.validate().unwrap();
+    }
+
+    #[test]
+    fn overrides_keep_the_other_defaults_and_unknown_keys_fail() {
+        let p: SceneParams =
+            serde_json::from_str(r#"{"materials": {"kidney": {"youngs_modulus_pa": 200000}}, "units": "m"}"#).unwrap();
+        let k = p.material("kidney");
+        assert_eq!((k.youngs_modulus_pa, k.poisson_ratio), (200_000.0, -0.057));
+        assert_eq!(p.units, Units::M);
+        assert!(serde_json::from_str::<SceneParams>(r#"{"camera_fov": 3}"#).is_err());
+        assert!(serde_json::from_str::<SceneParams>(r#"{"materials": {"kidney": {"E": 3}}}"#).is_err());
+        let bad = SceneParams { path_spacing_mm: 0.0, ..SceneParams::default() };
+        assert!(matches!(bad.validate(), Err(SceneError::InvalidParameter { name: "path_spacing_mm", .. })));
+    }
+}
