@@ -1,31 +1,27 @@
 """trimesh reads the mesh stage's PLY, STL, OBJ and GLB and agrees on watertightness and volume.
 
 Runs the `export_analytic` example of surgforge-mesh (sphere and torus, smoothed and decimated
-with the default parameters) into a temporary directory, then loads each file with trimesh 5.2.4.
+with the default parameters), built in the dev profile (dependencies optimised there; no second
+release build in CI), into a temporary directory, then loads each file with trimesh 5.2.4.
 GLB positions are in metres (glTF's unit), so its volume is compared in m³ × 1e9.
 """
 import json
-import os
 import subprocess
 from pathlib import Path
 
 import pytest
+from conftest import cargo_built
 
 trimesh = pytest.importorskip("trimesh")
 
-ROOT = Path(__file__).resolve().parents[2]
 REL = 1e-4
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     out = tmp_path_factory.mktemp("mesh_export")
-    cargo = os.environ.get("CARGO", "cargo")
-    subprocess.run(
-        [cargo, "run", "-q", "--release", "-p", "surgforge-mesh", "--example", "export_analytic", "--", str(out)],
-        cwd=ROOT,
-        check=True,
-    )
+    exe = cargo_built("surgforge-mesh", "export_analytic", example=True)
+    subprocess.run([exe, str(out)], check=True)
     summary = json.loads((out / "meshes.json").read_text())
     return out, summary
 
@@ -60,3 +56,44 @@ def test_ply_header_is_binary_little_endian(exported):
     head = (out / summary["sphere"]["files"]["ply"]).read_bytes()[:400]
     assert head.startswith(b"ply\nformat binary_little_endian 1.0\n")
     assert b"property list uchar uint vertex_indices" in head
+
+
+@pytest.fixture(scope="module")
+def written_by_trimesh(tmp_path_factory):
+    """An icosphere and a torus written by trimesh in each format (PLY binary and ASCII)."""
+    out = tmp_path_factory.mktemp("trimesh_export")
+    shapes = {
+        "sphere": trimesh.creation.icosphere(subdivisions=3, radius=10.0),
+        "torus": trimesh.creation.torus(major_radius=14.0, minor_radius=6.0),
+    }
+    files = {}
+    for name, mesh in shapes.items():
+        assert mesh.is_watertight
+        for ext, kwargs in [("ply", {}), ("ascii.ply", {"encoding": "ascii"}), ("stl", {}), ("obj", {}), ("glb", {})]:
+            path = out / f"{name}.{ext}"
+            data = mesh.export(file_type=ext.split(".")[-1], **kwargs)
+            path.write_bytes(data.encode() if isinstance(data, str) else data)
+            files[path] = mesh
+    return files
+
+
+def test_our_reader_agrees_with_trimesh(written_by_trimesh):
+    exe = cargo_built("surgforge-mesh", "mesh_inspect", example=True)
+    r = subprocess.run([exe, *map(str, written_by_trimesh)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    ours = json.loads(r.stdout)
+    for path, mesh in written_by_trimesh.items():
+        info = ours[str(path)]
+        # GLB is in metres for glTF, and our reader turns metres into millimetres.
+        scale = 1e3 if path.suffix == ".glb" else 1.0
+        assert info["watertight"] and info["manifold"], f"{path.name}: {info}"
+        assert info["triangles"] == len(mesh.faces), path.name
+        assert info["genus"] == mesh_genus(mesh), path.name
+        volume_mm3 = info["volume_ml"] * 1e3
+        assert abs(volume_mm3 - mesh.volume * scale**3) <= REL * mesh.volume * scale**3, path.name
+        lo, hi = info["bounds"]
+        assert max(abs(a - b * scale) for a, b in zip(lo + hi, [*mesh.bounds[0], *mesh.bounds[1]])) < 1e-4 * scale
+
+
+def mesh_genus(mesh):
+    return (2 - mesh.euler_number) // 2

@@ -21,6 +21,7 @@
 pub mod cleanup;
 pub mod decimate;
 pub mod export;
+pub mod import;
 pub mod marching_cubes;
 pub mod mesh;
 pub mod phantom;
@@ -37,6 +38,7 @@ use surgforge_ct::{LabelMap, Volume};
 
 pub use decimate::DecimationReport;
 pub use export::MeshFormat;
+pub use import::{MeshInspect, inspect_mesh, read_mesh};
 pub use mesh::Mesh;
 pub use quality::MeshQa;
 
@@ -176,6 +178,10 @@ pub enum MeshError {
     EmptyMesh { path: PathBuf },
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: not a mesh file this crate reads (no PLY or glTF magic; extension not ply, obj, stl or glb)")]
+    UnknownFormat { path: PathBuf },
+    #[error("{path}: {} file is {source}", format.extension().to_uppercase())]
+    Decode { path: PathBuf, format: MeshFormat, source: import::DecodeError },
 }
 
 /// Seconds spent in each step (wall clock; for run records, never inside data files).
