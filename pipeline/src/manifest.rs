@@ -52,6 +52,8 @@ struct RawStages {
     ct: Option<CtParams>,
     #[allow(dead_code)]
     mesh: Option<surgforge_mesh::MeshParams>,
+    #[allow(dead_code)]
+    scene: Option<surgforge_scene::SceneParams>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -155,9 +155,48 @@ pub fn mesh_labels(
     Ok(serde_json::json!({ "meshes": meshes, "skipped": skipped }))
 }
 
+/// `scene`: the tumour-bearing kidney at the origin, tumour pose and cutting path, camera, tools,
+/// materials, scene.json and a SOFA scene, from the ct stage's labels and the mesh stage's surfaces.
+pub struct SceneStage;
+
+impl Stage for SceneStage {
+    fn name(&self) -> &'static str {
+        surgforge_scene::NAME
+    }
+    fn version(&self) -> u32 {
+        surgforge_scene::VERSION
+    }
+    fn deps(&self) -> &'static [&'static str] {
+        &["ct", "mesh"]
+    }
+    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+        let p: surgforge_scene::SceneParams = typed(table)?;
+        serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn input_files(&self, _patient: &Patient) -> Vec<(&'static str, PathBuf)> {
+        Vec::new()
+    }
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
+        let params: surgforge_scene::SceneParams = serde_json::from_value(ctx.params.clone())?;
+        let labels_path = ctx.upstream["ct"].join(surgforge_ct::stage::LABELS_FILE);
+        let labels = surgforge_ct::nifti::read(&labels_path)?
+            .to_labels()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", labels_path.display()))?;
+        let mut meshes = BTreeMap::new();
+        for organ in ctx.manifest.labels.keys() {
+            let path = ctx.upstream["mesh"].join(format!("{organ}.ply"));
+            if path.exists() {
+                meshes.insert(organ.clone(), surgforge_scene::read_ply(&path)?);
+            }
+        }
+        surgforge_scene::build_scene(&labels, &meshes, &ctx.manifest.labels, &params, ctx.out_dir)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", ctx.upstream["mesh"].display()))
+    }
+}
+
 /// Every stage, in an order where each comes after its dependencies.
 pub fn all() -> Vec<&'static dyn Stage> {
-    vec![&CtStage, &MeshStage]
+    vec![&CtStage, &MeshStage, &SceneStage]
 }
 
 /// `name` and everything it depends on, in run order.

@@ -28,6 +28,11 @@ fn mesh_parameters_match() {
 }
 
 #[test]
+fn scene_parameters_match() {
+    assert_eq!(schema_keys("scene"), struct_keys(surgforge_scene::SceneParams::default()));
+}
+
+#[test]
 fn every_stage_has_a_schema_entry() {
     let listed: BTreeSet<String> =
         schema()["$defs"]["stages"]["properties"].as_object().unwrap().keys().cloned().collect();

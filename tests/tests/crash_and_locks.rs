@@ -51,8 +51,14 @@ fn sigkill_mid_stage_then_rerun_is_byte_identical_to_a_clean_run() {
     let o = pipeline(&["run", "--manifest", &sb.m()]);
     assert!(o.status.success(), "{}", text(&o));
     for case in ["case_00000", "case_00001", "case_00002", "case_00003"] {
-        for (stage, f) in [("ct", "ct.nii.gz"), ("ct", "labels.nii.gz"), ("mesh", "kidney.ply"), ("mesh", "tumor.ply")]
-        {
+        for (stage, f) in [
+            ("ct", "ct.nii.gz"),
+            ("ct", "labels.nii.gz"),
+            ("mesh", "kidney.ply"),
+            ("mesh", "tumor.ply"),
+            ("scene", "scene.json"),
+            ("scene", "scene.scn"),
+        ] {
             let a = std::fs::read(clean.work(case, stage).join(f)).unwrap();
             let b = std::fs::read(sb.work(case, stage).join(f)).unwrap();
             assert!(a == b, "{case}/{f} differs from the uninterrupted run");
@@ -99,6 +105,6 @@ fn wait_blocks_until_the_holder_is_done() {
     let ev = events(&o);
     assert!(ev.iter().any(|e| e["event"] == "waiting"), "{ev:?}");
     // The holder committed while we waited, so we found the result up to date.
-    assert_eq!(of_kind(&ev, "cached").len(), 2, "{ev:?}");
+    assert_eq!(of_kind(&ev, "cached").len(), 3, "{ev:?}");
     assert!(holder.wait().unwrap().success());
 }
