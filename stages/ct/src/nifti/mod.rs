@@ -483,6 +483,29 @@ mod tests {
         assert_eq!(hu.data[1], -999);
     }
 
+    /// KiTS19's files (after its April 2019 fix) store the axial axis first with an affine that says so:
+    /// `[[0, 0, -px, 0], [0, -px, 0, 0], [-slice, 0, 0, 0]]`, a permutation, not a diagonal. Reading it
+    /// as nibabel does and reorienting by the affine gives a RAS volume with the slices last.
+    #[test]
+    fn kits19_layout_reads_and_reorients_to_ras() {
+        let a: Affine =
+            [[0.0, 0.0, -0.78125, 0.0], [0.0, -0.78125, 0.0, 0.0], [-5.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let mut v = Volume::filled([6, 4, 4], a, 0i16);
+        for (n, x) in v.data.iter_mut().enumerate() {
+            *x = n as i16;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("imaging.nii.gz");
+        write(&p, &v).unwrap();
+        let back = read_hu(&p).unwrap();
+        assert_eq!(back.affine, a);
+        assert_eq!(crate::orient::axcodes(&back.affine), "IPL");
+        let ras = crate::orient::reorient(&back, crate::orient::reorientation_to_ras(&back.affine));
+        assert_eq!(ras.dims, [4, 4, 6]);
+        assert_eq!(crate::orient::axcodes(&ras.affine), "RAS");
+        assert_eq!(ras.spacing(), [0.78125, 0.78125, 5.0]);
+    }
+
     #[test]
     fn writes_are_reproducible() {
         let dir = tempfile::tempdir().unwrap();

@@ -1,0 +1,93 @@
+"""Our NIfTI load against nibabel in the same session, on the peers' 512x512x256 int16 CT.
+
+    PEERS_DIR=/tmp/peers /tmp/peers-venv/bin/python stages/ct/benches/compare_nibabel.py [--rounds 5]
+
+Needs the release `ct_load` example (cargo build --release -p surgforge-ct --example ct_load) and a venv
+with numpy + nibabel (the peers' one). Rounds alternate nibabel and us, so both see the same machine
+load; each round is one load of each file by each tool. Prints JSON: medians, ratios, peak memory.
+"""
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import nibabel as nib
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.abspath(os.path.join(HERE, "..", "..", ".."))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=5)
+    args = ap.parse_args()
+    peers = os.environ.get("PEERS_DIR", "/tmp/peers")
+    gz = os.path.join(peers, "data", "gz", "ct.nii.gz")
+    nii = os.path.join(peers, "data", "nii", "ct.nii")
+    target = os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target"))
+    ct_load = os.path.join(target, "release", "examples", "ct_load")
+
+    cpu = {"nibabel_gz": [], "ours_gz": []}
+
+    def nibabel_load(path, **kw):
+        t = time.perf_counter()
+        c = time.process_time()
+        a = np.asanyarray(nib.load(path, **kw).dataobj)
+        if isinstance(a, np.memmap):
+            int(a.ravel(order="K")[::1024].sum())  # touch every page, as the peers' bench does
+        assert a.dtype == np.int16 and a.shape == (512, 512, 256)
+        if path == gz:
+            cpu["nibabel_gz"].append(time.process_time() - c)
+        return time.perf_counter() - t
+
+    def ours(path, raw=False):
+        r = subprocess.run([ct_load, path, "1"] + (["--raw"] if raw else []), capture_output=True, text=True, check=True)
+        return json.loads(r.stdout)
+
+    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_raw", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
+    peaks = {}
+    nibabel_load(gz)
+    ours(gz)  # warm the page cache
+    for _ in range(args.rounds):
+        times["nibabel_gz"].append(nibabel_load(gz))
+        r = ours(gz)
+        times["ours_gz"].append(r["median_s"])
+        cpu["ours_gz"].append(r["cpu_s_per_run"])
+        peaks["ours_gz"] = r["peak_over_decoded"]
+        r = ours(gz, raw=True)
+        times["ours_gz_raw"].append(r["median_s"])
+        peaks["ours_gz_raw"] = r["peak_over_decoded"]
+        times["nibabel_nii_nommap"].append(nibabel_load(nii, mmap=False))
+        times["nibabel_nii_mmap_touch"].append(nibabel_load(nii))
+        r = ours(nii)
+        times["ours_nii"].append(r["median_s"])
+        peaks["ours_nii"] = r["peak_over_decoded"]
+    med = {k: statistics.median(v) for k, v in times.items()}
+    # nibabel's peak: a fresh process loading the .nii.gz once.
+    code = f"import nibabel as nib, numpy as np, resource; a = np.asanyarray(nib.load({gz!r}).dataobj); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)"
+    nib_peak = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    out = {
+        "rounds": args.rounds,
+        "median_s": med,
+        "min_s": {k: min(v) for k, v in times.items()},
+        "speedup_vs_nibabel": {
+            "nii.gz read_hu": med["nibabel_gz"] / med["ours_gz"],
+            "nii.gz read (raw bytes)": med["nibabel_gz"] / med["ours_gz_raw"],
+            "nii read_hu vs mmap=False": med["nibabel_nii_nommap"] / med["ours_nii"],
+            "nii read_hu vs mmap+touch": med["nibabel_nii_mmap_touch"] / med["ours_nii"],
+        },
+        # CPU seconds per load (all threads): on a loaded machine wall time is shared with other work.
+        "cpu_s_median": {k: statistics.median(v) for k, v in cpu.items()},
+        "peak_rss_over_decoded": {**peaks, "nibabel_gz (includes the interpreter)": nib_peak / (512 * 512 * 256 * 2)},
+        "loadavg": open("/proc/loadavg").read().split()[:3],
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+//! Loads a NIfTI file with `nifti::read_hu` (or `nifti::read` with `--raw`) N times and prints the median
+//! wall time and the process's peak resident memory, as JSON: the memory half of the load benchmark.
+//!
+//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw]
+
+use std::path::Path;
+use std::time::Instant;
+
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// This process's user + system CPU seconds so far (all threads), from /proc/self/stat.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ is 100 on Linux
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let Some(path) = args.first() else {
+        eprintln!("usage: ct_load FILE [RUNS] [--raw]");
+        std::process::exit(2);
+    };
+    let runs: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let raw = args.iter().any(|a| a == "--raw");
+    let baseline = peak_rss_bytes();
+    let mut times = Vec::new();
+    let cpu_before = cpu_seconds();
+    let mut bytes = 0usize;
+    for _ in 0..runs {
+        let t = Instant::now();
+        bytes = if raw {
+            surgforge_ct::nifti::read(Path::new(path)).map(|i| i.data.len())
+        } else {
+            surgforge_ct::nifti::read_hu(Path::new(path)).map(|v| v.data.len() * 2)
+        }
+        .unwrap_or_else(|e| {
+            eprintln!("{e}");
+            std::process::exit(1);
+        });
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let cpu = cpu_seconds().zip(cpu_before).map(|(a, b)| (a - b) / runs as f64);
+    times.sort_by(f64::total_cmp);
+    let peak = peak_rss_bytes();
+    println!(
+        "{}",
+        serde_json::json!({
+            "file": path, "raw": raw, "runs": runs,
+            "median_s": times[times.len() / 2], "min_s": times[0], "max_s": times[times.len() - 1],
+            "decoded_bytes": bytes, "peak_rss_bytes": peak, "rss_before_bytes": baseline,
+            "peak_over_decoded": peak.map(|p| p as f64 / bytes as f64),
+            "cpu_s_per_run": cpu,
+        })
+    );
+}
