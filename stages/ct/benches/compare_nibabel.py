@@ -45,11 +45,12 @@ def main():
             cpu["nibabel_gz"].append(time.process_time() - c)
         return time.perf_counter() - t
 
-    def ours(path, raw=False):
-        r = subprocess.run([ct_load, path, "1"] + (["--raw"] if raw else []), capture_output=True, text=True, check=True)
+    def ours(path, raw=False, flag=None):
+        extra = (["--raw"] if raw else []) + ([flag] if flag else [])
+        r = subprocess.run([ct_load, path, "1"] + extra, capture_output=True, text=True, check=True)
         return json.loads(r.stdout)
 
-    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_raw", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
+    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_raw", "zlib_rs_inflate_only", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
     peaks = {}
     nibabel_load(gz)
     ours(gz)  # warm the page cache
@@ -62,6 +63,7 @@ def main():
         r = ours(gz, raw=True)
         times["ours_gz_raw"].append(r["median_s"])
         peaks["ours_gz_raw"] = r["peak_over_decoded"]
+        times["zlib_rs_inflate_only"].append(ours(gz, flag="--inflate-only")["median_s"])
         times["nibabel_nii_nommap"].append(nibabel_load(nii, mmap=False))
         times["nibabel_nii_mmap_touch"].append(nibabel_load(nii))
         r = ours(nii)
@@ -78,6 +80,7 @@ def main():
         "speedup_vs_nibabel": {
             "nii.gz read_hu": med["nibabel_gz"] / med["ours_gz"],
             "nii.gz read (raw bytes)": med["nibabel_gz"] / med["ours_gz_raw"],
+            "zlib-rs inflate alone (floor)": med["nibabel_gz"] / med["zlib_rs_inflate_only"],
             "nii read_hu vs mmap=False": med["nibabel_nii_nommap"] / med["ours_nii"],
             "nii read_hu vs mmap+touch": med["nibabel_nii_mmap_touch"] / med["ours_nii"],
         },

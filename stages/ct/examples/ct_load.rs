@@ -1,7 +1,7 @@
 //! Loads a NIfTI file with `nifti::read_hu` (or `nifti::read` with `--raw`) N times and prints the median
 //! wall time and the process's peak resident memory, as JSON: the memory half of the load benchmark.
 //!
-//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw]
+//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --inflate-only]
 
 use std::path::Path;
 use std::time::Instant;
@@ -30,16 +30,23 @@ fn main() {
     };
     let runs: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
     let raw = args.iter().any(|a| a == "--raw");
+    // The floor: the whole compressed file already in memory, inflated on one thread, nothing else.
+    let inflate_only = args.iter().any(|a| a == "--inflate-only");
+    let blob = if inflate_only { std::fs::read(path).unwrap_or_default() } else { Vec::new() };
     let baseline = peak_rss_bytes();
     let mut times = Vec::new();
     let cpu_before = cpu_seconds();
     let mut bytes = 0usize;
     for _ in 0..runs {
         let t = Instant::now();
-        bytes = if raw {
-            surgforge_ct::nifti::read(Path::new(path)).map(|i| i.data.len())
+        bytes = if inflate_only {
+            use std::io::Read;
+            let mut out = Vec::with_capacity(blob.len() * 2);
+            flate2::read::MultiGzDecoder::new(&blob[..]).read_to_end(&mut out).map(|_| out.len()).map_err(|e| e.to_string())
+        } else if raw {
+            surgforge_ct::nifti::read(Path::new(path)).map(|i| i.data.len()).map_err(|e| e.to_string())
         } else {
-            surgforge_ct::nifti::read_hu(Path::new(path)).map(|v| v.data.len() * 2)
+            surgforge_ct::nifti::read_hu(Path::new(path)).map(|v| v.data.len() * 2).map_err(|e| e.to_string())
         }
         .unwrap_or_else(|e| {
             eprintln!("{e}");
