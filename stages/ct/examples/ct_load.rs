@@ -42,7 +42,10 @@ fn main() {
         bytes = if inflate_only {
             use std::io::Read;
             let mut out = Vec::with_capacity(blob.len() * 2);
-            flate2::read::MultiGzDecoder::new(&blob[..]).read_to_end(&mut out).map(|_| out.len()).map_err(|e| e.to_string())
+            flate2::read::MultiGzDecoder::new(&blob[..])
+                .read_to_end(&mut out)
+                .map(|_| out.len())
+                .map_err(|e| e.to_string())
         } else if raw {
             surgforge_ct::nifti::read(Path::new(path)).map(|i| i.data.len()).map_err(|e| e.to_string())
         } else {
