@@ -5,9 +5,6 @@
 //! (cost, edge), and are invalidated lazily through per-vertex version stamps; the run is
 //! sequential, so the result is the same bytes every time.
 
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
-
 use serde::{Deserialize, Serialize};
 
 use crate::cleanup::remove_unused_vertices;
@@ -80,30 +77,75 @@ impl Quadric {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Candidate {
-    key: f64,
-    u: u32,
-    v: u32,
-    stamp_u: u32,
-    stamp_v: u32,
-}
+/// A min-priority queue of candidate collapses: a 4-ary heap of `u64`s whose high half is the
+/// cost as `f32` bits (non-negative floats order like their bits) and whose low half indexes
+/// [`Decimator::cand`]; one integer compare orders by (cost, push order), deterministically. Eight
+/// bytes per entry and four children in one cache line keep the ~10 heap operations per collapse
+/// cheap (the 24-byte `BinaryHeap` entries spent most of the run in cache misses).
+#[derive(Default)]
+struct Queue(Vec<u64>);
 
-impl PartialEq for Candidate {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == Ordering::Equal
+impl Queue {
+    fn key(cost: f64, id: u32) -> u64 {
+        ((cost as f32).to_bits() as u64) << 32 | id as u64
     }
-}
-impl Eq for Candidate {}
-impl PartialOrd for Candidate {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
+
+    /// Builds the heap from unordered entries in O(n).
+    fn from_vec(v: Vec<u64>) -> Self {
+        let mut q = Queue(v);
+        for i in (0..q.0.len().div_ceil(4)).rev() {
+            q.sift_down(i);
+        }
+        q
     }
-}
-impl Ord for Candidate {
-    /// Reversed, so that the max-heap pops the cheapest edge; ties go to the smaller edge.
-    fn cmp(&self, o: &Self) -> Ordering {
-        o.key.total_cmp(&self.key).then_with(|| (o.u, o.v).cmp(&(self.u, self.v)))
+
+    fn push(&mut self, x: u64) {
+        let h = &mut self.0;
+        let mut i = h.len();
+        h.push(x);
+        while i > 0 {
+            let p = (i - 1) / 4;
+            if h[p] <= x {
+                break;
+            }
+            h[i] = h[p];
+            i = p;
+        }
+        h[i] = x;
+    }
+
+    fn pop(&mut self) -> Option<u64> {
+        let last = self.0.pop()?;
+        if self.0.is_empty() {
+            return Some(last);
+        }
+        let top = std::mem::replace(&mut self.0[0], last);
+        self.sift_down(0);
+        Some(top)
+    }
+
+    fn sift_down(&mut self, mut i: usize) {
+        let h = &mut self.0;
+        let n = h.len();
+        let x = h[i];
+        loop {
+            let c = 4 * i + 1;
+            if c >= n {
+                break;
+            }
+            let mut m = c;
+            for k in c + 1..(c + 4).min(n) {
+                if h[k] < h[m] {
+                    m = k;
+                }
+            }
+            if h[m] >= x {
+                break;
+            }
+            h[i] = h[m];
+            i = m;
+        }
+        h[i] = x;
     }
 }
 
@@ -115,10 +157,18 @@ struct Decimator {
     vtris: Vec<Vec<u32>>,
     stamp: Vec<u32>,
     alive: Vec<bool>,
-    heap: BinaryHeap<Candidate>,
+    queue: Queue,
+    /// What each queue entry refers to: the edge (u < v) and stamp[u] + stamp[v] when pushed
+    /// (stamps only grow, so an equal sum means neither endpoint changed).
+    cand: Vec<[u32; 3]>,
+    /// Per vertex, the partners of its edges whose collapse was refused: retried (queued again)
+    /// when the vertex changes, since the refusal depended on its neighbourhood.
+    refused: Vec<Vec<u32>>,
+    /// Per-vertex marks for the link condition, and the current mark value.
+    mark: Vec<u32>,
+    epoch: u32,
     /// Scratch.
-    nu: Vec<u32>,
-    nv: Vec<u32>,
+    fresh: Vec<u32>,
 }
 
 /// Cost regulariser: among equal quadric errors (flat regions) short edges go first, which keeps
@@ -156,9 +206,12 @@ impl Decimator {
             vtris,
             stamp: vec![0; nv],
             alive: vec![true; nv],
-            heap: BinaryHeap::new(),
-            nu: Vec::new(),
-            nv: Vec::new(),
+            queue: Queue::default(),
+            cand: Vec::new(),
+            refused: vec![Vec::new(); nv],
+            mark: vec![0; nv],
+            epoch: 0,
+            fresh: Vec::new(),
         }
     }
 
@@ -187,33 +240,39 @@ impl Decimator {
         best
     }
 
-    fn push(&mut self, a: u32, b: u32) {
-        let (u, v) = (a.min(b), a.max(b));
+    /// The queue cost of collapsing edge uv: its quadric error plus the length regulariser.
+    fn cost(&self, u: u32, v: u32) -> f64 {
         let (_, e) = self.placement(u, v);
-        let len2 = {
-            let d = sub(self.pos[u as usize], self.pos[v as usize]);
-            dot(d, d)
-        };
-        self.heap.push(Candidate {
-            key: e + LENGTH_WEIGHT * len2,
-            u,
-            v,
-            stamp_u: self.stamp[u as usize],
-            stamp_v: self.stamp[v as usize],
-        });
+        let d = sub(self.pos[u as usize], self.pos[v as usize]);
+        e + LENGTH_WEIGHT * dot(d, d)
     }
 
-    fn neighbours(&self, v: u32, out: &mut Vec<u32>) {
-        out.clear();
-        for &t in &self.vtris[v as usize] {
-            for &w in &self.tris[t as usize] {
-                if w != v {
-                    out.push(w);
-                }
-            }
-        }
-        out.sort_unstable();
-        out.dedup();
+    fn stamps(&self, u: u32, v: u32) -> u32 {
+        self.stamp[u as usize].wrapping_add(self.stamp[v as usize])
+    }
+
+    fn push(&mut self, a: u32, b: u32) {
+        let (u, v) = (a.min(b), a.max(b));
+        let id = self.cand.len() as u32;
+        self.cand.push([u, v, self.stamps(u, v)]);
+        self.queue.push(Queue::key(self.cost(u, v), id));
+    }
+
+    /// Queues every edge of the initial mesh once, costs computed in parallel (same values, so
+    /// the same order, for any thread count).
+    fn queue_all_edges(&mut self, triangles: &[[u32; 3]]) {
+        use rayon::prelude::*;
+        // Each edge of a closed mesh is used once in each direction: take it once.
+        self.cand = triangles
+            .iter()
+            .flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3])))
+            .filter(|(a, b)| a < b)
+            .map(|(a, b)| [a, b, 0])
+            .collect();
+        let this = &*self;
+        let keys: Vec<u64> =
+            this.cand.par_iter().enumerate().map(|(i, c)| Queue::key(this.cost(c[0], c[1]), i as u32)).collect();
+        self.queue = Queue::from_vec(keys);
     }
 
     /// Link condition and the flip test; `x` is the merged position.
@@ -234,34 +293,36 @@ impl Decimator {
         if n_edge != 2 || opposite[0] == opposite[1] {
             return false;
         }
-        let mut nu = std::mem::take(&mut self.nu);
-        let mut nv = std::mem::take(&mut self.nv);
-        self.neighbours(u, &mut nu);
-        self.neighbours(v, &mut nv);
+        // Link condition by marks, without building or sorting the rings: u's ring (u included)
+        // gets `epoch`; a vertex of v's ring so marked is common to both and must be one of the
+        // two opposite vertices. Common vertices are re-marked `epoch + 1` (counted once);
+        // [`Self::collapse`] reads these marks right after.
+        if self.epoch >= u32::MAX - 2 {
+            self.mark.fill(0);
+            self.epoch = 0;
+        }
+        self.epoch += 2;
+        let (ring_u, common_mark) = (self.epoch, self.epoch + 1);
+        for &t in &self.vtris[u as usize] {
+            for &w in &self.tris[t as usize] {
+                self.mark[w as usize] = ring_u;
+            }
+        }
         let mut common = 0;
-        let (mut i, mut j) = (0, 0);
-        let mut ok = true;
-        while i < nu.len() && j < nv.len() {
-            match nu[i].cmp(&nv[j]) {
-                Ordering::Less => i += 1,
-                Ordering::Greater => j += 1,
-                Ordering::Equal => {
-                    if nu[i] != opposite[0] && nu[i] != opposite[1] {
-                        ok = false;
+        for &t in &self.vtris[v as usize] {
+            for &w in &self.tris[t as usize] {
+                if w != u && w != v && self.mark[w as usize] == ring_u {
+                    if w != opposite[0] && w != opposite[1] {
+                        return false;
                     }
                     common += 1;
-                    i += 1;
-                    j += 1;
+                    self.mark[w as usize] = common_mark;
                 }
             }
         }
-        // A component with only the two wings (a tetrahedron) must not fold flat.
-        if ok && common == 2 && nu.len() == 3 && nv.len() == 3 {
-            ok = false;
-        }
-        self.nu = nu;
-        self.nv = nv;
-        if !ok || common != 2 {
+        // A component with only the two wings (a tetrahedron: on a closed manifold a vertex has
+        // as many neighbours as triangles) must not fold flat.
+        if common != 2 || (self.vtris[u as usize].len() == 3 && self.vtris[v as usize].len() == 3) {
             return false;
         }
         // Edge-link: the opposite vertices must not form a triangle with u and with v both.
@@ -297,8 +358,30 @@ impl Decimator {
         true
     }
 
-    /// Collapses v into u at `x`.
+    /// Collapses v into u at `x`, right after [`Self::can_collapse`] accepted it (its marks tell
+    /// u's ring apart). Queues the edges that are new to u (v's edges to vertices
+    /// not adjacent to u) and the refused edges of u and v; u's other edges keep their queue
+    /// entries, which are now stale and get their cost recomputed when popped (lazy update: a
+    /// merged quadric only grows, so the stale cost is a lower bound).
     fn collapse(&mut self, u: u32, v: u32, x: [f64; 3]) {
+        let mut fresh = std::mem::take(&mut self.fresh);
+        fresh.clear();
+        let (ring_u, seen) = (self.epoch, self.epoch + 1);
+        for &t in &self.vtris[v as usize] {
+            for &w in &self.tris[t as usize] {
+                let m = &mut self.mark[w as usize];
+                if w != v && *m != ring_u && *m != seen {
+                    *m = seen;
+                    fresh.push(w);
+                }
+            }
+        }
+        for a in [u, v] {
+            let r = std::mem::take(&mut self.refused[a as usize]);
+            fresh.extend(r.into_iter().filter(|&w| w != u && w != v && self.alive[w as usize]));
+        }
+        fresh.sort_unstable();
+        fresh.dedup();
         self.pos[u as usize] = x;
         let qv = self.quadric[v as usize];
         self.quadric[u as usize].add(&qv);
@@ -320,12 +403,10 @@ impl Decimator {
                 self.vtris[u as usize].push(t);
             }
         }
-        let mut nu = std::mem::take(&mut self.nu);
-        self.neighbours(u, &mut nu);
-        for &w in &nu {
+        for &w in &fresh {
             self.push(u, w);
         }
-        self.nu = nu;
+        self.fresh = fresh;
     }
 }
 
@@ -350,32 +431,30 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
     };
     let max_err2 = max_error_mm.map(|e| e * e).unwrap_or(f64::INFINITY);
     let mut d = Decimator::new(mesh);
-    for t in &mesh.triangles {
-        for c in 0..3 {
-            let (a, b) = (t[c], t[(c + 1) % 3]);
-            // Each edge of a closed mesh is used once in each direction: push it once.
-            if a < b {
-                d.push(a, b);
-            }
-        }
-    }
+    d.queue_all_edges(&mesh.triangles);
     let mut live = before;
     let mut collapses = 0;
     let mut worst = 0.0f64;
     while live > target.max(4) {
-        let Some(c) = d.heap.pop() else { break };
-        let (u, v) = (c.u as usize, c.v as usize);
-        if !d.alive[u] || !d.alive[v] || d.stamp[u] != c.stamp_u || d.stamp[v] != c.stamp_v {
+        let Some(key) = d.queue.pop() else { break };
+        let [u, v, stamps] = d.cand[(key & 0xffff_ffff) as usize];
+        if !d.alive[u as usize] || !d.alive[v as usize] {
             continue;
         }
-        let (x, e) = d.placement(c.u, c.v);
+        if d.stamps(u, v) != stamps {
+            d.push(u, v);
+            continue;
+        }
+        let (x, e) = d.placement(u, v);
         if e > max_err2 {
             break;
         }
-        if !d.can_collapse(c.u, c.v, x) {
+        if !d.can_collapse(u, v, x) {
+            d.refused[u as usize].push(v);
+            d.refused[v as usize].push(u);
             continue;
         }
-        d.collapse(c.u, c.v, x);
+        d.collapse(u, v, x);
         worst = worst.max(e);
         collapses += 1;
         live -= 2;
