@@ -77,21 +77,27 @@ impl Quadric {
     }
 }
 
-/// A min-priority queue of candidate collapses: a 4-ary heap of `u64`s whose high half is the
-/// cost as `f32` bits (non-negative floats order like their bits) and whose low half indexes
-/// [`Decimator::cand`]; one integer compare orders by (cost, push order), deterministically. Eight
-/// bytes per entry and four children in one cache line keep the ~10 heap operations per collapse
-/// cheap (the 24-byte `BinaryHeap` entries spent most of the run in cache misses).
+/// A min-priority queue of candidate collapses: a 4-ary heap of `u128`s, each the cost as `f32`
+/// bits (non-negative floats order like their bits), the edge's two vertices (u < v) and
+/// stamp[u] + stamp[v] when queued (stamps only grow, so an equal sum means neither endpoint
+/// changed since). One integer compare orders by (cost, u, v), deterministically; the entry holds
+/// all a pop needs, and four children fill one cache line. (The 24-byte `BinaryHeap` entries spent
+/// most of the run in cache misses.)
 #[derive(Default)]
-struct Queue(Vec<u64>);
+struct Queue(Vec<u128>);
 
 impl Queue {
-    fn key(cost: f64, id: u32) -> u64 {
-        ((cost as f32).to_bits() as u64) << 32 | id as u64
+    fn entry(cost: f64, u: u32, v: u32, stamps: u32) -> u128 {
+        ((cost as f32).to_bits() as u128) << 96 | (u as u128) << 64 | (v as u128) << 32 | stamps as u128
+    }
+
+    /// (u, v, stamps) of an entry.
+    fn edge(e: u128) -> (u32, u32, u32) {
+        ((e >> 64) as u32, (e >> 32) as u32, e as u32)
     }
 
     /// Builds the heap from unordered entries in O(n).
-    fn from_vec(v: Vec<u64>) -> Self {
+    fn from_vec(v: Vec<u128>) -> Self {
         let mut q = Queue(v);
         for i in (0..q.0.len().div_ceil(4)).rev() {
             q.sift_down(i);
@@ -99,7 +105,7 @@ impl Queue {
         q
     }
 
-    fn push(&mut self, x: u64) {
+    fn push(&mut self, x: u128) {
         let h = &mut self.0;
         let mut i = h.len();
         h.push(x);
@@ -114,7 +120,7 @@ impl Queue {
         h[i] = x;
     }
 
-    fn pop(&mut self) -> Option<u64> {
+    fn pop(&mut self) -> Option<u128> {
         let last = self.0.pop()?;
         if self.0.is_empty() {
             return Some(last);
@@ -158,9 +164,6 @@ struct Decimator {
     stamp: Vec<u32>,
     alive: Vec<bool>,
     queue: Queue,
-    /// What each queue entry refers to: the edge (u < v) and stamp[u] + stamp[v] when pushed
-    /// (stamps only grow, so an equal sum means neither endpoint changed).
-    cand: Vec<[u32; 3]>,
     /// Per vertex, the partners of its edges whose collapse was refused: retried (queued again)
     /// when the vertex changes, since the refusal depended on its neighbourhood.
     refused: Vec<Vec<u32>>,
@@ -174,6 +177,10 @@ struct Decimator {
 /// Cost regulariser: among equal quadric errors (flat regions) short edges go first, which keeps
 /// triangles rounder. Relative to the squared edge length; negligible against real errors.
 const LENGTH_WEIGHT: f64 = 1e-4;
+
+/// The queue is purged when it holds PURGE_NUM / PURGE_DEN entries per live edge.
+const PURGE_NUM: usize = 5;
+const PURGE_DEN: usize = 4;
 
 /// Smallest accepted cosine between a triangle's normal before and after a collapse.
 const MIN_NORMAL_COS: f64 = 0.2;
@@ -207,7 +214,6 @@ impl Decimator {
             stamp: vec![0; nv],
             alive: vec![true; nv],
             queue: Queue::default(),
-            cand: Vec::new(),
             refused: vec![Vec::new(); nv],
             mark: vec![0; nv],
             epoch: 0,
@@ -220,21 +226,21 @@ impl Decimator {
         let q = Quadric::sum(&self.quadric[u as usize], &self.quadric[v as usize]);
         let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
         let mid = std::array::from_fn(|a| 0.5 * (pu[a] + pv[a]));
-        let len = norm(sub(pu, pv));
+        let d = sub(pu, pv);
+        // The optimum, where it exists and lies near the edge (on staircase surfaces it runs
+        // away), is the least error of all points: no other candidate can beat it.
+        if let Some(x) = q.minimiser() {
+            let o = sub(x, mid);
+            if dot(o, o) <= dot(d, d) {
+                return (x, q.error(x));
+            }
+        }
+        // Otherwise the best of the midpoint and the two ends (ties: midpoint, then u).
         let mut best = (mid, q.error(mid));
         for p in [pu, pv] {
             let e = q.error(p);
             if e < best.1 {
                 best = (p, e);
-            }
-        }
-        if let Some(x) = q.minimiser() {
-            // Trust the optimum only near the edge (staircase surfaces make it run away).
-            if norm(sub(x, mid)) <= len {
-                let e = q.error(x);
-                if e <= best.1 {
-                    best = (x, e);
-                }
             }
         }
         best
@@ -253,9 +259,7 @@ impl Decimator {
 
     fn push(&mut self, a: u32, b: u32) {
         let (u, v) = (a.min(b), a.max(b));
-        let id = self.cand.len() as u32;
-        self.cand.push([u, v, self.stamps(u, v)]);
-        self.queue.push(Queue::key(self.cost(u, v), id));
+        self.queue.push(Queue::entry(self.cost(u, v), u, v, self.stamps(u, v)));
     }
 
     /// Queues every edge of the initial mesh once, costs computed in parallel (same values, so
@@ -263,15 +267,10 @@ impl Decimator {
     fn queue_all_edges(&mut self, triangles: &[[u32; 3]]) {
         use rayon::prelude::*;
         // Each edge of a closed mesh is used once in each direction: take it once.
-        self.cand = triangles
-            .iter()
-            .flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3])))
-            .filter(|(a, b)| a < b)
-            .map(|(a, b)| [a, b, 0])
-            .collect();
+        let edges: Vec<(u32, u32)> =
+            triangles.iter().flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3]))).filter(|(a, b)| a < b).collect();
         let this = &*self;
-        let keys: Vec<u64> =
-            this.cand.par_iter().enumerate().map(|(i, c)| Queue::key(this.cost(c[0], c[1]), i as u32)).collect();
+        let keys: Vec<u128> = edges.par_iter().map(|&(u, v)| Queue::entry(this.cost(u, v), u, v, 0)).collect();
         self.queue = Queue::from_vec(keys);
     }
 
@@ -336,7 +335,13 @@ impl Decimator {
             return false;
         }
         // No triangle around u or v may flip or collapse.
+        // Squared forms, no square roots: |n1| ≤ 1e-12 |e|² is degenerate, and
+        // n0·n1 ≥ c |n0| |n1| ⇔ n0·n1 ≥ 0 and (n0·n1)² ≥ c² |n0|² |n1|².
         for &a in &[u, v] {
+            if x == self.pos[a as usize] {
+                // a does not move: its triangles (but the two that vanish) stay as they are.
+                continue;
+            }
             for &t in &self.vtris[a as usize] {
                 let tri = self.tris[t as usize];
                 if tri.contains(&u) && tri.contains(&v) {
@@ -345,17 +350,33 @@ impl Decimator {
                 let old = tri.map(|w| self.pos[w as usize]);
                 let new = tri.map(|w| if w == a { x } else { self.pos[w as usize] });
                 let n0 = cross(sub(old[1], old[0]), sub(old[2], old[0]));
-                let n1 = cross(sub(new[1], new[0]), sub(new[2], new[0]));
-                let (l0, l1) = (norm(n0), norm(n1));
-                if l1 <= 1e-12 * (dot(sub(new[1], new[0]), sub(new[1], new[0])) + 1e-300) {
+                let e = sub(new[1], new[0]);
+                let n1 = cross(e, sub(new[2], new[0]));
+                let (l0, l1) = (dot(n0, n0), dot(n1, n1));
+                let s = 1e-12 * (dot(e, e) + 1e-300);
+                if l1 <= s * s {
                     return false;
                 }
-                if dot(n0, n1) < MIN_NORMAL_COS * l0 * l1 {
+                let c = dot(n0, n1);
+                if c < 0.0 || c * c < MIN_NORMAL_COS * MIN_NORMAL_COS * l0 * l1 {
                     return false;
                 }
             }
         }
         true
+    }
+
+    /// Drops the queue entries of edges that no longer exist (an end collapsed away) and rebuilds
+    /// the heap in O(n): popping them one by one instead, each a cache-missing walk down the heap,
+    /// was most of the run. Stale entries stay (they are re-costed when popped), so the order of
+    /// collapses is the same as without purging.
+    fn purge(&mut self) {
+        let alive = &self.alive;
+        self.queue.0.retain(|&e| {
+            let (u, v, _) = Queue::edge(e);
+            alive[u as usize] && alive[v as usize]
+        });
+        self.queue = Queue::from_vec(std::mem::take(&mut self.queue.0));
     }
 
     /// Collapses v into u at `x`, right after [`Self::can_collapse`] accepted it (its marks tell
@@ -436,8 +457,12 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
     let mut collapses = 0;
     let mut worst = 0.0f64;
     while live > target.max(4) {
+        // A closed manifold has 3/2 edges per triangle: purge when a fifth of the entries are dead.
+        if d.queue.0.len() > PURGE_NUM * (3 * live / 2) / PURGE_DEN + 1024 {
+            d.purge();
+        }
         let Some(key) = d.queue.pop() else { break };
-        let [u, v, stamps] = d.cand[(key & 0xffff_ffff) as usize];
+        let (u, v, stamps) = Queue::edge(key);
         if !d.alive[u as usize] || !d.alive[v as usize] {
             continue;
         }
