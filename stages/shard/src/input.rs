@@ -1,0 +1,365 @@
+//! [`EpisodeInput`]: one episode of one patient as the dataset stage takes it, either read from an
+//! episode directory written by `surgforge_demos::write_episode_dir` (PNG bytes are passed
+//! through, loaded only while that patient's shard is written) or built from an in-memory
+//! [`Episode`].
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use sha2::{Digest, Sha256};
+use surgforge_demos::messages::CameraInfo;
+use surgforge_demos::{Episode, STATE_NAMES};
+
+use crate::error::{Result, ShardError};
+
+/// A triangle mesh in the scene frame, millimetres (kidney, tumour, …), for the MCAP SceneUpdate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneMesh {
+    /// Entity id in the viewer, e.g. `kidney`.
+    pub name: String,
+    pub positions_mm: Vec<[f32; 3]>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Linear RGBA in 0..1.
+    pub rgba: [f32; 4],
+}
+
+/// A rigid pose in the scene frame: translation in millimetres, unit quaternion (x, y, z, w).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScenePose {
+    pub translation_mm: [f64; 3],
+    pub rotation_xyzw: [f64; 4],
+}
+
+/// What a patient's scene contributes to the MCAP view: the organ meshes and the camera pose.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SceneGeometry {
+    pub meshes: Vec<SceneMesh>,
+    /// The camera (optical frame) in the scene frame; `None` publishes no camera transform.
+    pub camera_pose: Option<ScenePose>,
+}
+
+/// Where an episode's frame images come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameImages {
+    /// `color/NNNNNN.png` and, if `has_depth`, `depth/NNNNNN.png` under this episode directory.
+    Dir { dir: PathBuf, has_depth: bool },
+    /// PNG bytes per frame (8-bit RGB; 16-bit grey depth in millimetres).
+    Memory { color_png: Arc<Vec<Vec<u8>>>, depth_png: Option<Arc<Vec<Vec<u8>>>> },
+}
+
+/// One episode of one patient. `episode_id` must be unique within the patient.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeInput {
+    pub patient_id: String,
+    pub scene_id: String,
+    pub episode_id: String,
+    /// Camera clock, ns, one per frame, non-decreasing and ≥ 0.
+    pub timestamps_ns: Vec<i64>,
+    /// One per frame, see `surgforge_demos::STATE_NAMES`.
+    pub states: Vec<[f32; 16]>,
+    pub actions: Vec<[f32; 16]>,
+    pub camera_info: Option<CameraInfo>,
+    pub images: FrameImages,
+    pub scene: Option<Arc<SceneGeometry>>,
+}
+
+/// An episode's PNG bytes, loaded.
+pub(crate) struct LoadedImages {
+    pub color: Vec<Vec<u8>>,
+    pub depth: Option<Vec<Vec<u8>>>,
+}
+
+#[derive(serde::Deserialize)]
+struct EpisodeJson {
+    id: String,
+    frames: usize,
+    has_depth: bool,
+    #[serde(default)]
+    depth_unit: Option<String>,
+}
+
+fn dir_err(path: &Path, reason: impl Into<String>) -> ShardError {
+    ShardError::EpisodeDir { path: path.to_path_buf(), reason: reason.into() }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| dir_err(path, e.to_string()))
+}
+
+/// Parses `states.csv` (frame, timestamp_ns, 16 states, 16 `action_` columns).
+pub(crate) fn parse_states_csv(path: &Path, text: &str) -> Result<(Vec<i64>, Vec<[f32; 16]>, Vec<[f32; 16]>)> {
+    let mut lines = text.lines();
+    let header = lines.next().ok_or_else(|| dir_err(path, "empty file"))?;
+    let cols: Vec<&str> = header.split(',').collect();
+    let mut want = vec!["frame".to_string(), "timestamp_ns".to_string()];
+    want.extend(STATE_NAMES.iter().map(|s| s.to_string()));
+    want.extend(STATE_NAMES.iter().map(|s| format!("action_{s}")));
+    if cols != want {
+        return Err(dir_err(path, format!("header is {header:?}, expected frame,timestamp_ns,<16 states>,<16 action_>")));
+    }
+    let (mut ts, mut st, mut ac) = (Vec::new(), Vec::new(), Vec::new());
+    for (n, line) in lines.enumerate() {
+        let at = |reason: String| dir_err(path, format!("line {}: {reason}", n + 2));
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 34 {
+            return Err(at(format!("{} fields, expected 34", f.len())));
+        }
+        if f[0].parse::<usize>().ok() != Some(n) {
+            return Err(at(format!("frame {:?}, expected {n}", f[0])));
+        }
+        ts.push(f[1].parse::<i64>().map_err(|e| at(format!("timestamp_ns {:?}: {e}", f[1])))?);
+        let mut s = [0f32; 16];
+        let mut a = [0f32; 16];
+        for k in 0..16 {
+            s[k] = f[2 + k].parse().map_err(|e| at(format!("{} {:?}: {e}", STATE_NAMES[k], f[2 + k])))?;
+            a[k] = f[18 + k].parse().map_err(|e| at(format!("action_{} {:?}: {e}", STATE_NAMES[k], f[18 + k])))?;
+        }
+        st.push(s);
+        ac.push(a);
+    }
+    Ok((ts, st, ac))
+}
+
+impl EpisodeInput {
+    /// Reads an episode directory written by `surgforge_demos::write_episode_dir`: episode.json,
+    /// states.csv and camera_info.json now; the PNGs later, while the patient's shard is written.
+    pub fn from_episode_dir(patient_id: &str, scene_id: &str, dir: &Path) -> Result<EpisodeInput> {
+        let meta_path = dir.join("episode.json");
+        let meta: EpisodeJson =
+            serde_json::from_slice(&read(&meta_path)?).map_err(|e| dir_err(&meta_path, e.to_string()))?;
+        if let Some(u) = &meta.depth_unit
+            && u != "mm"
+        {
+            return Err(dir_err(&meta_path, format!("depth_unit {u:?}; only \"mm\" is supported")));
+        }
+        let csv_path = dir.join("states.csv");
+        let text = String::from_utf8(read(&csv_path)?).map_err(|e| dir_err(&csv_path, e.to_string()))?;
+        let (timestamps_ns, states, actions) = parse_states_csv(&csv_path, &text)?;
+        if states.len() != meta.frames {
+            return Err(dir_err(&csv_path, format!("{} rows, episode.json says {} frames", states.len(), meta.frames)));
+        }
+        let ci_path = dir.join("camera_info.json");
+        let camera_info = if ci_path.exists() {
+            Some(serde_json::from_slice(&read(&ci_path)?).map_err(|e| dir_err(&ci_path, e.to_string()))?)
+        } else {
+            None
+        };
+        Ok(EpisodeInput {
+            patient_id: patient_id.to_string(),
+            scene_id: scene_id.to_string(),
+            episode_id: meta.id,
+            timestamps_ns,
+            states,
+            actions,
+            camera_info,
+            images: FrameImages::Dir { dir: dir.to_path_buf(), has_depth: meta.has_depth },
+            scene: None,
+        })
+    }
+
+    /// Builds an input from an in-memory episode, encoding its frames as PNG the way
+    /// `write_episode_dir` does (same bytes).
+    pub fn from_episode(patient_id: &str, scene_id: &str, episode: &Episode) -> Result<EpisodeInput> {
+        let err = |reason: String| ShardError::Input {
+            patient: patient_id.to_string(),
+            episode: episode.id.clone(),
+            reason,
+        };
+        let color: Vec<Vec<u8>> = episode
+            .frames
+            .par_iter()
+            .map(|f| surgforge_demos::pixels::encode_png_rgb(&f.color).map_err(|e| err(e.to_string())))
+            .collect::<Result<_>>()?;
+        let has_depth = episode.frames.iter().any(|f| f.depth.is_some());
+        let depth = if has_depth {
+            Some(
+                episode
+                    .frames
+                    .par_iter()
+                    .map(|f| match &f.depth {
+                        Some(d) => surgforge_demos::pixels::encode_png_depth(d).map_err(|e| err(e.to_string())),
+                        None => Ok(Vec::new()),
+                    })
+                    .collect::<Result<Vec<_>>>()?,
+            )
+        } else {
+            None
+        };
+        Ok(EpisodeInput {
+            patient_id: patient_id.to_string(),
+            scene_id: scene_id.to_string(),
+            episode_id: episode.id.clone(),
+            timestamps_ns: episode.frames.iter().map(|f| f.timestamp_ns).collect(),
+            states: episode.states.clone(),
+            actions: episode.actions.clone(),
+            camera_info: episode.camera_info.clone(),
+            images: FrameImages::Memory { color_png: Arc::new(color), depth_png: depth.map(Arc::new) },
+            scene: None,
+        })
+    }
+
+    pub fn frames(&self) -> usize {
+        self.timestamps_ns.len()
+    }
+
+    pub(crate) fn err(&self, reason: impl Into<String>) -> ShardError {
+        ShardError::Input { patient: self.patient_id.clone(), episode: self.episode_id.clone(), reason: reason.into() }
+    }
+
+    /// Checks lengths, ids and timestamps.
+    pub(crate) fn check(&self) -> Result<()> {
+        for (what, id) in [("patient_id", &self.patient_id), ("scene_id", &self.scene_id), ("episode_id", &self.episode_id)]
+        {
+            if !is_safe_id(id) {
+                return Err(self.err(format!("{what} {id:?} must be non-empty ASCII letters, digits, '.', '_' or '-', not starting with '.'")));
+            }
+        }
+        let n = self.frames();
+        if n == 0 {
+            return Err(self.err("no frames"));
+        }
+        if self.states.len() != n || self.actions.len() != n {
+            return Err(self.err(format!("{n} frames, {} states, {} actions", self.states.len(), self.actions.len())));
+        }
+        if let FrameImages::Memory { color_png, depth_png } = &self.images
+            && (color_png.len() != n || depth_png.as_ref().is_some_and(|d| d.len() != n))
+        {
+            return Err(self.err(format!("{n} frames but {} colour images", color_png.len())));
+        }
+        if self.timestamps_ns[0] < 0 {
+            return Err(self.err(format!("negative timestamp {} ns", self.timestamps_ns[0])));
+        }
+        if let Some(i) = self.timestamps_ns.windows(2).position(|w| w[1] < w[0]) {
+            return Err(self.err(format!("timestamp of frame {} goes back in time", i + 1)));
+        }
+        Ok(())
+    }
+
+    pub(crate) fn has_depth(&self) -> bool {
+        match &self.images {
+            FrameImages::Dir { has_depth, .. } => *has_depth,
+            FrameImages::Memory { depth_png, .. } => depth_png.is_some(),
+        }
+    }
+
+    /// Loads the PNG bytes (reads the directory's files in parallel).
+    pub(crate) fn load_images(&self) -> Result<LoadedImages> {
+        match &self.images {
+            FrameImages::Memory { color_png, depth_png } => Ok(LoadedImages {
+                color: color_png.as_ref().clone(),
+                depth: depth_png.as_ref().map(|d| d.as_ref().clone()),
+            }),
+            FrameImages::Dir { dir, has_depth } => {
+                let load = |sub: &str| -> Result<Vec<Vec<u8>>> {
+                    (0..self.frames()).into_par_iter().map(|i| read(&dir.join(sub).join(format!("{i:06}.png")))).collect()
+                };
+                let color = load("color")?;
+                let depth = if *has_depth { Some(load("depth")?) } else { None };
+                Ok(LoadedImages { color, depth })
+            }
+        }
+    }
+
+    /// sha256 of everything that goes into this episode's rows and MCAP, images included.
+    pub(crate) fn content_hash(&self, images: &LoadedImages) -> String {
+        let mut h = Sha256::new();
+        let mut field = |b: &[u8]| {
+            h.update((b.len() as u64).to_le_bytes());
+            h.update(b);
+        };
+        field(self.patient_id.as_bytes());
+        field(self.scene_id.as_bytes());
+        field(self.episode_id.as_bytes());
+        for t in &self.timestamps_ns {
+            field(&t.to_le_bytes());
+        }
+        for v in self.states.iter().chain(&self.actions).flatten() {
+            field(&v.to_le_bytes());
+        }
+        field(serde_json::to_string(&self.camera_info).unwrap_or_default().as_bytes());
+        for png in &images.color {
+            field(png);
+        }
+        match &images.depth {
+            Some(d) => d.iter().for_each(|p| field(p)),
+            None => field(b"no depth"),
+        }
+        if let Some(s) = &self.scene {
+            field(format!("{:?}", s).as_bytes());
+        }
+        hex(&h.finalize())
+    }
+}
+
+/// Ids become file names: keep them portable.
+pub(crate) fn is_safe_id(id: &str) -> bool {
+    !id.is_empty()
+        && !id.starts_with('.')
+        && id.len() <= 200
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'_' || b == b'-')
+}
+
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_what_write_episode_dir_writes() {
+        use surgforge_demos::pixels::{DepthImage, RgbImage};
+        use surgforge_demos::{Frame, SyncReport};
+        let frames: Vec<Frame> = (0..3)
+            .map(|i| Frame {
+                timestamp_ns: i * 33_000_000,
+                color: RgbImage { width: 2, height: 2, data: vec![i as u8; 12] },
+                depth: Some(DepthImage { width: 2, height: 2, data: vec![1000 + i as u16; 4] }),
+            })
+            .collect();
+        let states: Vec<[f32; 16]> = (0..3).map(|i| [i as f32 * 0.1 + 1e-7; 16]).collect();
+        let ep = Episode {
+            id: "ep-1".into(),
+            actions: surgforge_demos::episode::actions_from_states(&states),
+            states,
+            frames,
+            camera_info: Some(CameraInfo { width: 2, height: 2, ..Default::default() }),
+            report: SyncReport::default(),
+        };
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = surgforge_demos::write_episode_dir(&ep, tmp.path()).unwrap();
+        let a = EpisodeInput::from_episode_dir("p1", "p1", &dir).unwrap();
+        let b = EpisodeInput::from_episode("p1", "p1", &ep).unwrap();
+        assert_eq!(a.states, b.states);
+        assert_eq!(a.actions, b.actions);
+        assert_eq!(a.timestamps_ns, b.timestamps_ns);
+        assert_eq!(a.camera_info, b.camera_info);
+        let (ia, ib) = (a.load_images().unwrap(), b.load_images().unwrap());
+        assert_eq!(ia.color, ib.color);
+        assert_eq!(ia.depth, ib.depth);
+        assert_eq!(a.content_hash(&ia), b.content_hash(&ib));
+        a.check().unwrap();
+    }
+
+    #[test]
+    fn bad_csv_names_the_line() {
+        let p = Path::new("x/states.csv");
+        let mut text = String::from("frame,timestamp_ns");
+        for n in STATE_NAMES {
+            text += &format!(",{n}");
+        }
+        for n in STATE_NAMES {
+            text += &format!(",action_{n}");
+        }
+        text += "\n0,5";
+        let e = parse_states_csv(p, &text).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("2 fields"), "{e}");
+        assert!(!is_safe_id("../x") && !is_safe_id("") && is_safe_id("case_00001-2"));
+    }
+}

@@ -1,0 +1,171 @@
+//! One patient's parquet shard: its episodes' frames, one row each, in (episode, frame) order.
+//!
+//! Fixed writer settings (zstd at the configured level, row groups of `row_group_rows`, page
+//! statistics on the scalar columns, none and no dictionary on the PNG blobs) make the bytes a
+//! function of the rows alone.
+
+use std::sync::Arc;
+
+use arrow_array::{
+    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray,
+    StructArray,
+};
+use arrow_buffer::NullBuffer;
+use arrow_schema::{DataType, Field, Fields, Schema, SchemaRef};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+use surgforge_demos::STATE_NAMES;
+
+use crate::features::{frame_features, huggingface_metadata};
+use crate::input::{EpisodeInput, LoadedImages};
+use crate::params::ShardParams;
+
+/// The episode's rows, as the shard writer takes them.
+pub(crate) struct ShardEpisode<'a> {
+    pub input: &'a EpisodeInput,
+    pub images: &'a LoadedImages,
+    pub episode_index: i64,
+    /// `index` of its first frame.
+    pub index_start: i64,
+    pub split: &'a str,
+}
+
+fn image_fields() -> Fields {
+    Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)])
+}
+
+fn state_list_type() -> DataType {
+    DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 16)
+}
+
+/// The arrow schema of every shard (without key-value metadata).
+pub fn frame_schema() -> SchemaRef {
+    let mut fields = vec![
+        Field::new("index", DataType::Int64, false),
+        Field::new("episode_index", DataType::Int64, false),
+        Field::new("frame_index", DataType::Int64, false),
+        Field::new("timestamp", DataType::Float64, false),
+        Field::new("timestamp_ns", DataType::Int64, false),
+        Field::new("episode_id", DataType::Utf8, false),
+        Field::new("patient_id", DataType::Utf8, false),
+        Field::new("scene_id", DataType::Utf8, false),
+        Field::new("split", DataType::Utf8, false),
+        Field::new("observation.image", DataType::Struct(image_fields()), false),
+        Field::new("observation.depth", DataType::Struct(image_fields()), true),
+        Field::new("observation.state", state_list_type(), false),
+        Field::new("action", state_list_type(), false),
+    ];
+    for n in STATE_NAMES {
+        fields.push(Field::new(format!("observation.state.{n}"), DataType::Float32, false));
+    }
+    debug_assert_eq!(fields.len(), frame_features().len());
+    Arc::new(Schema::new(fields))
+}
+
+/// The shard's key-value metadata: `huggingface` (features for `datasets`) and `surgforge`
+/// (dataset.json's feature list, with units).
+fn key_value_metadata() -> Vec<KeyValue> {
+    let ours = serde_json::json!({
+        "format": "surgforge-shard",
+        "shard_version": crate::VERSION,
+        "depth_unit": "mm",
+        "position_unit": "mm",
+        "features": frame_features(),
+    });
+    vec![KeyValue::new("huggingface".into(), huggingface_metadata()), KeyValue::new("surgforge".into(), ours.to_string())]
+}
+
+fn writer_properties(params: &ShardParams) -> Result<WriterProperties, String> {
+    let level = ZstdLevel::try_new(params.zstd_level).map_err(|e| e.to_string())?;
+    let mut b = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(level))
+        .set_max_row_group_row_count(Some(params.row_group_rows))
+        .set_statistics_enabled(EnabledStatistics::Page)
+        .set_created_by(format!("surgforge-shard {} (parquet-rs 60)", crate::VERSION))
+        .set_key_value_metadata(Some(key_value_metadata()));
+    for col in ["observation.image", "observation.depth"] {
+        for leaf in ["bytes", "path"] {
+            let path = ColumnPath::new(vec![col.to_string(), leaf.to_string()]);
+            b = b.set_column_dictionary_enabled(path.clone(), false);
+            if leaf == "bytes" {
+                b = b.set_column_statistics_enabled(path, EnabledStatistics::None);
+            }
+        }
+    }
+    Ok(b.build())
+}
+
+fn image_struct(bytes: Vec<Option<&[u8]>>, paths: Vec<Option<String>>, valid: Option<Vec<bool>>) -> Result<ArrayRef, String> {
+    let arrays: Vec<ArrayRef> = vec![Arc::new(BinaryArray::from(bytes)), Arc::new(StringArray::from(paths))];
+    let nulls = valid.map(NullBuffer::from);
+    Ok(Arc::new(StructArray::try_new(image_fields(), arrays, nulls).map_err(|e| e.to_string())?))
+}
+
+fn state_list(values: Vec<f32>) -> Result<ArrayRef, String> {
+    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    Ok(Arc::new(
+        FixedSizeListArray::try_new(item, 16, Arc::new(Float32Array::from(values)), None).map_err(|e| e.to_string())?,
+    ))
+}
+
+/// One row per frame of `rows` (frame `f` of episode `e`), as an arrow batch.
+fn batch(rows: &[(&ShardEpisode, usize)]) -> Result<RecordBatch, String> {
+    let col_i64 = |g: &dyn Fn(&ShardEpisode, usize) -> i64| -> ArrayRef {
+        Arc::new(Int64Array::from(rows.iter().map(|(e, f)| g(e, *f)).collect::<Vec<_>>()))
+    };
+    let col_str = |v: Vec<&str>| -> ArrayRef { Arc::new(StringArray::from(v)) };
+    let path = |e: &ShardEpisode, kind: &str, f: usize| {
+        format!("{}/{}/{kind}/{f:06}.png", e.input.patient_id, e.input.episode_id)
+    };
+    let mut cols: Vec<ArrayRef> = vec![
+        col_i64(&|e, f| e.index_start + f as i64),
+        col_i64(&|e, _| e.episode_index),
+        col_i64(&|_, f| f as i64),
+        Arc::new(Float64Array::from(
+            rows.iter()
+                .map(|(e, f)| (e.input.timestamps_ns[*f] - e.input.timestamps_ns[0]) as f64 * 1e-9)
+                .collect::<Vec<_>>(),
+        )),
+        col_i64(&|e, f| e.input.timestamps_ns[f]),
+        col_str(rows.iter().map(|(e, _)| e.input.episode_id.as_str()).collect()),
+        col_str(rows.iter().map(|(e, _)| e.input.patient_id.as_str()).collect()),
+        col_str(rows.iter().map(|(e, _)| e.input.scene_id.as_str()).collect()),
+        col_str(rows.iter().map(|(e, _)| e.split).collect()),
+        image_struct(
+            rows.iter().map(|(e, f)| Some(e.images.color[*f].as_slice())).collect(),
+            rows.iter().map(|(e, f)| Some(path(e, "color", *f))).collect(),
+            None,
+        )?,
+    ];
+    let has_depth: Vec<bool> =
+        rows.iter().map(|(e, f)| e.images.depth.as_ref().is_some_and(|d| !d[*f].is_empty())).collect();
+    cols.push(image_struct(
+        rows.iter()
+            .zip(&has_depth)
+            .map(|((e, f), &h)| if h { e.images.depth.as_ref().map(|d| d[*f].as_slice()) } else { None })
+            .collect(),
+        rows.iter().zip(&has_depth).map(|((e, f), &h)| h.then(|| path(e, "depth", *f))).collect(),
+        if has_depth.iter().all(|&h| h) { None } else { Some(has_depth.clone()) },
+    )?);
+    cols.push(state_list(rows.iter().flat_map(|(e, f)| e.input.states[*f]).collect())?);
+    cols.push(state_list(rows.iter().flat_map(|(e, f)| e.input.actions[*f]).collect())?);
+    for k in 0..16 {
+        cols.push(Arc::new(Float32Array::from(rows.iter().map(|(e, f)| e.input.states[*f][k]).collect::<Vec<_>>())));
+    }
+    RecordBatch::try_new(frame_schema(), cols).map_err(|e| e.to_string())
+}
+
+/// The parquet bytes of a shard holding `episodes` in order.
+pub(crate) fn write_shard(episodes: &[ShardEpisode], params: &ShardParams) -> Result<Vec<u8>, String> {
+    let props = writer_properties(params)?;
+    let mut w = ArrowWriter::try_new(Vec::new(), frame_schema(), Some(props)).map_err(|e| e.to_string())?;
+    let rows: Vec<(&ShardEpisode, usize)> =
+        episodes.iter().flat_map(|e| (0..e.input.frames()).map(move |f| (e, f))).collect();
+    for chunk in rows.chunks(params.row_group_rows) {
+        w.write(&batch(chunk)?).map_err(|e| e.to_string())?;
+    }
+    w.into_inner().map_err(|e| e.to_string())
+}

@@ -1,0 +1,405 @@
+//! [`write_dataset`]: episodes → one dataset version directory.
+//!
+//! ```text
+//! <version_dir>/dataset.json
+//! <version_dir>/SHA256SUMS                       every other file, `sha256sum -c` format
+//! <version_dir>/data/<split>/<patient>.parquet   one shard per patient, whole episodes
+//! <version_dir>/mcap/<patient>/<episode>.mcap
+//! <version_dir>/meta/{splits,stats,episodes}.json
+//! <version_dir>/<extra files>                    e.g. scenes/<patient>/scene.json, as given
+//! ```
+//!
+//! The directory is written beside its final place and renamed in; a previous version (which may
+//! be the same directory) lends every shard and MCAP whose content key is unchanged, byte for byte.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use sha2::{Digest, Sha256};
+
+use crate::error::{Result, ShardError, io_err};
+use crate::features::frame_features;
+use crate::input::{EpisodeInput, hex, is_safe_id, sha256_hex};
+use crate::manifest::{
+    DatasetInfo, DatasetManifest, EpisodeEntry, FORMAT, FileEntry, Provenance, SCHEMA_VERSION, Totals, to_json_bytes,
+};
+use crate::parquet_shard::{ShardEpisode, write_shard};
+use crate::params::ShardParams;
+use crate::split::assign_splits;
+use crate::stats::feature_stats;
+
+/// A file copied into the version as is (scene files, meshes …).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExtraFile {
+    /// Relative `/`-separated destination, e.g. `scenes/case_00001/scene.json`.
+    pub dest: String,
+    pub source: PathBuf,
+}
+
+/// Everything a dataset version is made of.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetInputs {
+    pub info: DatasetInfo,
+    pub provenance: Provenance,
+    pub episodes: Vec<EpisodeInput>,
+    pub extra_files: Vec<ExtraFile>,
+}
+
+/// What [`write_dataset`] did (this is the stage's metrics record; timings are the caller's).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DatasetSummary {
+    pub dir: PathBuf,
+    pub version: String,
+    pub patients: u64,
+    pub episodes: u64,
+    pub frames: u64,
+    /// Paths of shards and MCAPs written anew.
+    pub written: Vec<String>,
+    /// Paths reused byte for byte from the previous version.
+    pub reused: Vec<String>,
+    pub bytes: u64,
+}
+
+pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    }
+    std::fs::write(path, bytes).map_err(io_err(path))
+}
+
+fn entry(path: &str, kind: &str, bytes: &[u8]) -> FileEntry {
+    FileEntry {
+        path: path.into(),
+        kind: kind.into(),
+        sha256: sha256_hex(bytes),
+        size: bytes.len() as u64,
+        rows: 0,
+        episodes: vec![],
+        patient_id: None,
+        split: None,
+        content_key: None,
+    }
+}
+
+/// Reads the previous version's manifest, if there is a readable one.
+fn read_prev(dir: Option<&Path>) -> Option<(PathBuf, DatasetManifest)> {
+    let dir = dir?;
+    let bytes = std::fs::read(dir.join("dataset.json")).ok()?;
+    Some((dir.to_path_buf(), serde_json::from_slice(&bytes).ok()?))
+}
+
+/// The previous version's bytes of `path` when it was made from the same `key` and is intact.
+fn reusable(prev: Option<&(PathBuf, DatasetManifest)>, path: &str, key: &str) -> Option<Vec<u8>> {
+    let (dir, m) = prev?;
+    let e = m.files.iter().find(|f| f.path == path && f.content_key.as_deref() == Some(key))?;
+    let bytes = std::fs::read(dir.join(path)).ok()?;
+    (sha256_hex(&bytes) == e.sha256).then_some(bytes)
+}
+
+fn key_of(parts: &[&[u8]]) -> String {
+    let mut h = Sha256::new();
+    for p in parts {
+        h.update((p.len() as u64).to_le_bytes());
+        h.update(p);
+    }
+    hex(&h.finalize())
+}
+
+struct PatientResult {
+    files: Vec<FileEntry>,
+    episodes: Vec<EpisodeEntry>,
+    written: Vec<String>,
+    reused: Vec<String>,
+}
+
+/// Stable ids: an episode that keeps its key and length keeps its `episode_index` and `index`
+/// range from the previous version; others are numbered after the previous maximum. In a fresh
+/// build they are contiguous in (patient, episode) order.
+fn allocate_ids(sorted: &[&EpisodeInput], prev: Option<&DatasetManifest>) -> Vec<(i64, i64)> {
+    let old: BTreeMap<&str, &EpisodeEntry> =
+        prev.map(|m| m.episodes.iter().map(|e| (e.key.as_str(), e)).collect()).unwrap_or_default();
+    let mut next_ep = old.values().map(|e| e.episode_index + 1).max().unwrap_or(0);
+    let mut next_ix = old.values().map(|e| e.index_start + e.length as i64).max().unwrap_or(0);
+    sorted
+        .iter()
+        .map(|ep| {
+            let key = format!("{}/{}", ep.patient_id, ep.episode_id);
+            match old.get(key.as_str()) {
+                Some(e) if e.length == ep.frames() as u64 => (e.episode_index, e.index_start),
+                _ => {
+                    let ids = (next_ep, next_ix);
+                    next_ep += 1;
+                    next_ix += ep.frames() as i64;
+                    ids
+                }
+            }
+        })
+        .collect()
+}
+
+fn shard_patient(
+    patient: &str,
+    split: &str,
+    eps: &[(&EpisodeInput, (i64, i64))],
+    params: &ShardParams,
+    prev: Option<&(PathBuf, DatasetManifest)>,
+    tmp: &Path,
+) -> Result<PatientResult> {
+    let loaded: Vec<_> = eps.iter().map(|(e, _)| e.load_images()).collect::<Result<_>>()?;
+    let hashes: Vec<String> = eps.iter().zip(&loaded).map(|((e, _), im)| e.content_hash(im)).collect();
+    let version = crate::VERSION.to_le_bytes();
+    let pq_params = format!("{}:{}:{:?}", params.row_group_rows, params.zstd_level, params.image_encoding);
+    let mut parts: Vec<Vec<u8>> = vec![version.to_vec(), pq_params.into_bytes(), patient.into(), split.into()];
+    for ((_, (ei, ix)), h) in eps.iter().zip(&hashes) {
+        parts.push(format!("{ei}:{ix}:{h}").into_bytes());
+    }
+    let shard_key = key_of(&parts.iter().map(Vec::as_slice).collect::<Vec<_>>());
+    let shard_path = format!("data/{split}/{patient}.parquet");
+    let mut res = PatientResult { files: vec![], episodes: vec![], written: vec![], reused: vec![] };
+
+    let (shard, mcaps) = rayon::join(
+        || -> Result<(Vec<u8>, bool)> {
+            if let Some(b) = reusable(prev, &shard_path, &shard_key) {
+                return Ok((b, true));
+            }
+            let rows: Vec<ShardEpisode> = eps
+                .iter()
+                .zip(&loaded)
+                .map(|((e, (ei, ix)), im)| ShardEpisode { input: e, images: im, episode_index: *ei, index_start: *ix, split })
+                .collect();
+            let bytes = write_shard(&rows, params)
+                .map_err(|reason| ShardError::Parquet { path: tmp.join(&shard_path), reason })?;
+            Ok((bytes, false))
+        },
+        || -> Result<Vec<Option<(String, String, Vec<u8>, bool)>>> {
+            if !params.write_mcap {
+                return Ok(vec![None; eps.len()]);
+            }
+            let mc_params = format!("{}:{}", params.mcap_chunk_bytes, params.mcap_zstd_level);
+            eps.par_iter()
+                .zip(&loaded)
+                .zip(&hashes)
+                .map(|(((e, _), im), h)| {
+                    let path = format!("mcap/{patient}/{}.mcap", e.episode_id);
+                    let key = key_of(&[&version[..], mc_params.as_bytes(), split.as_bytes(), h.as_bytes()]);
+                    if let Some(b) = reusable(prev, &path, &key) {
+                        return Ok(Some((path, key, b, true)));
+                    }
+                    let b = crate::mcap_episode::write_episode_mcap(e, im, split, params)
+                        .map_err(|reason| ShardError::Mcap { path: tmp.join(&path), reason })?;
+                    Ok(Some((path, key, b, false)))
+                })
+                .collect()
+        },
+    );
+    let (shard, shard_reused) = shard?;
+    write_file(&tmp.join(&shard_path), &shard)?;
+    let keys: Vec<String> = eps.iter().map(|(e, _)| format!("{patient}/{}", e.episode_id)).collect();
+    let total: u64 = eps.iter().map(|(e, _)| e.frames() as u64).sum();
+    res.files.push(FileEntry {
+        rows: total,
+        episodes: keys.clone(),
+        patient_id: Some(patient.into()),
+        split: Some(split.into()),
+        content_key: Some(shard_key),
+        ..entry(&shard_path, "parquet", &shard)
+    });
+    (if shard_reused { &mut res.reused } else { &mut res.written }).push(shard_path.clone());
+
+    let mut row = 0u64;
+    for (i, (((e, (ei, ix)), h), mc)) in eps.iter().zip(&hashes).zip(mcaps?).enumerate() {
+        let mut mcap_path = None;
+        if let Some((path, key, bytes, reused)) = mc {
+            write_file(&tmp.join(&path), &bytes)?;
+            res.files.push(FileEntry {
+                rows: e.frames() as u64,
+                episodes: vec![keys[i].clone()],
+                patient_id: Some(patient.into()),
+                split: Some(split.into()),
+                content_key: Some(key),
+                ..entry(&path, "mcap", &bytes)
+            });
+            (if reused { &mut res.reused } else { &mut res.written }).push(path.clone());
+            mcap_path = Some(path);
+        }
+        res.episodes.push(EpisodeEntry {
+            episode_index: *ei,
+            key: keys[i].clone(),
+            episode_id: e.episode_id.clone(),
+            patient_id: patient.into(),
+            scene_id: e.scene_id.clone(),
+            split: split.into(),
+            length: e.frames() as u64,
+            file: shard_path.clone(),
+            row_start: row,
+            index_start: *ix,
+            mcap: mcap_path,
+            first_timestamp_ns: e.timestamps_ns[0],
+            last_timestamp_ns: *e.timestamps_ns.last().unwrap_or(&0),
+            has_depth: e.has_depth(),
+            content_sha256: h.clone(),
+        });
+        row += e.frames() as u64;
+    }
+    Ok(res)
+}
+
+/// The text of a SHA256SUMS file over `entries` (path, sha256), sorted by path.
+pub(crate) fn sha256sums(mut entries: Vec<(String, String)>) -> String {
+    entries.sort();
+    entries.iter().map(|(p, h)| format!("{h}  {p}\n")).collect()
+}
+
+/// Writes the dataset version `inputs` into `version_dir` (see the module doc); returns what was
+/// written and what was reused from `prev_version_dir`. Same inputs and parameters, same bytes.
+pub fn write_dataset(
+    inputs: &DatasetInputs,
+    params: &ShardParams,
+    prev_version_dir: Option<&Path>,
+    version_dir: &Path,
+) -> Result<DatasetSummary> {
+    params.validate().map_err(ShardError::Params)?;
+    let mut seen = BTreeSet::new();
+    for ep in &inputs.episodes {
+        ep.check()?;
+        if !seen.insert((ep.patient_id.as_str(), ep.episode_id.as_str())) {
+            return Err(ep.err("episode id appears twice for this patient"));
+        }
+    }
+    for x in &inputs.extra_files {
+        let ok = !x.dest.is_empty()
+            && x.dest.split('/').all(is_safe_id)
+            && !["dataset.json", "SHA256SUMS"].contains(&x.dest.as_str())
+            && !["data", "mcap", "meta"].contains(&x.dest.split('/').next().unwrap_or(""));
+        if !ok {
+            return Err(ShardError::Params(format!("extra file destination {:?} is not a safe relative path outside data/, mcap/, meta/", x.dest)));
+        }
+    }
+    let mut sorted: Vec<&EpisodeInput> = inputs.episodes.iter().collect();
+    sorted.sort_by(|a, b| (&a.patient_id, &a.episode_id).cmp(&(&b.patient_id, &b.episode_id)));
+    let patients: Vec<String> = sorted.iter().map(|e| e.patient_id.clone()).collect::<BTreeSet<_>>().into_iter().collect();
+    let splits = assign_splits(&patients, params);
+    let prev = read_prev(prev_version_dir);
+    let ids = allocate_ids(&sorted, prev.as_ref().map(|(_, m)| m));
+
+    let parent = version_dir.parent().unwrap_or(Path::new("."));
+    let base = version_dir.file_name().and_then(|s| s.to_str()).unwrap_or("dataset");
+    let tmp = parent.join(format!(".{base}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
+    let result = (|| -> Result<DatasetSummary> {
+        let mut by_patient: BTreeMap<&str, Vec<(&EpisodeInput, (i64, i64))>> = BTreeMap::new();
+        for (e, id) in sorted.iter().zip(&ids) {
+            by_patient.entry(e.patient_id.as_str()).or_default().push((e, *id));
+        }
+        let results: Vec<PatientResult> = by_patient
+            .par_iter()
+            .map(|(p, eps)| {
+                let split = splits.split_of(p).unwrap_or("train");
+                shard_patient(p, split, eps, params, prev.as_ref(), &tmp)
+            })
+            .collect::<Result<_>>()?;
+        let mut files = vec![];
+        let mut episodes = vec![];
+        let (mut written, mut reused) = (vec![], vec![]);
+        for r in results {
+            files.extend(r.files);
+            episodes.extend(r.episodes);
+            written.extend(r.written);
+            reused.extend(r.reused);
+        }
+        for x in &inputs.extra_files {
+            let bytes = std::fs::read(&x.source).map_err(io_err(&x.source))?;
+            write_file(&tmp.join(&x.dest), &bytes)?;
+            files.push(entry(&x.dest, "extra", &bytes));
+        }
+        episodes.sort_by_key(|e| e.episode_index);
+
+        let f64_rows = |f: &dyn Fn(&EpisodeInput) -> &Vec<[f32; 16]>| -> Vec<[f64; 16]> {
+            sorted.iter().flat_map(|e| f(e).iter().map(|r| r.map(f64::from))).collect()
+        };
+        let mut stats = BTreeMap::new();
+        for (name, rows) in [("observation.state", f64_rows(&|e| &e.states)), ("action", f64_rows(&|e| &e.actions))] {
+            if let Some(s) = feature_stats(rows.iter().map(|r| &r[..]), 16) {
+                stats.insert(name.to_string(), s);
+            }
+        }
+        let t: Vec<[f64; 1]> = sorted
+            .iter()
+            .flat_map(|e| e.timestamps_ns.iter().map(|t| [(t - e.timestamps_ns[0]) as f64 * 1e-9]))
+            .collect();
+        if let Some(s) = feature_stats(t.iter().map(|r| &r[..]), 1) {
+            stats.insert("timestamp".to_string(), s);
+        }
+
+        let mut frames_per_split = BTreeMap::new();
+        for e in &episodes {
+            *frames_per_split.entry(e.split.clone()).or_insert(0) += e.length;
+        }
+        let totals = Totals {
+            patients: patients.len() as u64,
+            episodes: episodes.len() as u64,
+            frames: episodes.iter().map(|e| e.length).sum(),
+            frames_per_split,
+        };
+        for (name, bytes) in [
+            ("meta/splits.json", to_json_bytes(&splits)),
+            ("meta/stats.json", to_json_bytes(&stats)),
+            ("meta/episodes.json", to_json_bytes(&episodes)),
+        ] {
+            write_file(&tmp.join(name), &bytes)?;
+            files.push(entry(name, "json", &bytes));
+        }
+        files.sort_by(|a, b| a.path.cmp(&b.path));
+        let info: &DatasetInfo = &inputs.info;
+        let manifest = DatasetManifest {
+            format: FORMAT.into(),
+            schema_version: SCHEMA_VERSION,
+            shard_version: crate::VERSION,
+            name: info.name.clone(),
+            version: info.version.clone(),
+            description: info.description.clone(),
+            license: info.license.clone(),
+            creators: info.creators.clone(),
+            url: info.url.clone(),
+            provenance: inputs.provenance.clone(),
+            parameters: params.clone(),
+            features: frame_features(),
+            splits,
+            stats,
+            totals: totals.clone(),
+            files: files.clone(),
+            episodes,
+        };
+        let dj = to_json_bytes(&manifest);
+        write_file(&tmp.join("dataset.json"), &dj)?;
+        let mut sums: Vec<(String, String)> = files.iter().map(|f| (f.path.clone(), f.sha256.clone())).collect();
+        sums.push(("dataset.json".into(), sha256_hex(&dj)));
+        write_file(&tmp.join("SHA256SUMS"), sha256sums(sums).as_bytes())?;
+        written.sort();
+        reused.sort();
+        Ok(DatasetSummary {
+            dir: version_dir.to_path_buf(),
+            version: info.version.clone(),
+            patients: totals.patients,
+            episodes: totals.episodes,
+            frames: totals.frames,
+            written,
+            reused,
+            bytes: files.iter().map(|f| f.size).sum::<u64>() + dj.len() as u64,
+        })
+    })();
+    match result {
+        Ok(summary) => {
+            crate::release::replace_dir(&tmp, version_dir)?;
+            Ok(summary)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            Err(e)
+        }
+    }
+}

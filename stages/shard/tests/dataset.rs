@@ -1,0 +1,123 @@
+//! End-to-end over the library: write, rewrite, change a patient, release, verify, diff.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use surgforge_shard::synthetic::{synthetic_episode, synthetic_inputs};
+use surgforge_shard::{
+    DatasetInfo, DatasetInputs, EpisodeInput, Provenance, ShardError, ShardParams, diff, release, verify, write_dataset,
+};
+
+fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
+    DatasetInputs {
+        info: DatasetInfo {
+            name: "t".into(),
+            version: "1.0.0".into(),
+            description: "test".into(),
+            license: "CC-BY-4.0".into(),
+            creators: vec![],
+            url: None,
+        },
+        provenance: Provenance { manifest_hash: "m".into(), code_version: "c".into(), ..Default::default() },
+        episodes,
+        extra_files: vec![],
+    }
+}
+
+fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, d: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
+        for e in std::fs::read_dir(d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, out)
+            } else {
+                out.insert(p.strip_prefix(root).unwrap().to_string_lossy().into(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+fn params() -> ShardParams {
+    ShardParams { row_group_rows: 3, ..Default::default() }
+}
+
+#[test]
+fn deterministic_incremental_verified_and_diffed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = inputs(synthetic_inputs(3, 2, 5, 16));
+    let a = tmp.path().join("a");
+    let s = write_dataset(&data, &params(), None, &a).unwrap();
+    assert_eq!((s.patients, s.episodes, s.frames), (3, 6, 30));
+    assert_eq!(s.written.len(), 3 + 6);
+    assert!(verify(&a).is_empty(), "{:?}", verify(&a));
+
+    // From scratch again: identical bytes. Over itself: everything reused, still identical.
+    let b = tmp.path().join("b");
+    write_dataset(&data, &params(), None, &b).unwrap();
+    assert_eq!(tree(&a), tree(&b));
+    let s = write_dataset(&data, &params(), Some(&b), &b).unwrap();
+    assert!(s.written.is_empty() && s.reused.len() == 9);
+    assert_eq!(tree(&a), tree(&b));
+
+    // Patient 1 gets longer episodes: only its shard and MCAPs are rewritten.
+    let mut changed = data.clone();
+    for ep in changed.episodes.iter_mut().filter(|e| e.patient_id == "case_00001") {
+        let scene = ep.scene.clone();
+        *ep = EpisodeInput::from_episode("case_00001", "case_00001", &synthetic_episode(&ep.episode_id, 7, 16, 99)).unwrap();
+        ep.scene = scene;
+    }
+    let c = tmp.path().join("c");
+    let s = write_dataset(&changed, &params(), Some(&a), &c).unwrap();
+    assert!(s.written.iter().all(|p| p.contains("case_00001")), "{:?}", s.written);
+    assert_eq!(s.written.len(), 3);
+    assert!(verify(&c).is_empty(), "{:?}", verify(&c));
+    let (ta, tc) = (tree(&a), tree(&c));
+    for (p, bytes) in &ta {
+        if (p.starts_with("data/") || p.starts_with("mcap/")) && !p.contains("case_00001") {
+            assert_eq!(Some(bytes), tc.get(p), "{p}");
+        }
+    }
+    let d = diff(&a, &c).unwrap();
+    assert_eq!(d.episodes_changed, vec!["case_00001/demo_000", "case_00001/demo_001"]);
+    assert!(d.episodes_added.is_empty() && d.episodes_removed.is_empty());
+    assert_eq!(d.files_changed.iter().filter(|f| f.starts_with("data/")).count(), 1);
+    assert!(diff(&a, &b).unwrap().is_empty());
+
+    // Releases: identical is a no-op, different content under the same version is refused.
+    let rel = tmp.path().join("releases");
+    let r = release(&a, &rel).unwrap();
+    assert!(!r.unchanged);
+    assert!(verify(&r.dir).is_empty(), "{:?}", verify(&r.dir));
+    assert!(release(&b, &rel).unwrap().unchanged);
+    assert!(matches!(release(&c, &rel), Err(ShardError::ReleaseExists { .. })));
+
+    // One flipped byte anywhere is found.
+    for (p, bytes) in tree(&r.dir) {
+        let path = r.dir.join(&p);
+        let mut f = bytes.clone();
+        let i = f.len() / 2;
+        f[i] ^= 0x20;
+        std::fs::write(&path, &f).unwrap();
+        assert!(!verify(&r.dir).is_empty(), "flipped byte in {p} not found");
+        std::fs::write(&path, &bytes).unwrap();
+    }
+    assert!(verify(&r.dir).is_empty());
+}
+
+#[test]
+fn bad_inputs_are_errors_that_name_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut eps = synthetic_inputs(1, 1, 3, 8);
+    eps[0].states.pop();
+    let e = write_dataset(&inputs(eps), &params(), None, &tmp.path().join("x")).unwrap_err().to_string();
+    assert!(e.contains("case_00000") && e.contains("demo_000") && e.contains("3 frames, 2 states"), "{e}");
+    let mut eps = synthetic_inputs(1, 1, 3, 8);
+    eps[0].episode_id = "../up".into();
+    assert!(write_dataset(&inputs(eps), &params(), None, &tmp.path().join("x")).is_err());
+    let bad = ShardParams { train_fraction: 0.9, ..Default::default() };
+    assert!(matches!(write_dataset(&inputs(vec![]), &bad, None, &tmp.path().join("x")), Err(ShardError::Params(_))));
+    assert!(!tmp.path().join("x").exists());
+}
