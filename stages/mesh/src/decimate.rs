@@ -155,12 +155,89 @@ impl Queue {
     }
 }
 
+/// Vertex → triangles incidence in one flat arena: each vertex owns a run `[start, start + cap)`
+/// of which the first `len` slots are used. A run that fills up moves to the arena's end with
+/// twice the room, so pushes are amortised O(1) and nothing is allocated per collapse. Runs of
+/// nearby vertices sit side by side (marching cubes numbers vertices in scan order), which keeps
+/// the link and flip tests in cache; per-vertex `Vec`s cost a pointer chase and a miss each.
+struct Incidence {
+    /// start, len, cap per vertex.
+    span: Vec<[u32; 3]>,
+    arena: Vec<u32>,
+}
+
+impl Incidence {
+    fn new(nv: usize, triangles: &[[u32; 3]]) -> Self {
+        let mut degree = vec![0u32; nv];
+        for t in triangles {
+            for &v in t {
+                degree[v as usize] += 1;
+            }
+        }
+        let mut span = Vec::with_capacity(nv);
+        let mut start = 0u32;
+        for &d in &degree {
+            // Room to grow: a surviving vertex gains about two triangles per collapse into it.
+            let cap = d + d / 2 + 2;
+            span.push([start, 0, cap]);
+            start += cap;
+        }
+        let mut inc = Incidence { span, arena: vec![u32::MAX; start as usize] };
+        for (ti, t) in triangles.iter().enumerate() {
+            for &v in t {
+                inc.push(v, ti as u32);
+            }
+        }
+        inc
+    }
+
+    #[inline]
+    fn of(&self, v: u32) -> &[u32] {
+        let [start, len, _] = self.span[v as usize];
+        &self.arena[start as usize..(start + len) as usize]
+    }
+
+    #[inline]
+    fn len(&self, v: u32) -> usize {
+        self.span[v as usize][1] as usize
+    }
+
+    fn push(&mut self, v: u32, t: u32) {
+        let [start, len, cap] = self.span[v as usize];
+        if len == cap {
+            let new_start = self.arena.len() as u32;
+            self.arena.extend_from_within(start as usize..(start + len) as usize);
+            self.arena.resize(self.arena.len() + len as usize, u32::MAX);
+            self.span[v as usize] = [new_start, len, 2 * cap];
+            self.arena[(new_start + len) as usize] = t;
+        } else {
+            self.arena[(start + len) as usize] = t;
+        }
+        self.span[v as usize][1] += 1;
+    }
+
+    /// Removes `t` from v's run (order not kept).
+    fn remove(&mut self, v: u32, t: u32) {
+        let [start, len, _] = self.span[v as usize];
+        let run = &mut self.arena[start as usize..(start + len) as usize];
+        if let Some(i) = run.iter().position(|&s| s == t) {
+            run.swap(i, len as usize - 1);
+            self.span[v as usize][1] -= 1;
+        }
+    }
+
+    /// Empties v's run.
+    fn clear(&mut self, v: u32) {
+        self.span[v as usize][1] = 0;
+    }
+}
+
 struct Decimator {
     pos: Vec<[f64; 3]>,
     quadric: Vec<Quadric>,
     tris: Vec<[u32; 3]>,
     tri_alive: Vec<bool>,
-    vtris: Vec<Vec<u32>>,
+    vtris: Incidence,
     stamp: Vec<u32>,
     alive: Vec<bool>,
     queue: Queue,
@@ -189,8 +266,7 @@ impl Decimator {
     fn new(mesh: &Mesh) -> Self {
         let nv = mesh.vertices.len();
         let mut quadric = vec![Quadric::default(); nv];
-        let mut vtris = vec![Vec::with_capacity(6); nv];
-        for (ti, t) in mesh.triangles.iter().enumerate() {
+        for t in &mesh.triangles {
             let p = mesh.corners(t);
             let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
             let l = norm(n);
@@ -201,16 +277,13 @@ impl Decimator {
                     quadric[v as usize].add(&q);
                 }
             }
-            for &v in t {
-                vtris[v as usize].push(ti as u32);
-            }
         }
         Decimator {
             pos: mesh.vertices.clone(),
             quadric,
             tris: mesh.triangles.clone(),
             tri_alive: vec![true; mesh.triangles.len()],
-            vtris,
+            vtris: Incidence::new(nv, &mesh.triangles),
             stamp: vec![0; nv],
             alive: vec![true; nv],
             queue: Queue::default(),
@@ -279,7 +352,7 @@ impl Decimator {
         // The two triangles on edge uv and their opposite vertices.
         let mut opposite = [u32::MAX; 2];
         let mut n_edge = 0;
-        for &t in &self.vtris[u as usize] {
+        for &t in self.vtris.of(u) {
             let tri = self.tris[t as usize];
             if tri.contains(&v) {
                 if n_edge == 2 {
@@ -302,13 +375,13 @@ impl Decimator {
         }
         self.epoch += 2;
         let (ring_u, common_mark) = (self.epoch, self.epoch + 1);
-        for &t in &self.vtris[u as usize] {
+        for &t in self.vtris.of(u) {
             for &w in &self.tris[t as usize] {
                 self.mark[w as usize] = ring_u;
             }
         }
         let mut common = 0;
-        for &t in &self.vtris[v as usize] {
+        for &t in self.vtris.of(v) {
             for &w in &self.tris[t as usize] {
                 if w != u && w != v && self.mark[w as usize] == ring_u {
                     if w != opposite[0] && w != opposite[1] {
@@ -321,12 +394,12 @@ impl Decimator {
         }
         // A component with only the two wings (a tetrahedron: on a closed manifold a vertex has
         // as many neighbours as triangles) must not fold flat.
-        if common != 2 || (self.vtris[u as usize].len() == 3 && self.vtris[v as usize].len() == 3) {
+        if common != 2 || (self.vtris.len(u) == 3 && self.vtris.len(v) == 3) {
             return false;
         }
         // Edge-link: the opposite vertices must not form a triangle with u and with v both.
         let has_tri = |s: &Self, a: u32| {
-            s.vtris[a as usize].iter().any(|&t| {
+            s.vtris.of(a).iter().any(|&t| {
                 let tri = s.tris[t as usize];
                 tri.contains(&opposite[0]) && tri.contains(&opposite[1])
             })
@@ -342,7 +415,7 @@ impl Decimator {
                 // a does not move: its triangles (but the two that vanish) stay as they are.
                 continue;
             }
-            for &t in &self.vtris[a as usize] {
+            for &t in self.vtris.of(a) {
                 let tri = self.tris[t as usize];
                 if tri.contains(&u) && tri.contains(&v) {
                     continue;
@@ -388,7 +461,7 @@ impl Decimator {
         let mut fresh = std::mem::take(&mut self.fresh);
         fresh.clear();
         let (ring_u, seen) = (self.epoch, self.epoch + 1);
-        for &t in &self.vtris[v as usize] {
+        for &t in self.vtris.of(v) {
             for &w in &self.tris[t as usize] {
                 let m = &mut self.mark[w as usize];
                 if w != v && *m != ring_u && *m != seen {
@@ -409,21 +482,22 @@ impl Decimator {
         self.alive[v as usize] = false;
         self.stamp[u as usize] += 1;
         self.stamp[v as usize] += 1;
-        let vt = std::mem::take(&mut self.vtris[v as usize]);
-        for t in vt {
+        for i in 0..self.vtris.len(v) {
+            let t = self.vtris.of(v)[i];
             let tri = self.tris[t as usize];
             if tri.contains(&u) {
                 self.tri_alive[t as usize] = false;
                 for &w in &tri {
                     if w != v {
-                        self.vtris[w as usize].retain(|&s| s != t);
+                        self.vtris.remove(w, t);
                     }
                 }
             } else {
                 self.tris[t as usize] = tri.map(|w| if w == v { u } else { w });
-                self.vtris[u as usize].push(t);
+                self.vtris.push(u, t);
             }
         }
+        self.vtris.clear(v);
         for &w in &fresh {
             self.push(u, w);
         }
