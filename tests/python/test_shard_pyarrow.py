@@ -131,8 +131,15 @@ def test_mcap_reads_decodes_and_has_a_summary(dataset):
                 "/tool/state": "surgforge.ToolState",
             }
             counts = {}
-            for schema, channel, message, decoded in reader.iter_decoded_messages():
+            factory = DecoderFactory()
+            for schema, channel, message in reader.iter_messages():
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                if channel.message_encoding == "json":
+                    assert schema.encoding == "jsonschema"
+                    decoded = json.loads(message.data)
+                else:
+                    assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
+                    decoded = factory.decoder_for(channel.message_encoding, schema)(message.data)
                 if channel.topic == "/camera/color":
                     assert decoded.format == "png" and decoded.data[:4] == b"\x89PNG"
                     assert decoded.timestamp.ToNanoseconds() == message.log_time
@@ -143,14 +150,14 @@ def test_mcap_reads_decodes_and_has_a_summary(dataset):
                     assert sorted(e.id for e in decoded.entities) == ["kidney", "tumor"]
                     assert len(decoded.entities[0].triangles[0].indices) == 12
                 if channel.topic == "/camera/calibration":
-                    assert decoded.width == 32 and len(decoded.k) == 9
+                    assert decoded.width == 32 and len(decoded.K) == 9 and len(decoded.P) == 12
                 if channel.topic == "/tool/state":
                     assert set(decoded["state"]) == set(STATE_NAMES)
             assert counts == {"/camera/color": 6, "/camera/depth": 6, "/camera/calibration": 6, "/tf": 18,
                               "/scene": 1, "/tool/state": 6}
             assert summary.statistics.message_count == sum(counts.values())
             # seeking by time through the message indexes
-            later = list(reader.iter_messages(topics=["/camera/color"], start_time=f_start(m, f) + 60_000_000))
+            later = list(reader.iter_messages(topics=["/camera/color"], starting_at=f_start(m, f) + 60_000_000))
             assert len(later) == 4
 
 

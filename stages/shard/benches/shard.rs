@@ -22,7 +22,8 @@ fn npy_f32(bytes: &[u8]) -> Vec<f32> {
 /// The peers' frames as `patients` patients of 10 episodes each, or `None`.
 fn peer_frames(n: usize, patients: usize) -> Option<Vec<EpisodeInput>> {
     let dir = PathBuf::from(std::env::var("PEERS_DIR").unwrap_or_else(|_| "/tmp/peers".into())).join("data/frames");
-    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join(format!("meta_{n}.json"))).ok()?).ok()?;
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join(format!("meta_{n}.json"))).ok()?).ok()?;
     let rgb = std::fs::read(dir.join(format!("rgb_{n}.bin"))).ok()?;
     let dep = std::fs::read(dir.join(format!("depth_{n}.bin"))).ok()?;
     let states = npy_f32(&std::fs::read(dir.join(format!("state_{n}.npy"))).ok()?);

@@ -28,8 +28,12 @@ fn run(args: &[String]) -> Result<i32, String> {
     match args.first().map(String::as_str) {
         Some("write") => {
             let out = PathBuf::from(arg(args, "--out").ok_or("--out DIR")?);
-            let (p, e, f, s) =
-                (num(args, "--patients", 3), num(args, "--episodes", 2), num(args, "--frames", 6), num(args, "--size", 32));
+            let (p, e, f, s) = (
+                num(args, "--patients", 3),
+                num(args, "--episodes", 2),
+                num(args, "--frames", 6),
+                num(args, "--size", 32),
+            );
             let mut episodes = synthetic_inputs(p, e, f, s as u32);
             if let Some(changed) = arg(args, "--change") {
                 let scene = Arc::new(synthetic_scene());
@@ -76,7 +80,8 @@ fn run(args: &[String]) -> Result<i32, String> {
                 extra_files: vec![],
             };
             let prev = arg(args, "--prev").map(PathBuf::from);
-            let summary = surgforge_shard::write_dataset(&inputs, &params, prev.as_deref(), &out).map_err(|e| e.to_string())?;
+            let summary =
+                surgforge_shard::write_dataset(&inputs, &params, prev.as_deref(), &out).map_err(|e| e.to_string())?;
             println!("{}", serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?);
             Ok(0)
         }

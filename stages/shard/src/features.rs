@@ -63,14 +63,32 @@ pub fn frame_features() -> Vec<FeatureSpec> {
         f("scene_id", "string", &[1], None, "simulation scene of the patient"),
         f("split", "string", &[1], None, "train, validation or test (patient-level)"),
         f("observation.image", "image", &[3], None, "colour frame, 8-bit RGB PNG (height × width × 3)"),
-        f("observation.depth", "image", &[1], Some("mm"), "depth frame, 16-bit grey PNG, millimetres, 0 = no return; null without depth"),
+        f(
+            "observation.depth",
+            "image",
+            &[1],
+            Some("mm"),
+            "depth frame, 16-bit grey PNG, millimetres, 0 = no return; null without depth",
+        ),
         FeatureSpec {
             names: Some(names.clone()),
-            ..f("observation.state", "float32", &[16], Some("mm, quaternion xyzw, 0/1, rad"), "tool state at this frame, scene frame")
+            ..f(
+                "observation.state",
+                "float32",
+                &[16],
+                Some("mm, quaternion xyzw, 0/1, rad"),
+                "tool state at this frame, scene frame",
+            )
         },
         FeatureSpec {
             names: Some(names),
-            ..f("action", "float32", &[16], Some("mm, quaternion xyzw, 0/1, rad"), "the next frame's state (the last frame holds)")
+            ..f(
+                "action",
+                "float32",
+                &[16],
+                Some("mm, quaternion xyzw, 0/1, rad"),
+                "the next frame's state (the last frame holds)",
+            )
         },
     ];
     for (n, u) in STATE_NAMES.iter().zip(state_units()) {

@@ -96,7 +96,10 @@ pub(crate) fn parse_states_csv(path: &Path, text: &str) -> Result<(Vec<i64>, Vec
     want.extend(STATE_NAMES.iter().map(|s| s.to_string()));
     want.extend(STATE_NAMES.iter().map(|s| format!("action_{s}")));
     if cols != want {
-        return Err(dir_err(path, format!("header is {header:?}, expected frame,timestamp_ns,<16 states>,<16 action_>")));
+        return Err(dir_err(
+            path,
+            format!("header is {header:?}, expected frame,timestamp_ns,<16 states>,<16 action_>"),
+        ));
     }
     let (mut ts, mut st, mut ac) = (Vec::new(), Vec::new(), Vec::new());
     for (n, line) in lines.enumerate() {
@@ -161,11 +164,8 @@ impl EpisodeInput {
     /// Builds an input from an in-memory episode, encoding its frames as PNG the way
     /// `write_episode_dir` does (same bytes).
     pub fn from_episode(patient_id: &str, scene_id: &str, episode: &Episode) -> Result<EpisodeInput> {
-        let err = |reason: String| ShardError::Input {
-            patient: patient_id.to_string(),
-            episode: episode.id.clone(),
-            reason,
-        };
+        let err =
+            |reason: String| ShardError::Input { patient: patient_id.to_string(), episode: episode.id.clone(), reason };
         let color: Vec<Vec<u8>> = episode
             .frames
             .par_iter()
@@ -209,10 +209,13 @@ impl EpisodeInput {
 
     /// Checks lengths, ids and timestamps.
     pub(crate) fn check(&self) -> Result<()> {
-        for (what, id) in [("patient_id", &self.patient_id), ("scene_id", &self.scene_id), ("episode_id", &self.episode_id)]
+        for (what, id) in
+            [("patient_id", &self.patient_id), ("scene_id", &self.scene_id), ("episode_id", &self.episode_id)]
         {
             if !is_safe_id(id) {
-                return Err(self.err(format!("{what} {id:?} must be non-empty ASCII letters, digits, '.', '_' or '-', not starting with '.'")));
+                return Err(self.err(format!(
+                    "{what} {id:?} must be non-empty ASCII letters, digits, '.', '_' or '-', not starting with '.'"
+                )));
             }
         }
         let n = self.frames();
@@ -252,7 +255,10 @@ impl EpisodeInput {
             }),
             FrameImages::Dir { dir, has_depth } => {
                 let load = |sub: &str| -> Result<Vec<Vec<u8>>> {
-                    (0..self.frames()).into_par_iter().map(|i| read(&dir.join(sub).join(format!("{i:06}.png")))).collect()
+                    (0..self.frames())
+                        .into_par_iter()
+                        .map(|i| read(&dir.join(sub).join(format!("{i:06}.png"))))
+                        .collect()
                 };
                 let color = load("color")?;
                 let depth = if *has_depth { Some(load("depth")?) } else { None };

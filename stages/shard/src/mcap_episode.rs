@@ -128,11 +128,15 @@ pub(crate) fn write_episode_mcap(
 
     let color = out.channel::<CompressedImage>("/camera/color")?;
     let depth = if images.depth.is_some() { Some(out.channel::<CompressedImage>("/camera/depth")?) } else { None };
-    let calib = if ep.camera_info.is_some() { Some(out.channel::<CameraCalibration>("/camera/calibration")?) } else { None };
+    let calib =
+        if ep.camera_info.is_some() { Some(out.channel::<CameraCalibration>("/camera/calibration")?) } else { None };
     let tf = out.channel::<FrameTransform>("/tf")?;
     let scene_meshes = ep.scene.as_ref().filter(|s| !s.meshes.is_empty());
     let scene = if scene_meshes.is_some() { Some(out.channel::<SceneUpdate>("/scene")?) } else { None };
-    let tool_sid = out.w.add_schema("surgforge.ToolState", "jsonschema", tool_state_schema().as_bytes()).map_err(|e| e.to_string())?;
+    let tool_sid = out
+        .w
+        .add_schema("surgforge.ToolState", "jsonschema", tool_state_schema().as_bytes())
+        .map_err(|e| e.to_string())?;
     let tool = out.w.add_channel(tool_sid, "/tool/state", "json", &BTreeMap::new()).map_err(|e| e.to_string())?;
 
     let meta: BTreeMap<String, String> = [

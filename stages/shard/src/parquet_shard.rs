@@ -41,7 +41,7 @@ fn state_list_type() -> DataType {
     DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 16)
 }
 
-/// The arrow schema of every shard (without key-value metadata).
+/// The arrow schema of every shard, with the `huggingface` and `surgforge` metadata.
 pub fn frame_schema() -> SchemaRef {
     let mut fields = vec![
         Field::new("index", DataType::Int64, false),
@@ -62,7 +62,12 @@ pub fn frame_schema() -> SchemaRef {
         fields.push(Field::new(format!("observation.state.{n}"), DataType::Float32, false));
     }
     debug_assert_eq!(fields.len(), frame_features().len());
-    Arc::new(Schema::new(fields))
+    // On the arrow schema (not only the file's key-value list), so that pyarrow's
+    // `schema.metadata` and Hugging Face `datasets` see it.
+    // (arrow's `Metadata` keeps keys sorted, so the encoded ARROW:schema is deterministic)
+    let metadata: std::collections::HashMap<String, String> =
+        key_value_metadata().into_iter().filter_map(|kv| Some((kv.key, kv.value?))).collect();
+    Arc::new(Schema::new_with_metadata(fields, metadata))
 }
 
 /// The shard's key-value metadata: `huggingface` (features for `datasets`) and `surgforge`
@@ -75,7 +80,10 @@ fn key_value_metadata() -> Vec<KeyValue> {
         "position_unit": "mm",
         "features": frame_features(),
     });
-    vec![KeyValue::new("huggingface".into(), huggingface_metadata()), KeyValue::new("surgforge".into(), ours.to_string())]
+    vec![
+        KeyValue::new("huggingface".into(), huggingface_metadata()),
+        KeyValue::new("surgforge".into(), ours.to_string()),
+    ]
 }
 
 fn writer_properties(params: &ShardParams) -> Result<WriterProperties, String> {
@@ -98,7 +106,11 @@ fn writer_properties(params: &ShardParams) -> Result<WriterProperties, String> {
     Ok(b.build())
 }
 
-fn image_struct(bytes: Vec<Option<&[u8]>>, paths: Vec<Option<String>>, valid: Option<Vec<bool>>) -> Result<ArrayRef, String> {
+fn image_struct(
+    bytes: Vec<Option<&[u8]>>,
+    paths: Vec<Option<String>>,
+    valid: Option<Vec<bool>>,
+) -> Result<ArrayRef, String> {
     let arrays: Vec<ArrayRef> = vec![Arc::new(BinaryArray::from(bytes)), Arc::new(StringArray::from(paths))];
     let nulls = valid.map(NullBuffer::from);
     Ok(Arc::new(StructArray::try_new(image_fields(), arrays, nulls).map_err(|e| e.to_string())?))

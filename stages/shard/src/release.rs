@@ -165,14 +165,24 @@ pub fn croissant(m: &DatasetManifest, dj_sha: &str) -> Value {
 
 fn stats_table(m: &DatasetManifest) -> String {
     let mut s = String::new();
-    let names = m.features.iter().find(|f| f.name == "observation.state").and_then(|f| f.names.clone()).unwrap_or_default();
+    let names =
+        m.features.iter().find(|f| f.name == "observation.state").and_then(|f| f.names.clone()).unwrap_or_default();
     for feat in ["observation.state", "action"] {
         let Some(st) = m.stats.get(feat) else { continue };
-        s += &format!("\n`{feat}` ({} frames)\n\n| element | min | max | mean | std | q01 | q99 |\n|---|---|---|---|---|---|---|\n", st.count);
+        s += &format!(
+            "\n`{feat}` ({} frames)\n\n| element | min | max | mean | std | q01 | q99 |\n|---|---|---|---|---|---|---|\n",
+            st.count
+        );
         for i in 0..st.min.len() {
             s += &format!(
                 "| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
-                names.get(i).map_or("?", String::as_str), st.min[i], st.max[i], st.mean[i], st.std[i], st.q01[i], st.q99[i]
+                names.get(i).map_or("?", String::as_str),
+                st.min[i],
+                st.max[i],
+                st.mean[i],
+                st.std[i],
+                st.q01[i],
+                st.q99[i]
             );
         }
     }
@@ -182,18 +192,31 @@ fn stats_table(m: &DatasetManifest) -> String {
 /// The README.md dataset card.
 pub fn dataset_card(m: &DatasetManifest) -> String {
     let mut s = format!("# {} {}\n\n", m.name, m.version);
-    s += &format!("{}\n\n", if m.description.is_empty() { "Surgical-robot imitation-learning dataset." } else { &m.description });
+    s += &format!(
+        "{}\n\n",
+        if m.description.is_empty() { "Surgical-robot imitation-learning dataset." } else { &m.description }
+    );
     s += &format!(
         "- {} patients, {} episodes, {} frames (synchronised RGB-D + 16-value tool state + action)\n- license: {}\n- made by surgforge (code {}; manifest {}; shard format {}, dataset.json schema {})\n\n",
-        m.totals.patients, m.totals.episodes, m.totals.frames, if m.license.is_empty() { "unspecified" } else { &m.license },
-        m.provenance.code_version, m.provenance.manifest_hash, m.shard_version, m.schema_version
+        m.totals.patients,
+        m.totals.episodes,
+        m.totals.frames,
+        if m.license.is_empty() { "unspecified" } else { &m.license },
+        m.provenance.code_version,
+        m.provenance.manifest_hash,
+        m.shard_version,
+        m.schema_version
     );
     s += "## Contents\n\n```text\ndata/<split>/<patient>.parquet   one shard per patient, one row per frame\nmcap/<patient>/<episode>.mcap   one MCAP per episode (Foxglove protobuf schemas)\ndataset.json                    manifest: provenance, features, splits, stats, files, episodes\nmeta/{splits,stats,episodes}.json\ncroissant.json                  Croissant 1.1 metadata (with RAI fields)\nSHA256SUMS                      `sha256sum -c SHA256SUMS`\n```\n\n";
     s += "## Features\n\n| column | dtype | shape | unit | description |\n|---|---|---|---|---|\n";
     for f in &m.features {
         s += &format!(
             "| `{}` | {} | {:?} | {} | {} |\n",
-            f.name, f.dtype, f.shape, f.unit.as_deref().unwrap_or(""), f.description
+            f.name,
+            f.dtype,
+            f.shape,
+            f.unit.as_deref().unwrap_or(""),
+            f.description
         );
     }
     s += "\nImages are Hugging Face `Image` structs (`bytes`, `path`) holding PNG bytes; depth is a 16-bit PNG in millimetres (0 = no return).\n\n## Splits (patient-level)\n\n";

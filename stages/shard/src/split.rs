@@ -77,7 +77,12 @@ pub fn assign_splits(patients: &[String], params: &ShardParams) -> Splits {
     if params.validation_fraction > 0.0 {
         fractions.insert("validation".into(), params.validation_fraction);
     }
-    Splits { method: "patient-level, sha256(seed:patient_id) order".into(), seed: params.split_seed, fractions, patients: out }
+    Splits {
+        method: "patient-level, sha256(seed:patient_id) order".into(),
+        seed: params.split_seed,
+        fractions,
+        patients: out,
+    }
 }
 
 #[cfg(test)]

@@ -35,15 +35,8 @@ pub fn feature_stats<'a>(rows: impl Iterator<Item = &'a [f64]>, dims: usize) -> 
     if n == 0 {
         return None;
     }
-    let mut s = FeatureStats {
-        count: n as u64,
-        min: vec![],
-        max: vec![],
-        mean: vec![],
-        std: vec![],
-        q01: vec![],
-        q99: vec![],
-    };
+    let mut s =
+        FeatureStats { count: n as u64, min: vec![], max: vec![], mean: vec![], std: vec![], q01: vec![], q99: vec![] };
     for mut c in cols {
         // Kahan-free two-pass mean/variance in f64 is exact enough for f32 inputs.
         let mean = c.iter().sum::<f64>() / n as f64;

@@ -21,12 +21,14 @@ pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Ep
                 for x in 0..w {
                     let inside = x >= sq && x < sq + size / 4 && y >= size / 3 && y < size / 3 + size / 4;
                     let v = (x * 7 + y * 3 + variant * 11 + i as u32) as u8;
-                    data.extend_from_slice(&if inside { [230, 230, 235] } else { [150u8.wrapping_add(v / 4), 60 + v / 8, 50] });
+                    data.extend_from_slice(&if inside {
+                        [230, 230, 235]
+                    } else {
+                        [150u8.wrapping_add(v / 4), 60 + v / 8, 50]
+                    });
                 }
             }
-            let depth: Vec<u16> = (0..h)
-                .flat_map(|y| (0..w).map(move |x| (90 + y * 3 + x + variant) as u16))
-                .collect();
+            let depth: Vec<u16> = (0..h).flat_map(|y| (0..w).map(move |x| (90 + y * 3 + x + variant) as u16)).collect();
             Frame {
                 timestamp_ns: 1_000_000_000 + i as i64 * 33_333_333,
                 color: RgbImage { width: w, height: h, data },
@@ -39,9 +41,22 @@ pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Ep
             let t = i as f32 / 30.0 + variant as f32;
             let (s, c) = ((0.5 * t).sin(), (0.5 * t).cos());
             [
-                10.0 * s, 5.0 * c, 40.0 + t, 0.0, 0.0, (0.25 * t).sin(), (0.25 * t).cos(),
-                -10.0 * c, 4.0 * s, 42.0 - t, 0.0, (0.2 * t).sin(), 0.0, (0.2 * t).cos(),
-                if i % 10 < 5 { 1.0 } else { 0.0 }, 0.3 + 0.2 * s,
+                10.0 * s,
+                5.0 * c,
+                40.0 + t,
+                0.0,
+                0.0,
+                (0.25 * t).sin(),
+                (0.25 * t).cos(),
+                -10.0 * c,
+                4.0 * s,
+                42.0 - t,
+                0.0,
+                (0.2 * t).sin(),
+                0.0,
+                (0.2 * t).cos(),
+                if i % 10 < 5 { 1.0 } else { 0.0 },
+                0.3 + 0.2 * s,
             ]
         })
         .collect();
@@ -73,8 +88,18 @@ pub fn synthetic_scene() -> SceneGeometry {
     let tris = vec![[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]];
     SceneGeometry {
         meshes: vec![
-            SceneMesh { name: "kidney".into(), positions_mm: tet(50.0, [0.0; 3]), triangles: tris.clone(), rgba: [0.7, 0.3, 0.3, 1.0] },
-            SceneMesh { name: "tumor".into(), positions_mm: tet(12.0, [20.0, 5.0, 5.0]), triangles: tris, rgba: [0.9, 0.8, 0.3, 1.0] },
+            SceneMesh {
+                name: "kidney".into(),
+                positions_mm: tet(50.0, [0.0; 3]),
+                triangles: tris.clone(),
+                rgba: [0.7, 0.3, 0.3, 1.0],
+            },
+            SceneMesh {
+                name: "tumor".into(),
+                positions_mm: tet(12.0, [20.0, 5.0, 5.0]),
+                triangles: tris,
+                rgba: [0.9, 0.8, 0.3, 1.0],
+            },
         ],
         camera_pose: Some(ScenePose { translation_mm: [0.0, 0.0, 100.0], rotation_xyzw: [1.0, 0.0, 0.0, 0.0] }),
     }

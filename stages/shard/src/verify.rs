@@ -145,7 +145,10 @@ fn check_parquet(bytes: Vec<u8>, path: &str, m: &DatasetManifest, pr: &mut Probl
 
 fn check_manifest(dir: &Path, m: &DatasetManifest, pr: &mut Problems) {
     if m.format != FORMAT || m.schema_version != SCHEMA_VERSION {
-        pr.add("dataset.json", format!("format {:?} schema {}, expected {FORMAT:?} {SCHEMA_VERSION}", m.format, m.schema_version));
+        pr.add(
+            "dataset.json",
+            format!("format {:?} schema {}, expected {FORMAT:?} {SCHEMA_VERSION}", m.format, m.schema_version),
+        );
     }
     let mut paths = BTreeSet::new();
     for f in &m.files {
@@ -195,8 +198,12 @@ fn check_manifest(dir: &Path, m: &DatasetManifest, pr: &mut Problems) {
         ranges.push((e.index_start, e.index_start + e.length as i64, e.key.as_str()));
         let shard = m.files.iter().find(|f| f.path == e.file && f.kind == "parquet");
         match shard {
-            None => pr.add("dataset.json", format!("episode {} points at {}, which is not a listed shard", e.key, e.file)),
-            Some(f) if !f.episodes.contains(&e.key) => pr.add("dataset.json", format!("shard {} does not list episode {}", f.path, e.key)),
+            None => {
+                pr.add("dataset.json", format!("episode {} points at {}, which is not a listed shard", e.key, e.file))
+            }
+            Some(f) if !f.episodes.contains(&e.key) => {
+                pr.add("dataset.json", format!("shard {} does not list episode {}", f.path, e.key))
+            }
             _ => {}
         }
         if let Some(mc) = &e.mcap

@@ -24,8 +24,8 @@ use crate::input::{EpisodeInput, hex, is_safe_id, sha256_hex};
 use crate::manifest::{
     DatasetInfo, DatasetManifest, EpisodeEntry, FORMAT, FileEntry, Provenance, SCHEMA_VERSION, Totals, to_json_bytes,
 };
-use crate::parquet_shard::{ShardEpisode, write_shard};
 use crate::params::ShardParams;
+use crate::parquet_shard::{ShardEpisode, write_shard};
 use crate::split::assign_splits;
 use crate::stats::feature_stats;
 
@@ -166,7 +166,13 @@ fn shard_patient(
             let rows: Vec<ShardEpisode> = eps
                 .iter()
                 .zip(&loaded)
-                .map(|((e, (ei, ix)), im)| ShardEpisode { input: e, images: im, episode_index: *ei, index_start: *ix, split })
+                .map(|((e, (ei, ix)), im)| ShardEpisode {
+                    input: e,
+                    images: im,
+                    episode_index: *ei,
+                    index_start: *ix,
+                    split,
+                })
                 .collect();
             let bytes = write_shard(&rows, params)
                 .map_err(|reason| ShardError::Parquet { path: tmp.join(&shard_path), reason })?;
@@ -273,12 +279,16 @@ pub fn write_dataset(
             && !["dataset.json", "SHA256SUMS"].contains(&x.dest.as_str())
             && !["data", "mcap", "meta"].contains(&x.dest.split('/').next().unwrap_or(""));
         if !ok {
-            return Err(ShardError::Params(format!("extra file destination {:?} is not a safe relative path outside data/, mcap/, meta/", x.dest)));
+            return Err(ShardError::Params(format!(
+                "extra file destination {:?} is not a safe relative path outside data/, mcap/, meta/",
+                x.dest
+            )));
         }
     }
     let mut sorted: Vec<&EpisodeInput> = inputs.episodes.iter().collect();
     sorted.sort_by(|a, b| (&a.patient_id, &a.episode_id).cmp(&(&b.patient_id, &b.episode_id)));
-    let patients: Vec<String> = sorted.iter().map(|e| e.patient_id.clone()).collect::<BTreeSet<_>>().into_iter().collect();
+    let patients: Vec<String> =
+        sorted.iter().map(|e| e.patient_id.clone()).collect::<BTreeSet<_>>().into_iter().collect();
     let splits = assign_splits(&patients, params);
     let prev = read_prev(prev_version_dir);
     let ids = allocate_ids(&sorted, prev.as_ref().map(|(_, m)| m));

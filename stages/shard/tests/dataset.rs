@@ -66,7 +66,8 @@ fn deterministic_incremental_verified_and_diffed() {
     let mut changed = data.clone();
     for ep in changed.episodes.iter_mut().filter(|e| e.patient_id == "case_00001") {
         let scene = ep.scene.clone();
-        *ep = EpisodeInput::from_episode("case_00001", "case_00001", &synthetic_episode(&ep.episode_id, 7, 16, 99)).unwrap();
+        *ep = EpisodeInput::from_episode("case_00001", "case_00001", &synthetic_episode(&ep.episode_id, 7, 16, 99))
+            .unwrap();
         ep.scene = scene;
     }
     let c = tmp.path().join("c");
