@@ -86,6 +86,9 @@ impl Quadric {
 #[derive(Default)]
 struct Queue(Vec<u128>);
 
+/// Children per heap node.
+const ARITY: usize = 4;
+
 impl Queue {
     fn entry(cost: f64, u: u32, v: u32, stamps: u32) -> u128 {
         ((cost as f32).to_bits() as u128) << 96 | (u as u128) << 64 | (v as u128) << 32 | stamps as u128
@@ -99,7 +102,7 @@ impl Queue {
     /// Builds the heap from unordered entries in O(n).
     fn from_vec(v: Vec<u128>) -> Self {
         let mut q = Queue(v);
-        for i in (0..q.0.len().div_ceil(4)).rev() {
+        for i in (0..q.0.len().div_ceil(ARITY)).rev() {
             q.sift_down(i);
         }
         q
@@ -110,7 +113,7 @@ impl Queue {
         let mut i = h.len();
         h.push(x);
         while i > 0 {
-            let p = (i - 1) / 4;
+            let p = (i - 1) / ARITY;
             if h[p] <= x {
                 break;
             }
@@ -135,12 +138,12 @@ impl Queue {
         let n = h.len();
         let x = h[i];
         loop {
-            let c = 4 * i + 1;
+            let c = ARITY * i + 1;
             if c >= n {
                 break;
             }
             let mut m = c;
-            for k in c + 1..(c + 4).min(n) {
+            for k in c + 1..(c + ARITY).min(n) {
                 if h[k] < h[m] {
                     m = k;
                 }
@@ -321,7 +324,11 @@ impl Decimator {
 
     /// The queue cost of collapsing edge uv: its quadric error plus the length regulariser.
     fn cost(&self, u: u32, v: u32) -> f64 {
-        let (_, e) = self.placement(u, v);
+        self.regularised(u, v, self.placement(u, v).1)
+    }
+
+    /// Quadric error `e` of edge uv plus the length regulariser.
+    fn regularised(&self, u: u32, v: u32, e: f64) -> f64 {
         let d = sub(self.pos[u as usize], self.pos[v as usize]);
         e + LENGTH_WEIGHT * dot(d, d)
     }
@@ -540,11 +547,16 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
         if !d.alive[u as usize] || !d.alive[v as usize] {
             continue;
         }
-        if d.stamps(u, v) != stamps {
-            d.push(u, v);
-            continue;
-        }
         let (x, e) = d.placement(u, v);
+        if d.stamps(u, v) != stamps {
+            // Stale: re-queue at today's cost, unless that is still the cheapest entry, in which
+            // case the heap would hand it straight back (same order, one push and pop saved).
+            let entry = Queue::entry(d.regularised(u, v, e), u, v, d.stamps(u, v));
+            if d.queue.0.first().is_some_and(|&top| top < entry) {
+                d.queue.push(entry);
+                continue;
+            }
+        }
         if e > max_err2 {
             break;
         }
