@@ -75,7 +75,10 @@ def test_parquet_schema_rows_and_metadata(dataset):
         assert json.loads(pf.schema_arrow.metadata[b"surgforge"])["depth_unit"] == "mm"
         rg = pf.metadata.row_group(0)
         col = [rg.column(i) for i in range(rg.num_columns)]
-        assert all(c.compression == "ZSTD" for c in col)
+        # zstd everywhere but the PNG bytes (compressed already; ShardParams.compress_images = false)
+        for c in col:
+            blob = c.path_in_schema in ("observation.image.bytes", "observation.depth.bytes")
+            assert c.compression == ("UNCOMPRESSED" if blob else "ZSTD"), c.path_in_schema
         idx = next(c for c in col if c.path_in_schema == "index")
         assert idx.statistics is not None and idx.statistics.has_min_max
         t = pf.read()

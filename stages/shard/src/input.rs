@@ -64,10 +64,10 @@ pub struct EpisodeInput {
     pub scene: Option<Arc<SceneGeometry>>,
 }
 
-/// An episode's PNG bytes, loaded.
+/// An episode's PNG bytes, loaded (shared, not copied, when they were in memory already).
 pub(crate) struct LoadedImages {
-    pub color: Vec<Vec<u8>>,
-    pub depth: Option<Vec<Vec<u8>>>,
+    pub color: Arc<Vec<Vec<u8>>>,
+    pub depth: Option<Arc<Vec<Vec<u8>>>>,
 }
 
 #[derive(serde::Deserialize)]
@@ -249,10 +249,9 @@ impl EpisodeInput {
     /// Loads the PNG bytes (reads the directory's files in parallel).
     pub(crate) fn load_images(&self) -> Result<LoadedImages> {
         match &self.images {
-            FrameImages::Memory { color_png, depth_png } => Ok(LoadedImages {
-                color: color_png.as_ref().clone(),
-                depth: depth_png.as_ref().map(|d| d.as_ref().clone()),
-            }),
+            FrameImages::Memory { color_png, depth_png } => {
+                Ok(LoadedImages { color: color_png.clone(), depth: depth_png.clone() })
+            }
             FrameImages::Dir { dir, has_depth } => {
                 let load = |sub: &str| -> Result<Vec<Vec<u8>>> {
                     (0..self.frames())
@@ -260,8 +259,8 @@ impl EpisodeInput {
                         .map(|i| read(&dir.join(sub).join(format!("{i:06}.png"))))
                         .collect()
                 };
-                let color = load("color")?;
-                let depth = if *has_depth { Some(load("depth")?) } else { None };
+                let color = Arc::new(load("color")?);
+                let depth = if *has_depth { Some(Arc::new(load("depth")?)) } else { None };
                 Ok(LoadedImages { color, depth })
             }
         }
@@ -284,7 +283,7 @@ impl EpisodeInput {
             field(&v.to_le_bytes());
         }
         field(serde_json::to_string(&self.camera_info).unwrap_or_default().as_bytes());
-        for png in &images.color {
+        for png in images.color.iter() {
             field(png);
         }
         match &images.depth {

@@ -28,8 +28,12 @@ pub struct ShardParams {
     /// Seed of the patient-level split (patients are ordered by sha256 of `seed:patient_id`).
     pub split_seed: u64,
     pub image_encoding: ImageEncoding,
-    /// zstd level of the parquet columns (PNG blobs are stored, not re-compressed harder).
+    /// zstd level of the parquet columns.
     pub zstd_level: i32,
+    /// Also zstd the PNG bytes of the image columns. Off by default: PNG is deflate-compressed
+    /// already (zstd gains ~0.02 % on it) and zstd over the blobs is most of the writer's CPU time.
+    /// Every other column is zstd.
+    pub compress_images: bool,
     /// Write one MCAP per episode (for Foxglove and Rerun).
     pub write_mcap: bool,
     /// MCAP chunk size before zstd, bytes.
@@ -48,6 +52,7 @@ impl Default for ShardParams {
             split_seed: 0,
             image_encoding: ImageEncoding::Png,
             zstd_level: 3,
+            compress_images: false,
             write_mcap: true,
             mcap_chunk_bytes: 4 << 20,
             mcap_zstd_level: 3,

@@ -99,7 +99,10 @@ fn writer_properties(params: &ShardParams) -> Result<WriterProperties, String> {
             let path = ColumnPath::new(vec![col.to_string(), leaf.to_string()]);
             b = b.set_column_dictionary_enabled(path.clone(), false);
             if leaf == "bytes" {
-                b = b.set_column_statistics_enabled(path, EnabledStatistics::None);
+                b = b.set_column_statistics_enabled(path.clone(), EnabledStatistics::None);
+                if !params.compress_images {
+                    b = b.set_column_compression(path, Compression::UNCOMPRESSED);
+                }
             }
         }
     }

@@ -147,9 +147,12 @@ fn shard_patient(
     tmp: &Path,
 ) -> Result<PatientResult> {
     let loaded: Vec<_> = eps.iter().map(|(e, _)| e.load_images()).collect::<Result<_>>()?;
-    let hashes: Vec<String> = eps.iter().zip(&loaded).map(|((e, _), im)| e.content_hash(im)).collect();
+    let hashes: Vec<String> = eps.par_iter().zip(&loaded).map(|((e, _), im)| e.content_hash(im)).collect();
     let version = crate::VERSION.to_le_bytes();
-    let pq_params = format!("{}:{}:{:?}", params.row_group_rows, params.zstd_level, params.image_encoding);
+    let pq_params = format!(
+        "{}:{}:{:?}:{}",
+        params.row_group_rows, params.zstd_level, params.image_encoding, params.compress_images
+    );
     let mut parts: Vec<Vec<u8>> = vec![version.to_vec(), pq_params.into_bytes(), patient.into(), split.into()];
     for ((_, (ei, ix)), h) in eps.iter().zip(&hashes) {
         parts.push(format!("{ei}:{ix}:{h}").into_bytes());
