@@ -6,7 +6,10 @@ use std::path::Path;
 fn kind(path: &Path) -> &'static str {
     let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
     if path.is_dir() {
-        return "dicom";
+        return if path.join("metadata.yaml").exists() { "bag" } else { "dicom" };
+    }
+    if name.ends_with(".mcap") || name.ends_with(".bag") {
+        return "bag";
     }
     if name.ends_with(".nii")
         || name.ends_with(".nii.gz")
@@ -38,8 +41,15 @@ pub fn inspect(path: &Path) -> Result<serde_json::Value, String> {
             v["kind"] = "dicom".into();
             Ok(v)
         }
+        "bag" => {
+            let summary = surgforge_demos::inspect_bag(path).map_err(|e| e.to_string())?;
+            let mut v = serde_json::to_value(summary).map_err(|e| e.to_string())?;
+            v["kind"] = "bag".into();
+            Ok(v)
+        }
         _ => Err(format!(
-            "{}: not a file inspect knows (NIfTI .nii/.nii.gz/.hdr/.img, or a DICOM series folder)",
+            "{}: not a file inspect knows (NIfTI .nii/.nii.gz/.hdr/.img, a DICOM series folder, a ROS bag: .mcap, \
+             .bag or a rosbag2 folder)",
             path.display()
         )),
     }

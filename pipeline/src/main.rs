@@ -61,8 +61,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Describe a file: a NIfTI image (header as stored, affine as nibabel reports it, value statistics)
-    /// or a DICOM series folder (the volume it makes).
+    /// Describe a file: a NIfTI image (header as stored, affine as nibabel reports it, value statistics),
+    /// a DICOM series folder (the volume it makes), or a ROS bag (.mcap, .bag, rosbag2 folder: profile,
+    /// per topic its type, message count, first and last log time).
     Inspect {
         file: PathBuf,
         #[arg(long)]

@@ -54,6 +54,8 @@ struct RawStages {
     mesh: Option<surgforge_mesh::MeshParams>,
     #[allow(dead_code)]
     scene: Option<surgforge_scene::SceneParams>,
+    #[allow(dead_code)]
+    demos: Option<surgforge_demos::DemoParams>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -182,7 +184,7 @@ impl Manifest {
                 id,
                 ct: resolve(p.ct.get_ref()),
                 labels: p.labels.as_ref().map(|l| resolve(l.get_ref())),
-                demos: p.demos.iter().map(|d| resolve(d.get_ref())).collect(),
+                demos: expand_demos(&p.demos, &resolve).map_err(|e| fail(format!("patients[{n}].demos: {e}")))?,
                 overrides,
                 origin: at(p.id.span()),
             });
@@ -245,6 +247,27 @@ impl Manifest {
         }
         t
     }
+}
+
+/// Demonstration paths, with globs expanded (sorted); a glob that matches nothing is an error.
+fn expand_demos(entries: &[Spanned<String>], resolve: &dyn Fn(&str) -> PathBuf) -> Result<Vec<PathBuf>, String> {
+    let mut out = Vec::new();
+    for entry in entries {
+        let path = resolve(entry.get_ref());
+        let text = path.to_string_lossy();
+        if text.contains(['*', '?', '[']) {
+            let mut found: Vec<PathBuf> =
+                glob::glob(&text).map_err(|e| format!("{:?}: {e}", entry.get_ref()))?.filter_map(Result::ok).collect();
+            if found.is_empty() {
+                return Err(format!("{:?} matches no file", entry.get_ref()));
+            }
+            found.sort();
+            out.extend(found);
+        } else {
+            out.push(path);
+        }
+    }
+    Ok(out)
 }
 
 /// Patient ids and dataset names become directory names: keep them portable.

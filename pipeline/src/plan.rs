@@ -31,7 +31,7 @@ pub fn plan_patient(
             let hash = cache.hash(&path).map_err(|e| {
                 (stage.name().to_string(), format!("{}: input `{name}` cannot be read: {e}", path.display()))
             })?;
-            inputs.insert(name.to_string(), hash);
+            inputs.insert(name, hash);
         }
         for dep in stage.deps() {
             let up = planned

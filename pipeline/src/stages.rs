@@ -32,7 +32,7 @@ pub trait Stage: Sync {
     /// Parses and checks the parameters, giving their canonical JSON with every default filled in.
     fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String>;
     /// External files this stage reads for `patient` (name → path).
-    fn input_files(&self, patient: &Patient) -> Vec<(&'static str, PathBuf)>;
+    fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)>;
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value>;
 }
 
@@ -57,10 +57,10 @@ impl Stage for CtStage {
         let p: surgforge_ct::stage::CtParams = typed(table)?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, patient: &Patient) -> Vec<(&'static str, PathBuf)> {
-        let mut v = vec![("ct", patient.ct.clone())];
+    fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)> {
+        let mut v = vec![("ct".to_string(), patient.ct.clone())];
         if let Some(l) = &patient.labels {
-            v.push(("labels", l.clone()));
+            v.push(("labels".to_string(), l.clone()));
         }
         v
     }
@@ -93,7 +93,7 @@ impl Stage for MeshStage {
         p.validate().map_err(|e| e.to_string())?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, _patient: &Patient) -> Vec<(&'static str, PathBuf)> {
+    fn input_files(&self, _patient: &Patient) -> Vec<(String, PathBuf)> {
         Vec::new()
     }
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
@@ -173,7 +173,7 @@ impl Stage for SceneStage {
         let p: surgforge_scene::SceneParams = typed(table)?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, _patient: &Patient) -> Vec<(&'static str, PathBuf)> {
+    fn input_files(&self, _patient: &Patient) -> Vec<(String, PathBuf)> {
         Vec::new()
     }
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
@@ -194,9 +194,68 @@ impl Stage for SceneStage {
     }
 }
 
+/// `demos`: the patient's recordings (ROS 2 bags in MCAP, rosbag2 folders, ROS 1 bags, recording
+/// folders, JIGSAWS trials) → episodes on the camera clock, one directory each under `episodes/`.
+/// A recording that cannot be ingested is a warning naming it; the others go on.
+pub struct DemosStage;
+
+impl Stage for DemosStage {
+    fn name(&self) -> &'static str {
+        "demos"
+    }
+    fn version(&self) -> u32 {
+        surgforge_demos::VERSION
+    }
+    fn deps(&self) -> &'static [&'static str] {
+        &["scene"]
+    }
+    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+        let p: surgforge_demos::DemoParams = typed(table)?;
+        p.resolved_mapping()?;
+        serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)> {
+        patient.demos.iter().enumerate().map(|(n, p)| (format!("demo:{n:04}"), p.clone())).collect()
+    }
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
+        let params: surgforge_demos::DemoParams = serde_json::from_value(ctx.params.clone())?;
+        let episodes_dir = ctx.out_dir.join("episodes");
+        std::fs::create_dir_all(&episodes_dir)?;
+        let scene_id = format!("{}/base", ctx.patient.id);
+        let mut episodes = Vec::new();
+        let mut failed = Vec::new();
+        let mut warnings = Vec::new();
+        for (source, result) in surgforge_demos::ingest::ingest_all(&ctx.patient.demos, &params) {
+            match result {
+                Ok(eps) => {
+                    for mut ep in eps {
+                        ep.id = format!("{}_{}", ctx.patient.id, ep.id);
+                        surgforge_demos::write_episode_dir(&ep, &episodes_dir)?;
+                        episodes.push(serde_json::json!({
+                            "id": ep.id,
+                            "source": source,
+                            "scene_id": scene_id,
+                            "frames": ep.frames.len(),
+                            "report": ep.report,
+                        }));
+                    }
+                }
+                Err(e) => {
+                    warnings.push(format!("recording not ingested: {e}"));
+                    failed.push(serde_json::json!({ "source": source, "error": e.to_string() }));
+                }
+            }
+        }
+        if ctx.patient.demos.is_empty() {
+            warnings.push("no demonstrations listed for this patient (`demos` in the manifest)".to_string());
+        }
+        Ok(serde_json::json!({ "episodes": episodes, "failed": failed, "warnings": warnings }))
+    }
+}
+
 /// Every stage, in an order where each comes after its dependencies.
 pub fn all() -> Vec<&'static dyn Stage> {
-    vec![&CtStage, &MeshStage, &SceneStage]
+    vec![&CtStage, &MeshStage, &SceneStage, &DemosStage]
 }
 
 /// `name` and everything it depends on, in run order.

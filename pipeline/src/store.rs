@@ -233,7 +233,8 @@ impl FingerprintCache {
         FingerprintCache { path, entries, dirty: false }
     }
 
-    /// The blake3 of `file`'s content (of every file in it, for a directory such as a DICOM series).
+    /// The blake3 of `file`'s content; for a directory (a DICOM series, a rosbag2 folder, a recording
+    /// folder) of the names and contents of everything in it, recursively, in sorted order.
     pub fn hash(&mut self, file: &Path) -> std::io::Result<String> {
         use std::os::unix::fs::MetadataExt;
         let meta = std::fs::metadata(file)?;
@@ -241,7 +242,7 @@ impl FingerprintCache {
             let mut names: Vec<PathBuf> = std::fs::read_dir(file)?.flatten().map(|e| e.path()).collect();
             names.sort();
             let mut h = blake3::Hasher::new();
-            for n in names.iter().filter(|n| n.is_file()) {
+            for n in names.iter().filter(|n| n.is_file() || n.is_dir()) {
                 h.update(n.file_name().map(|s| s.as_encoded_bytes()).unwrap_or_default());
                 h.update(self.hash(n)?.as_bytes());
             }

@@ -3,9 +3,7 @@
 
 use crate::manifest::Manifest;
 use crate::stages;
-use std::io::Read;
 use std::path::Path;
-use surgforge_ct::nifti::header::{HEADER_LEN, NiftiHeader};
 
 /// Every problem found, one line each, naming the patient, the key or file, and what is wrong.
 pub fn validate(manifest: &Manifest) -> Vec<String> {
@@ -39,16 +37,7 @@ pub fn validate(manifest: &Manifest) -> Vec<String> {
     problems
 }
 
-/// Reads just the header of a NIfTI file (through gzip if need be) and checks it.
+/// Reads just the header of a NIfTI-1 or NIfTI-2 file (through gzip if need be) and checks it.
 fn check_nifti(path: &Path) -> Result<(), String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-    let mut head = Vec::with_capacity(HEADER_LEN);
-    let gz = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gz"));
-    let read = if gz {
-        flate2::read::MultiGzDecoder::new(file).take(HEADER_LEN as u64).read_to_end(&mut head)
-    } else {
-        file.take(HEADER_LEN as u64).read_to_end(&mut head)
-    };
-    read.map_err(|e| format!("cannot read the header: {e}"))?;
-    NiftiHeader::parse(&head).map(|_| ()).map_err(|e| e.to_string())
+    surgforge_ct::nifti::read_header(path).map(|_| ()).map_err(|e| e.problem)
 }

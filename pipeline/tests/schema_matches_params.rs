@@ -33,6 +33,11 @@ fn scene_parameters_match() {
 }
 
 #[test]
+fn demos_parameters_match() {
+    assert_eq!(schema_keys("demos"), struct_keys(surgforge_demos::DemoParams::default()));
+}
+
+#[test]
 fn every_stage_has_a_schema_entry() {
     let listed: BTreeSet<String> =
         schema()["$defs"]["stages"]["properties"].as_object().unwrap().keys().cloned().collect();

@@ -75,7 +75,8 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
             .map_err(|e| CtError { file: e.path, problem: e.problem })?
             .volume
     } else {
-        nifti::read(inputs.ct).map_err(nifti_err)?.to_hu().map_err(err(inputs.ct))?
+        // Straight to HU: peak memory stays near the decoded volume's size.
+        nifti::read_hu(inputs.ct).map_err(nifti_err)?
     };
     let labels = match inputs.labels {
         Some(path) => {
