@@ -1,2 +1,253 @@
-//! `expert`: scripted tumour-removal demonstrations of a scene, rendered as RGB-D and written as ROS 2
-//! bags in MCAP (issue 7). Being built.
+//! `expert`: scripted tumour-removal demonstrations of a scene, rendered as RGB-D and written as
+//! ROS 2 bags in MCAP (issue 7).
+//!
+//! Takes a scene stage directory (scene.json, `<kidney>_target.ply`, `<tumour>_target.ply`, other
+//! organ meshes), a number of episodes, a seed and [`ExpertParams`]. Gives, in `out_dir`, one
+//! rosbag2 directory per episode, `episode_NNN/` with `episode_NNN_0.mcap` and `metadata.yaml`
+//! (see [`bag`] for the topics), and returns an [`EpisodeSummary`] per episode.
+//!
+//! Layers: [`pose`] and [`shapes`] (geometry), [`raster`] (the CPU renderer, no knowledge of
+//! surgery), [`scene`] (scene.json → [`ExpertScene`]), [`script`] (the task protocol as
+//! trajectories), [`tools`] (tool meshes and the per-frame draw list), [`bag`] (messages and
+//! metadata.yaml).
+//!
+//! Guarantees: the same scene, episodes, seed and parameters give the same bytes (the renderer
+//! is deterministic whatever the thread count; no clocks or host names are written); every
+//! failure is an [`ExpertError`] naming the file or field.
+
+pub mod bag;
+pub mod fixture;
+pub mod params;
+pub mod pose;
+pub mod raster;
+pub mod scene;
+pub mod script;
+pub mod shapes;
+pub mod tools;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+pub use params::ExpertParams;
+pub use raster::{Lighting, Rasteriser, RgbdFrame, View};
+pub use scene::ExpertScene;
+pub use script::{Script, Timeline, ToolSample};
+pub use tools::SceneMeshes;
+
+/// The stage's name in the pipeline.
+pub const NAME: &str = "expert";
+/// Bump whenever the same inputs and parameters would give other bytes.
+pub const VERSION: u32 = 1;
+/// The first camera frame's stamp of every episode, ns (fixed so that bags are reproducible).
+pub const T0_NS: i64 = 1_700_000_000_000_000_000;
+
+/// What went wrong, with what it was about.
+#[derive(Debug, thiserror::Error)]
+pub enum ExpertError {
+    #[error("{path}: field {field:?}: {why}")]
+    SceneJson { path: PathBuf, field: String, why: String },
+    #[error("scene: {0}")]
+    Scene(#[from] surgforge_scene::SceneError),
+    #[error("the scene cannot be demonstrated: {0}")]
+    BadScene(String),
+    #[error("parameter {name} = {value}: {why}")]
+    InvalidParameter { name: &'static str, value: String, why: &'static str },
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("writing the bag: {0}")]
+    Bag(#[from] surgforge_demos::DemoError),
+}
+
+/// SplitMix64: tiny and stable across platforms and releases.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(pub u64);
+
+impl SplitMix64 {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// The seed of episode `index` of a run seeded with `seed`.
+pub fn episode_seed(seed: u64, index: usize) -> u64 {
+    SplitMix64(seed ^ (index as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
+}
+
+/// One written demonstration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeSummary {
+    pub id: String,
+    /// The rosbag2 directory.
+    pub dir: PathBuf,
+    /// The MCAP file inside it.
+    pub mcap: PathBuf,
+    pub seed: u64,
+    pub frames: usize,
+    pub tool_samples: usize,
+    /// Messages per topic.
+    pub messages: BTreeMap<String, usize>,
+    /// First and last log time, ns.
+    pub start_ns: i64,
+    pub end_ns: i64,
+    /// Size of the MCAP file, bytes.
+    pub bytes: u64,
+    pub timeline: Timeline,
+    pub path_length_mm: f64,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ExpertError + '_ {
+    move |source| ExpertError::Io { path: path.to_path_buf(), source }
+}
+
+/// Camera frame `i`'s stamp, ns.
+pub fn frame_time_ns(camera_hz: f64, i: usize) -> i64 {
+    T0_NS + (i as f64 * 1e9 / camera_hz).round() as i64
+}
+
+/// Tool sample `k`'s stamp, ns.
+pub fn tool_time_ns(tool_hz: f64, k: usize) -> i64 {
+    T0_NS + (k as f64 * 1e9 / tool_hz).round() as i64
+}
+
+/// Seconds from the episode start of a stamp.
+fn seconds(t_ns: i64) -> f64 {
+    (t_ns - T0_NS) as f64 * 1e-9
+}
+
+/// What [`write_episode`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrittenBag {
+    pub frames: usize,
+    pub tool_samples: usize,
+    /// Messages per topic.
+    pub messages: BTreeMap<String, usize>,
+    /// First and last log time, ns.
+    pub start_ns: i64,
+    pub end_ns: i64,
+    pub mcap: PathBuf,
+}
+
+/// Renders every camera frame of `script` (the scene from `camera`) and writes one episode's bag
+/// directory `dir` (replaced if it exists). Frames are rendered 16 at a time over rayon's threads.
+pub fn write_episode(
+    scene_meshes: &SceneMeshes,
+    camera: &surgforge_scene::camera::Camera,
+    script: &Script,
+    params: &ExpertParams,
+    id: &str,
+    dir: &Path,
+) -> Result<WrittenBag, ExpertError> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(io(dir))?;
+    }
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let file_name = format!("{id}_0.mcap");
+    let mcap = dir.join(&file_name);
+    let mut w = bag::EpisodeBagWriter::create(&mcap, params.compression)?;
+    let frames = (script.duration_s() * params.camera_hz).floor() as usize + 1;
+    let last_frame_ns = frame_time_ns(params.camera_hz, frames - 1);
+    let mut tool_samples = 0;
+    while tool_time_ns(params.tool_hz, tool_samples) < last_frame_ns {
+        tool_samples += 1;
+    }
+    tool_samples += 1;
+    let view = View::of_camera(camera, params.z_near_mm, params.z_far_mm);
+    let lighting = Lighting::default();
+    let mut next_tool = 0;
+    const BATCH: usize = 16;
+    for first in (0..frames).step_by(BATCH) {
+        let batch: Vec<(i64, RgbdFrame)> = (first..(first + BATCH).min(frames))
+            .into_par_iter()
+            .map_init(Rasteriser::new, |r, i| {
+                let t = frame_time_ns(params.camera_hz, i);
+                let sample = script.sample(seconds(t));
+                let mut frame = RgbdFrame::default();
+                r.render(&view, &scene_meshes.draw_items(&sample), &lighting, &mut frame);
+                (t, frame)
+            })
+            .collect();
+        for (t, frame) in &batch {
+            while next_tool < tool_samples && tool_time_ns(params.tool_hz, next_tool) <= *t {
+                let tt = tool_time_ns(params.tool_hz, next_tool);
+                w.write_tools(&script.sample(seconds(tt)), tt)?;
+                next_tool += 1;
+            }
+            w.write_frame(frame, camera, *t)?;
+        }
+    }
+    while next_tool < tool_samples {
+        let tt = tool_time_ns(params.tool_hz, next_tool);
+        w.write_tools(&script.sample(seconds(tt)), tt)?;
+        next_tool += 1;
+    }
+    let (counts, start, end) = w.finish()?;
+    let meta = dir.join("metadata.yaml");
+    std::fs::write(&meta, bag::metadata_yaml(&file_name, &counts, start, end)).map_err(io(&meta))?;
+    let messages = counts.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    Ok(WrittenBag { frames, tool_samples, messages, start_ns: start, end_ns: end, mcap })
+}
+
+/// The expert stage: `episodes` demonstrations of the scene in `scene_dir`, written as rosbag2
+/// directories `out_dir/episode_NNN/`. Episode `i` is seeded with [`episode_seed`]`(seed, i)`.
+pub fn synth_demos(
+    scene_dir: &Path,
+    episodes: usize,
+    seed: u64,
+    params: &ExpertParams,
+    out_dir: &Path,
+) -> Result<Vec<EpisodeSummary>, ExpertError> {
+    params.validate()?;
+    let scene = ExpertScene::load(scene_dir)?;
+    synth_demos_of(&scene, episodes, seed, params, out_dir)
+}
+
+/// [`synth_demos`] on a scene already in memory.
+pub fn synth_demos_of(
+    scene: &ExpertScene,
+    episodes: usize,
+    seed: u64,
+    params: &ExpertParams,
+    out_dir: &Path,
+) -> Result<Vec<EpisodeSummary>, ExpertError> {
+    params.validate()?;
+    std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
+    let meshes = SceneMeshes::new(scene, params);
+    let camera = scene.recording_camera(params.width, params.height, params.fov_y_deg);
+    let mut out = Vec::with_capacity(episodes);
+    for index in 0..episodes {
+        let id = format!("episode_{index:03}");
+        let eseed = episode_seed(seed, index);
+        let script = Script::plan(scene, params, eseed)?;
+        let dir = out_dir.join(&id);
+        let WrittenBag { frames, tool_samples, messages, start_ns, end_ns, mcap } =
+            write_episode(&meshes, &camera, &script, params, &id, &dir)?;
+        let bytes = std::fs::metadata(&mcap).map_err(io(&mcap))?.len();
+        out.push(EpisodeSummary {
+            id,
+            dir,
+            mcap,
+            seed: eseed,
+            frames,
+            tool_samples,
+            messages,
+            start_ns,
+            end_ns,
+            bytes,
+            timeline: *script.timeline(),
+            path_length_mm: script.path_length_mm(),
+        });
+    }
+    Ok(out)
+}

@@ -1,0 +1,202 @@
+//! One demonstration → a rosbag2 directory: `<id>_0.mcap` (profile ros2, CDR, ros2msg schemas,
+//! written by `surgforge_demos::bag::Ros2BagWriter`) and `metadata.yaml` as rosbag2 (format
+//! version 9) writes it.
+//!
+//! Topics, in the scene frame (`frame_id` "scene"), positions in metres as ROS expects:
+//!
+//! | topic | type | rate |
+//! |---|---|---|
+//! | /camera/color/image_raw | sensor_msgs/msg/Image, rgb8 | camera_hz |
+//! | /camera/depth/image_raw | sensor_msgs/msg/Image, 16UC1, mm, little endian | camera_hz |
+//! | /camera/color/camera_info | sensor_msgs/msg/CameraInfo (plumb_bob, zero distortion) | camera_hz |
+//! | /tools/cauter/pose, /tools/grasper/pose | geometry_msgs/msg/PoseStamped | tool_hz |
+//! | /tools/grasper/jaw | sensor_msgs/msg/JointState, `grasper_jaw`, radians | tool_hz |
+//! | /tools/cauter/cutting | std_msgs/msg/Bool | tool_hz |
+//!
+//! Messages are in time order; at equal times the tools come before the camera. Log time =
+//! header stamp.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use surgforge_demos::bag::Ros2BagWriter;
+use surgforge_demos::messages::{CameraInfo, Header, Image, JointState, Pose, PoseStamped, RosMessage};
+use surgforge_scene::camera::Camera;
+
+use crate::ExpertError;
+use crate::pose::Rigid;
+use crate::raster::RgbdFrame;
+use crate::script::ToolSample;
+
+pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
+pub const DEPTH_TOPIC: &str = "/camera/depth/image_raw";
+pub const CAMERA_INFO_TOPIC: &str = "/camera/color/camera_info";
+pub const CAUTER_POSE_TOPIC: &str = "/tools/cauter/pose";
+pub const GRASPER_POSE_TOPIC: &str = "/tools/grasper/pose";
+pub const GRASPER_JAW_TOPIC: &str = "/tools/grasper/jaw";
+pub const CUTTING_TOPIC: &str = "/tools/cauter/cutting";
+/// The frame of the tool poses.
+pub const SCENE_FRAME: &str = "scene";
+/// The frame of the images (depth is registered to colour).
+pub const CAMERA_FRAME: &str = "camera_color_optical_frame";
+/// The joint name of the jaw opening.
+pub const JAW_JOINT: &str = "grasper_jaw";
+
+/// Every topic with its ROS 2 type, in the order metadata.yaml lists them.
+pub const TOPICS: [(&str, &str); 7] = [
+    (COLOR_TOPIC, "sensor_msgs/msg/Image"),
+    (DEPTH_TOPIC, "sensor_msgs/msg/Image"),
+    (CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo"),
+    (CAUTER_POSE_TOPIC, "geometry_msgs/msg/PoseStamped"),
+    (GRASPER_POSE_TOPIC, "geometry_msgs/msg/PoseStamped"),
+    (GRASPER_JAW_TOPIC, "sensor_msgs/msg/JointState"),
+    (CUTTING_TOPIC, "std_msgs/msg/Bool"),
+];
+
+fn header(stamp_ns: i64, frame: &str) -> Header {
+    Header { seq: 0, stamp_ns, frame_id: frame.into() }
+}
+
+/// A tool pose in ROS units: metres, quaternion (x, y, z, w).
+pub fn ros_pose(p: &Rigid) -> Pose {
+    Pose { position: p.translation.map(|x| x / 1000.0), orientation: p.quaternion() }
+}
+
+/// The CameraInfo of the recording camera (no distortion, P = [K | 0]).
+pub fn camera_info(cam: &Camera, stamp_ns: i64) -> CameraInfo {
+    CameraInfo {
+        header: header(stamp_ns, CAMERA_FRAME),
+        height: cam.height,
+        width: cam.width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        binning_x: 0,
+        binning_y: 0,
+        roi: Default::default(),
+    }
+}
+
+/// Writes messages into one MCAP file, counting them per topic.
+pub struct EpisodeBagWriter {
+    w: Ros2BagWriter,
+    counts: BTreeMap<&'static str, usize>,
+    first_ns: Option<i64>,
+    last_ns: i64,
+}
+
+impl EpisodeBagWriter {
+    pub fn create(path: &Path, compression: surgforge_demos::bag::ChunkCompression) -> Result<Self, ExpertError> {
+        Ok(Self { w: Ros2BagWriter::create(path, compression)?, counts: BTreeMap::new(), first_ns: None, last_ns: 0 })
+    }
+
+    fn put(&mut self, topic: &'static str, msg: &RosMessage, t: i64) -> Result<(), ExpertError> {
+        self.w.write(topic, msg, t)?;
+        *self.counts.entry(topic).or_default() += 1;
+        self.first_ns.get_or_insert(t);
+        self.last_ns = self.last_ns.max(t);
+        Ok(())
+    }
+
+    /// The four tool messages of one instant.
+    pub fn write_tools(&mut self, s: &ToolSample, t: i64) -> Result<(), ExpertError> {
+        let ps = |p: &Rigid| RosMessage::PoseStamped(PoseStamped { header: header(t, SCENE_FRAME), pose: ros_pose(p) });
+        self.put(CAUTER_POSE_TOPIC, &ps(&s.cauter), t)?;
+        self.put(GRASPER_POSE_TOPIC, &ps(&s.grasper), t)?;
+        let js = JointState {
+            header: header(t, SCENE_FRAME),
+            name: vec![JAW_JOINT.into()],
+            position: vec![s.jaw_rad],
+            velocity: vec![],
+            effort: vec![],
+        };
+        self.put(GRASPER_JAW_TOPIC, &RosMessage::JointState(js), t)?;
+        self.put(CUTTING_TOPIC, &RosMessage::Bool(s.cutting), t)
+    }
+
+    /// One camera frame: colour, depth (mm, little endian), camera info.
+    pub fn write_frame(&mut self, frame: &RgbdFrame, cam: &Camera, t: i64) -> Result<(), ExpertError> {
+        let (w, h) = (frame.width, frame.height);
+        let color = Image {
+            header: header(t, CAMERA_FRAME),
+            height: h,
+            width: w,
+            encoding: "rgb8".into(),
+            is_bigendian: false,
+            step: w * 3,
+            data: frame.rgb.clone(),
+        };
+        self.put(COLOR_TOPIC, &RosMessage::Image(color), t)?;
+        let depth = Image {
+            header: header(t, CAMERA_FRAME),
+            height: h,
+            width: w,
+            encoding: "16UC1".into(),
+            is_bigendian: false,
+            step: w * 2,
+            data: frame.depth_mm.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        };
+        self.put(DEPTH_TOPIC, &RosMessage::Image(depth), t)?;
+        self.put(CAMERA_INFO_TOPIC, &RosMessage::CameraInfo(Box::new(camera_info(cam, t))), t)
+    }
+
+    /// Closes the MCAP file; returns the per-topic counts and the first and last log times.
+    pub fn finish(self) -> Result<(BTreeMap<&'static str, usize>, i64, i64), ExpertError> {
+        self.w.finish()?;
+        Ok((self.counts, self.first_ns.unwrap_or(0), self.last_ns))
+    }
+}
+
+/// The text of a rosbag2 `metadata.yaml` (format version 9) for one MCAP file.
+pub fn metadata_yaml(file_name: &str, counts: &BTreeMap<&'static str, usize>, start_ns: i64, end_ns: i64) -> String {
+    let total: usize = counts.values().sum();
+    let duration = end_ns - start_ns;
+    let mut s = String::new();
+    // `write!` into a String cannot fail.
+    let _ = writeln!(s, "rosbag2_bagfile_information:");
+    let _ = writeln!(s, "  version: 9");
+    let _ = writeln!(s, "  storage_identifier: mcap");
+    let _ = writeln!(s, "  duration:\n    nanoseconds: {duration}");
+    let _ = writeln!(s, "  starting_time:\n    nanoseconds_since_epoch: {start_ns}");
+    let _ = writeln!(s, "  message_count: {total}");
+    let _ = writeln!(s, "  topics_with_message_count:");
+    for (topic, ty) in TOPICS {
+        let _ = writeln!(s, "    - topic_metadata:");
+        let _ = writeln!(s, "        name: {topic}");
+        let _ = writeln!(s, "        type: {ty}");
+        let _ = writeln!(s, "        serialization_format: cdr");
+        let _ = writeln!(s, "        offered_qos_profiles: []");
+        let _ = writeln!(s, "        type_description_hash: \"\"");
+        let _ = writeln!(s, "      message_count: {}", counts.get(topic).copied().unwrap_or(0));
+    }
+    let _ = writeln!(s, "  compression_format: \"\"");
+    let _ = writeln!(s, "  compression_mode: \"\"");
+    let _ = writeln!(s, "  relative_file_paths:\n    - {file_name}");
+    let _ = writeln!(s, "  files:");
+    let _ = writeln!(s, "    - path: {file_name}");
+    let _ = writeln!(s, "      starting_time:\n        nanoseconds_since_epoch: {start_ns}");
+    let _ = writeln!(s, "      duration:\n        nanoseconds: {duration}");
+    let _ = writeln!(s, "      message_count: {total}");
+    let _ = writeln!(s, "  custom_data: ~");
+    let _ = writeln!(s, "  ros_distro: \"\"");
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metadata_reads_back_with_the_demos_parser() {
+        let counts: BTreeMap<&'static str, usize> = TOPICS.iter().map(|(t, _)| (*t, 3)).collect();
+        let text = metadata_yaml("ep_0.mcap", &counts, 10, 20);
+        let m = surgforge_demos::bag::parse_metadata_yaml(&text);
+        assert_eq!(m.storage_identifier, "mcap");
+        assert_eq!(m.relative_file_paths, vec!["ep_0.mcap"]);
+        assert_eq!(m.compression_mode, "");
+        assert!(text.contains("  message_count: 21\n"));
+    }
+}
