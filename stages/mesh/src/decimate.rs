@@ -64,8 +64,9 @@ impl Quadric {
         let q = &self.0;
         let (a, b, c, d, e, f) = (q[0], q[1], q[2], q[4], q[5], q[7]);
         let det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c);
-        let scale = (a * a + d * d + f * f + 2.0 * (b * b + c * c + e * e)).sqrt();
-        if scale <= 0.0 || det.abs() <= 1e-9 * scale * scale * scale {
+        // |det| ≤ 1e-9 ‖A‖³ (Frobenius norm), squared: no square root.
+        let scale2 = a * a + d * d + f * f + 2.0 * (b * b + c * c + e * e);
+        if scale2 <= 0.0 || det * det <= 1e-18 * scale2 * scale2 * scale2 {
             return None;
         }
         let r = [-q[3], -q[6], -q[8]];
@@ -266,27 +267,42 @@ const PURGE_DEN: usize = 4;
 const MIN_NORMAL_COS: f64 = 0.2;
 
 impl Decimator {
+    /// The initial quadrics in parallel: each triangle's plane, then each vertex's sum over its
+    /// triangles in triangle order (the incidence runs start in that order), so the values are
+    /// the same for any thread count.
     fn new(mesh: &Mesh) -> Self {
+        use rayon::prelude::*;
         let nv = mesh.vertices.len();
-        let mut quadric = vec![Quadric::default(); nv];
-        for t in &mesh.triangles {
-            let p = mesh.corners(t);
-            let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
-            let l = norm(n);
-            if l > 0.0 {
-                let n = n.map(|x| x / l);
-                let q = Quadric::plane(n, -dot(n, p[0]));
-                for &v in t {
-                    quadric[v as usize].add(&q);
+        let planes: Vec<Option<Quadric>> = mesh
+            .triangles
+            .par_iter()
+            .map(|t| {
+                let p = mesh.corners(t);
+                let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+                let l = norm(n);
+                (l > 0.0).then(|| {
+                    let n = n.map(|x| x / l);
+                    Quadric::plane(n, -dot(n, p[0]))
+                })
+            })
+            .collect();
+        let vtris = Incidence::new(nv, &mesh.triangles);
+        let quadric: Vec<Quadric> = (0..nv as u32)
+            .into_par_iter()
+            .map(|v| {
+                let mut q = Quadric::default();
+                for p in vtris.of(v).iter().filter_map(|&t| planes[t as usize].as_ref()) {
+                    q.add(p);
                 }
-            }
-        }
+                q
+            })
+            .collect();
         Decimator {
             pos: mesh.vertices.clone(),
             quadric,
             tris: mesh.triangles.clone(),
             tri_alive: vec![true; mesh.triangles.len()],
-            vtris: Incidence::new(nv, &mesh.triangles),
+            vtris,
             stamp: vec![0; nv],
             alive: vec![true; nv],
             queue: Queue::default(),
