@@ -81,6 +81,16 @@ fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
     }
 }
 
+fn walk_size(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| if e.path().is_dir() { walk_size(&e.path()) } else { e.metadata().map_or(0, |m| m.len()) })
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
 /// This process's user + system CPU seconds (from /proc/self/stat; 0 where there is none).
 fn cpu_seconds() -> f64 {
     let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
@@ -97,29 +107,80 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("shard");
     g.sample_size(10);
     g.throughput(Throughput::Elements(n as u64));
-    for patients in [1, 4] {
+    let configs: [(usize, &str, bool, bool); 4] = [
+        (1, "parquet", false, false),
+        (1, "parquet-zstd-images", false, true),
+        (1, "parquet+mcap", true, false),
+        (4, "parquet+mcap", true, false),
+    ];
+    for (patients, label, mcap, compress_images) in configs {
         let eps = peer_frames(n, patients).unwrap_or_else(|| {
             eprintln!("peer frames not found; using synthetic 224×224 frames");
             synthetic_inputs(patients, 10, n / (patients * 10), 224)
         });
         let data = inputs(eps);
-        for (label, mcap) in [("parquet", false), ("parquet+mcap", true)] {
-            let params = ShardParams { row_group_rows: 100, write_mcap: mcap, ..Default::default() };
+        {
+            let params = ShardParams { row_group_rows: 100, write_mcap: mcap, compress_images, ..Default::default() };
             let out = tmp.path().join(format!("{label}-{patients}"));
             // CPU time per run (the machine is shared, wall time is noisy): 3 runs outside criterion.
             let (c0, t0) = (cpu_seconds(), std::time::Instant::now());
             for _ in 0..3 {
                 write_dataset(&data, &params, None, &out).expect("write_dataset");
             }
+            let bytes: u64 = walk_size(&out);
             eprintln!(
-                "shard/{label}/{patients}-patients: cpu {:.0} ms/run, wall {:.0} ms/run, {n} frames",
+                "shard/{label}/{patients}-patients: cpu {:.0} ms/run, wall {:.0} ms/run, {n} frames, {:.1} MB written",
                 (cpu_seconds() - c0) / 3.0 * 1e3,
-                t0.elapsed().as_secs_f64() / 3.0 * 1e3
+                t0.elapsed().as_secs_f64() / 3.0 * 1e3,
+                bytes as f64 / 1e6
             );
             g.bench_function(format!("{label}/{patients}-patients/{n}-frames"), |b| {
                 b.iter(|| write_dataset(&data, &params, None, &out).expect("write_dataset"))
             });
         }
+    }
+    // From raw pixels: PNG encoding (image crate, fast) + shards + MCAPs, 4 patients; compare with
+    // the peer's Pillow encode time per frame plus its writer.
+    if let Some(eps) = peer_frames(n, 4) {
+        let raw: Vec<(String, surgforge_demos::Episode)> = eps
+            .iter()
+            .map(|e| {
+                let FrameImages::Memory { color_png, depth_png: Some(depth_png) } = &e.images else {
+                    unreachable!("peer frames are in memory with depth")
+                };
+                let frames = (0..e.frames())
+                    .map(|i| surgforge_demos::Frame {
+                        timestamp_ns: e.timestamps_ns[i],
+                        color: surgforge_demos::pixels::decode_rgb_file(&color_png[i]).expect("peer PNG"),
+                        depth: Some(surgforge_demos::pixels::decode_depth_file(&depth_png[i], 1.0).expect("peer PNG")),
+                    })
+                    .collect();
+                let ep = surgforge_demos::Episode {
+                    id: e.episode_id.clone(),
+                    frames,
+                    states: e.states.clone(),
+                    actions: e.actions.clone(),
+                    camera_info: None,
+                    report: Default::default(),
+                };
+                (e.patient_id.clone(), ep)
+            })
+            .collect();
+        let params = ShardParams { row_group_rows: 100, ..Default::default() };
+        let out = tmp.path().join("from-pixels");
+        let run = || {
+            let episodes = raw.iter().map(|(p, ep)| EpisodeInput::from_episode(p, p, ep).expect("encode")).collect();
+            write_dataset(&inputs(episodes), &params, None, &out).expect("write_dataset")
+        };
+        let (c0, t0) = (cpu_seconds(), std::time::Instant::now());
+        run();
+        run();
+        eprintln!(
+            "shard/from-pixels+mcap/4-patients: cpu {:.0} ms/run, wall {:.0} ms/run, {n} frames",
+            (cpu_seconds() - c0) / 2.0 * 1e3,
+            t0.elapsed().as_secs_f64() / 2.0 * 1e3
+        );
+        g.bench_function(format!("from-pixels+mcap/4-patients/{n}-frames"), |b| b.iter(run));
     }
     g.finish();
 }

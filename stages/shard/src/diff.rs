@@ -70,7 +70,7 @@ pub fn diff(a: &Path, b: &Path) -> Result<DatasetDiff> {
     let (_, ma) = read_manifest(a)?;
     let (_, mb) = read_manifest(b)?;
     let eps = |m: &crate::manifest::DatasetManifest| -> BTreeMap<String, String> {
-        m.episodes.iter().map(|e| (e.key.clone(), format!("{}:{}", e.split, e.content_sha256))).collect()
+        m.episodes.iter().map(|e| (e.key.clone(), format!("{}:{}", e.split, e.content_hash))).collect()
     };
     let files = |m: &crate::manifest::DatasetManifest| -> BTreeMap<String, String> {
         m.files.iter().map(|f| (f.path.clone(), f.sha256.clone())).collect()

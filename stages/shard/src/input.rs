@@ -266,11 +266,12 @@ impl EpisodeInput {
         }
     }
 
-    /// sha256 of everything that goes into this episode's rows and MCAP, images included.
+    /// BLAKE3 of everything that goes into this episode's rows and MCAP, images included (an
+    /// internal content key, not a published checksum: those are sha256).
     pub(crate) fn content_hash(&self, images: &LoadedImages) -> String {
-        let mut h = Sha256::new();
+        let mut h = blake3::Hasher::new();
         let mut field = |b: &[u8]| {
-            h.update((b.len() as u64).to_le_bytes());
+            h.update(&(b.len() as u64).to_le_bytes());
             h.update(b);
         };
         field(self.patient_id.as_bytes());
@@ -293,7 +294,7 @@ impl EpisodeInput {
         if let Some(s) = &self.scene {
             field(format!("{:?}", s).as_bytes());
         }
-        hex(&h.finalize())
+        h.finalize().to_hex().to_string()
     }
 }
 

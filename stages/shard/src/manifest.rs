@@ -96,8 +96,8 @@ pub struct EpisodeEntry {
     pub first_timestamp_ns: i64,
     pub last_timestamp_ns: i64,
     pub has_depth: bool,
-    /// sha256 of the episode's content (rows, images, calibration, scene).
-    pub content_sha256: String,
+    /// BLAKE3 of the episode's content (rows, images, calibration, scene).
+    pub content_hash: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

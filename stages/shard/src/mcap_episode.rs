@@ -122,6 +122,10 @@ pub(crate) fn write_episode_mcap(
         .library(format!("surgforge-shard {}", crate::VERSION))
         .compression(Some(Compression::Zstd))
         .compression_level(params.mcap_zstd_level)
+        // Single-threaded zstd: the same bytes on every machine (the crate's default is one worker
+        // per physical CPU, and zstd's multithreaded frames differ from single-threaded ones);
+        // episodes are compressed in parallel instead.
+        .compression_threads(0)
         .chunk_size(Some(params.mcap_chunk_bytes));
     let w = opts.create(Cursor::new(Vec::new())).map_err(|e| e.to_string())?;
     let mut out = Out { w, seq: BTreeMap::new() };

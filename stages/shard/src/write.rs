@@ -247,7 +247,7 @@ fn shard_patient(
             first_timestamp_ns: e.timestamps_ns[0],
             last_timestamp_ns: *e.timestamps_ns.last().unwrap_or(&0),
             has_depth: e.has_depth(),
-            content_sha256: h.clone(),
+            content_hash: h.clone(),
         });
         row += e.frames() as u64;
     }
