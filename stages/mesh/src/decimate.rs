@@ -267,32 +267,29 @@ const PURGE_DEN: usize = 4;
 const MIN_NORMAL_COS: f64 = 0.2;
 
 impl Decimator {
-    /// The initial quadrics in parallel: each triangle's plane, then each vertex's sum over its
-    /// triangles in triangle order (the incidence runs start in that order), so the values are
-    /// the same for any thread count.
+    /// The initial quadrics in parallel: each vertex's sum of its triangles' planes in triangle
+    /// order (the incidence runs start in that order), so the values are the same for any thread
+    /// count.
     fn new(mesh: &Mesh) -> Self {
         use rayon::prelude::*;
         let nv = mesh.vertices.len();
-        let planes: Vec<Option<Quadric>> = mesh
-            .triangles
-            .par_iter()
-            .map(|t| {
-                let p = mesh.corners(t);
-                let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
-                let l = norm(n);
-                (l > 0.0).then(|| {
-                    let n = n.map(|x| x / l);
-                    Quadric::plane(n, -dot(n, p[0]))
-                })
+        let plane = |t: u32| {
+            let p = mesh.corners(&mesh.triangles[t as usize]);
+            let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+            let l = norm(n);
+            (l > 0.0).then(|| {
+                let n = n.map(|x| x / l);
+                Quadric::plane(n, -dot(n, p[0]))
             })
-            .collect();
+        };
         let vtris = Incidence::new(nv, &mesh.triangles);
+        // Each triangle's plane is computed at each of its corners: cheaper than a 16 MB table.
         let quadric: Vec<Quadric> = (0..nv as u32)
             .into_par_iter()
             .map(|v| {
                 let mut q = Quadric::default();
-                for p in vtris.of(v).iter().filter_map(|&t| planes[t as usize].as_ref()) {
-                    q.add(p);
+                for p in vtris.of(v).iter().filter_map(|&t| plane(t)) {
+                    q.add(&p);
                 }
                 q
             })
