@@ -1,0 +1,43 @@
+//! Renders the benchmark scene N times and prints wall-clock and process CPU time per frame
+//! (CPU time from /proc/self/stat, so that a busy machine does not hide the work per frame).
+//!
+//! `RAYON_NUM_THREADS=2 render_timing [N]`
+
+use std::time::Instant;
+
+use surgforge_expert::fixture::{benchmark_scene, benchmark_view};
+use surgforge_expert::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame};
+
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<f64> = after.split_whitespace().map(|x| x.parse().unwrap_or(0.0)).collect();
+    // utime and stime are fields 14 and 15 of the line (11 and 12 after the command name), in ticks.
+    (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
+}
+
+fn main() {
+    let n: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(500);
+    let parts = benchmark_scene();
+    let items: Vec<DrawItem<'_>> = parts
+        .iter()
+        .map(|(mesh, pose, shading)| DrawItem { mesh, pose: *pose, shading: *shading, double_sided: false })
+        .collect();
+    let triangles: usize = parts.iter().map(|p| p.0.triangle_count()).sum();
+    let view = benchmark_view();
+    let mut r = Rasteriser::new();
+    let mut frame = RgbdFrame::default();
+    r.render(&view, &items, &Lighting::default(), &mut frame);
+    let (t0, c0) = (Instant::now(), cpu_seconds());
+    for _ in 0..n {
+        r.render(&view, &items, &Lighting::default(), &mut frame);
+    }
+    let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
+    println!(
+        "{triangles} triangles, 224x224, {} threads: {:.2} ms wall/frame ({:.0} fps), {:.2} ms CPU/frame",
+        rayon::current_num_threads(),
+        1e3 * wall / n as f64,
+        n as f64 / wall,
+        1e3 * cpu / n as f64
+    );
+}
