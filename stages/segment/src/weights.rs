@@ -1,0 +1,88 @@
+//! Weights on disk: safetensors with nnU-Net's (PyTorch) tensor names, so the file of a surgforge model
+//! loads into `PlainConvUNet` and a `PlainConvUNet` state dict loads here.
+//!
+//! The only renames are structural: nnU-Net nests each encoder stage in one more `nn.Sequential`
+//! (`encoder.stages.{s}.0.convs...`), and instance norms are `weight`/`bias` in PyTorch but
+//! `gamma`/`beta` in burn. The duplicate paths a PyTorch state dict also carries (`...all_modules...`,
+//! `decoder.encoder...`) are ignored.
+
+use crate::network::UNet;
+use burn::store::{BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
+use std::path::Path;
+
+/// Writes `net`'s weights to `path` under nnU-Net's names.
+pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
+    let mut store = SafetensorsStore::from_file(path)
+        .with_to_adapter(BurnToPyTorchAdapter)
+        .with_key_remapping(r"^encoder\.stages\.(\d+)\.", "encoder.stages.$1.0.")
+        // burn 0.22's adapters rename BatchNorm/LayerNorm/GroupNorm parameters, not InstanceNorm's.
+        .with_key_remapping(r"\.norm\.gamma$", ".norm.weight")
+        .with_key_remapping(r"\.norm\.beta$", ".norm.bias")
+        .metadata("format", "pt")
+        .overwrite(true);
+    net.save_into(&mut store).map_err(|e| e.to_string())
+}
+
+/// Loads weights saved by [`save`] or by PyTorch (`safetensors.torch.save_file(model.state_dict())`
+/// with shared tensors dropped) into `net`, whose architecture must match the file's: a missing tensor
+/// or a shape that differs is an error naming the tensor.
+pub fn load(net: UNet, path: &Path) -> Result<UNet, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read weights: {e}"))?;
+    load_bytes(net, bytes)
+}
+
+/// [`load`] from bytes held in memory.
+pub fn load_bytes(mut net: UNet, bytes: Vec<u8>) -> Result<UNet, String> {
+    let mut store = SafetensorsStore::from_bytes(Some(bytes))
+        .with_from_adapter(PyTorchToBurnAdapter)
+        .with_key_remapping(r"^encoder\.stages\.(\d+)\.0\.", "encoder.stages.$1.")
+        .with_key_remapping(r"\.norm\.weight$", ".norm.gamma")
+        .with_key_remapping(r"\.norm\.bias$", ".norm.beta")
+        .allow_partial(false)
+        .validate(true);
+    let result = net.load_from(&mut store).map_err(|e| format!("not a readable safetensors file: {e}"))?;
+    if !result.errors.is_empty() {
+        let first: Vec<String> = result.errors.iter().take(3).map(|e| e.to_string()).collect();
+        return Err(format!("weights do not fit the architecture: {}", first.join("; ")));
+    }
+    if !result.missing.is_empty() {
+        let first: Vec<String> = result.missing.iter().take(3).map(|m| m.0.clone()).collect();
+        return Err(format!(
+            "{} tensors missing from the weights file (first: {})",
+            result.missing.len(),
+            first.join(", ")
+        ));
+    }
+    Ok(net)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::architecture::UNetConfig;
+    use burn::prelude::*;
+
+    #[test]
+    fn saved_names_are_nnunet_names() {
+        let net = UNet::new(&UNetConfig::plain_3d(1, 2, &[2, 4]), &Device::flex());
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("w.safetensors");
+        save(&net, &path).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let keys: Vec<&String> = header.as_object().unwrap().keys().collect();
+        for k in [
+            "encoder.stages.0.0.convs.0.conv.weight",
+            "encoder.stages.1.0.convs.1.norm.weight",
+            "encoder.stages.1.0.convs.1.norm.bias",
+            "decoder.transpconvs.0.weight",
+            "decoder.stages.0.convs.0.norm.weight",
+            "decoder.seg_layers.0.bias",
+        ] {
+            assert!(keys.iter().any(|x| *x == k), "{k} not in {keys:?}");
+        }
+        assert!(!keys.iter().any(|k| k.contains("gamma") || k.contains("beta")), "{keys:?}");
+        load(UNet::new(&UNetConfig::plain_3d(1, 2, &[2, 4]), &Device::flex()), &path).unwrap();
+    }
+}
