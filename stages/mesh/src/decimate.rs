@@ -647,6 +647,42 @@ mod tests {
     }
 
     #[test]
+    fn queue_pops_in_order_and_incidence_grows() {
+        // A fixed pseudo-random sequence (xorshift), with duplicates.
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut entries: Vec<u128> = (0..2000).map(|_| Queue::entry((next() % 97) as f64 * 0.25, 3, 7, 0)).collect();
+        entries.extend((0..500).map(|_| Queue::entry(1.0, (next() % 50) as u32, 60, 1)));
+        let mut q = Queue::from_vec(entries[..1000].to_vec());
+        for &e in &entries[1000..] {
+            q.push(e);
+        }
+        let mut popped = Vec::new();
+        while let Some(e) = q.pop() {
+            popped.push(e);
+        }
+        entries.sort_unstable();
+        assert_eq!(popped, entries);
+        assert_eq!(Queue::edge(Queue::entry(2.5, 11, 12, 13)), (11, 12, 13));
+
+        let mut inc = Incidence::new(3, &[[0, 1, 2]]);
+        for t in 1..40 {
+            inc.push(0, t);
+        }
+        inc.remove(0, 5);
+        inc.remove(2, 0);
+        let mut run = inc.of(0).to_vec();
+        run.sort_unstable();
+        assert_eq!(run, (0..40).filter(|&t| t != 5).collect::<Vec<u32>>());
+        assert_eq!((inc.of(1), inc.len(2)), (&[0u32][..], 0));
+    }
+
+    #[test]
     fn cube_stops_before_folding() {
         let mut m = unit_cube();
         decimate(&mut m, 0.0, None);
