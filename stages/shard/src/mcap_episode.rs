@@ -127,7 +127,9 @@ pub(crate) fn write_episode_mcap(
         // episodes are compressed in parallel instead.
         .compression_threads(0)
         .chunk_size(Some(params.mcap_chunk_bytes));
-    let w = opts.create(Cursor::new(Vec::new())).map_err(|e| e.to_string())?;
+    let blobs: usize = images.color.iter().map(Vec::len).sum::<usize>()
+        + images.depth.as_ref().map_or(0, |d| d.iter().map(Vec::len).sum());
+    let w = opts.create(Cursor::new(Vec::with_capacity(blobs + blobs / 8 + (1 << 20)))).map_err(|e| e.to_string())?;
     let mut out = Out { w, seq: BTreeMap::new() };
 
     let color = out.channel::<CompressedImage>("/camera/color")?;

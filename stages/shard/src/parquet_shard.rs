@@ -176,7 +176,16 @@ fn batch(rows: &[(&ShardEpisode, usize)]) -> Result<RecordBatch, String> {
 /// The parquet bytes of a shard holding `episodes` in order.
 pub(crate) fn write_shard(episodes: &[ShardEpisode], params: &ShardParams) -> Result<Vec<u8>, String> {
     let props = writer_properties(params)?;
-    let mut w = ArrowWriter::try_new(Vec::new(), frame_schema(), Some(props)).map_err(|e| e.to_string())?;
+    // Sized for the PNG bytes plus slack, so the output buffer is not regrown (and copied) ~20 times.
+    let blobs: usize = episodes
+        .iter()
+        .map(|e| {
+            e.images.color.iter().map(Vec::len).sum::<usize>()
+                + e.images.depth.as_ref().map_or(0, |d| d.iter().map(Vec::len).sum())
+        })
+        .sum();
+    let buf = Vec::with_capacity(blobs + blobs / 8 + (1 << 20));
+    let mut w = ArrowWriter::try_new(buf, frame_schema(), Some(props)).map_err(|e| e.to_string())?;
     let rows: Vec<(&ShardEpisode, usize)> =
         episodes.iter().flat_map(|e| (0..e.input.frames()).map(move |f| (e, f))).collect();
     for chunk in rows.chunks(params.row_group_rows) {
