@@ -87,8 +87,11 @@ fn read(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| dir_err(path, e.to_string()))
 }
 
+/// Timestamps (ns), states and actions of an episode's frames.
+pub(crate) type StateRows = (Vec<i64>, Vec<[f32; 16]>, Vec<[f32; 16]>);
+
 /// Parses `states.csv` (frame, timestamp_ns, 16 states, 16 `action_` columns).
-pub(crate) fn parse_states_csv(path: &Path, text: &str) -> Result<(Vec<i64>, Vec<[f32; 16]>, Vec<[f32; 16]>)> {
+pub(crate) fn parse_states_csv(path: &Path, text: &str) -> Result<StateRows> {
     let mut lines = text.lines();
     let header = lines.next().ok_or_else(|| dir_err(path, "empty file"))?;
     let cols: Vec<&str> = header.split(',').collect();

@@ -106,6 +106,11 @@ fn key_of(parts: &[&[u8]]) -> String {
     hex(&h.finalize())
 }
 
+/// An episode's MCAP: path, content key, bytes, whether reused; `None` without MCAPs.
+type McapOut = Option<(String, String, Vec<u8>, bool)>;
+/// A patient's episodes with their (episode_index, index_start).
+type PatientEpisodes<'a> = Vec<(&'a EpisodeInput, (i64, i64))>;
+
 struct PatientResult {
     files: Vec<FileEntry>,
     episodes: Vec<EpisodeEntry>,
@@ -181,7 +186,7 @@ fn shard_patient(
                 .map_err(|reason| ShardError::Parquet { path: tmp.join(&shard_path), reason })?;
             Ok((bytes, false))
         },
-        || -> Result<Vec<Option<(String, String, Vec<u8>, bool)>>> {
+        || -> Result<Vec<McapOut>> {
             if !params.write_mcap {
                 return Ok(vec![None; eps.len()]);
             }
@@ -304,7 +309,7 @@ pub fn write_dataset(
     }
     std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
     let result = (|| -> Result<DatasetSummary> {
-        let mut by_patient: BTreeMap<&str, Vec<(&EpisodeInput, (i64, i64))>> = BTreeMap::new();
+        let mut by_patient: BTreeMap<&str, PatientEpisodes> = BTreeMap::new();
         for (e, id) in sorted.iter().zip(&ids) {
             by_patient.entry(e.patient_id.as_str()).or_default().push((e, *id));
         }
