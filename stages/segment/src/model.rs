@@ -105,7 +105,7 @@ impl ModelDescription {
         }
         let t = self.architecture.total_stride();
         for a in 0..3 {
-            if self.patch_size[a] == 0 || self.patch_size[a] % t[a] != 0 {
+            if self.patch_size[a] == 0 || !self.patch_size[a].is_multiple_of(t[a]) {
                 return bad(
                     "patch_size",
                     format!("{:?} is not a multiple of the network's total stride {t:?}", self.patch_size),

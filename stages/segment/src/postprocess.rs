@@ -139,8 +139,7 @@ pub fn postprocess(labels: &mut [u8], dims: [usize; 3], kidney: u8, p: &PostProc
         if enclosed.iter().any(|&e| e) {
             // The label each hole borders most.
             let mut votes: Vec<[usize; 256]> = vec![[0; 256]; sizes.len()];
-            for n in 0..labels.len() {
-                let c = id[n];
+            for (n, &c) in id.iter().enumerate() {
                 if c != u32::MAX && enclosed[c as usize] {
                     let m = neighbours(n, dims, &mut nb);
                     for &q in &nb[..m] {

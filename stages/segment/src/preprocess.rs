@@ -130,9 +130,9 @@ pub fn from_ras<T: Copy>(
         for j in 0..dims_in[1] {
             for i in 0..dims_in[0] {
                 let input = [i, j, k];
-                for n in 0..3 {
+                for (n, on) in o.iter_mut().enumerate() {
                     let a = r.axis[n];
-                    o[n] = if r.flip[n] { dims_in[a] - 1 - input[a] } else { input[a] };
+                    *on = if r.flip[n] { dims_in[a] - 1 - input[a] } else { input[a] };
                 }
                 data.push(ras.data[ras.index(o[0], o[1], o[2])]);
             }
