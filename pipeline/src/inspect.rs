@@ -11,6 +11,12 @@ fn kind(path: &Path) -> &'static str {
     if name.ends_with(".mcap") || name.ends_with(".bag") {
         return "bag";
     }
+    if [".ply", ".obj", ".stl", ".glb"].iter().any(|e| name.ends_with(e)) {
+        return "mesh";
+    }
+    if name == "dataset.json" {
+        return "dataset";
+    }
     if name.ends_with(".nii")
         || name.ends_with(".nii.gz")
         || name.ends_with(".hdr")
@@ -41,6 +47,24 @@ pub fn inspect(path: &Path) -> Result<serde_json::Value, String> {
             v["kind"] = "dicom".into();
             Ok(v)
         }
+        "mesh" => {
+            let report = surgforge_mesh::import::inspect_mesh(path).map_err(|e| e.to_string())?;
+            let mut v = serde_json::to_value(report).map_err(|e| e.to_string())?;
+            v["kind"] = "mesh".into();
+            Ok(v)
+        }
+        "dataset" => {
+            let text = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let m: serde_json::Value =
+                serde_json::from_slice(&text).map_err(|e| format!("{}: not JSON: {e}", path.display()))?;
+            Ok(serde_json::json!({
+                "kind": "dataset",
+                "name": m["name"], "version": m["version"], "schema_version": m["schema_version"],
+                "totals": m["totals"], "splits": m["splits"],
+                "files": m["files"].as_array().map_or(0, |f| f.len()),
+                "episodes": m["episodes"].as_array().map_or(0, |e| e.len()),
+            }))
+        }
         "bag" => {
             let summary = surgforge_demos::inspect_bag(path).map_err(|e| e.to_string())?;
             let mut v = serde_json::to_value(summary).map_err(|e| e.to_string())?;
@@ -49,7 +73,7 @@ pub fn inspect(path: &Path) -> Result<serde_json::Value, String> {
         }
         _ => Err(format!(
             "{}: not a file inspect knows (NIfTI .nii/.nii.gz/.hdr/.img, a DICOM series folder, a ROS bag: .mcap, \
-             .bag or a rosbag2 folder)",
+             .bag or a rosbag2 folder, a mesh: .ply/.obj/.stl/.glb, or a dataset.json)",
             path.display()
         )),
     }

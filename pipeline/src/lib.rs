@@ -1,6 +1,7 @@
 //! surgforge's pipeline: the manifest, planning, the artifact store, the runner and progress. The only
 //! crate that knows every stage; stage crates know only the types of the inputs they read.
 
+pub mod dataset;
 pub mod inspect;
 pub mod manifest;
 pub mod plan;

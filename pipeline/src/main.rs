@@ -45,6 +45,27 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Package the manifest's current dataset version as releases/<name>-<version>/ (data, dataset.json,
+    /// dataset card, croissant.json, SHA256SUMS); refuses to overwrite a different release of that version.
+    Release {
+        #[arg(long)]
+        manifest: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check a dataset version or a release: every checksum, schema, row count and cross-reference.
+    Verify {
+        dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// What changed between two dataset versions (or releases): episodes and files added, removed, changed.
+    Diff {
+        a: PathBuf,
+        b: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Per patient and stage: fresh, stale (and why), missing or failed.
     Status {
         #[arg(long)]
@@ -85,6 +106,24 @@ enum Command {
         /// `--set decimate_ratio=0.2 --set smoothing='"taubin"'`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Scripted-expert demonstrations of every patient's scene as ROS 2 bags (rosbag2 folders) in
+    /// OUT/<patient>/; run `pipeline run --stage scene` first. `[stages.expert]` sets how they move.
+    SynthDemos {
+        #[arg(long)]
+        manifest: PathBuf,
+        /// Where the bags go (default: <dataset out>/synth-demos).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long = "patient", value_name = "ID")]
+        patients: Vec<String>,
+        /// Episodes per patient.
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
         #[arg(long)]
         json: bool,
     },
@@ -221,6 +260,54 @@ fn print_plain(v: &serde_json::Value, indent: &str) {
     }
 }
 
+/// The dataset stage after a successful per-patient run.
+fn run_dataset(manifest: &Manifest, wait: bool, force: bool, json: bool) -> ExitCode {
+    let started = std::time::Instant::now();
+    match pipeline::dataset::build_dataset(manifest, wait, force) {
+        Ok(pipeline::dataset::DatasetOutcome::UpToDate { dir, key }) => {
+            if json {
+                println!("{}", serde_json::json!({"event": "cached", "stage": "shard", "dir": dir, "key": key}));
+            } else {
+                println!("dataset {}: up to date", dir.display());
+            }
+            ExitCode::SUCCESS
+        }
+        Ok(pipeline::dataset::DatasetOutcome::Written { summary, key, warnings }) => {
+            let seconds = started.elapsed().as_secs_f64();
+            if json {
+                for w in &warnings {
+                    println!("{}", serde_json::json!({"event": "warning", "stage": "shard", "message": w}));
+                }
+                println!(
+                    "{}",
+                    serde_json::json!({"event": "done", "stage": "shard", "key": key, "seconds": seconds, "summary": summary})
+                );
+            } else {
+                for w in &warnings {
+                    println!("dataset: warning: {w}");
+                }
+                println!(
+                    "dataset {}: {} episodes, {} frames; {} files written, {} reused ({seconds:.2} s)",
+                    summary["dir"].as_str().unwrap_or(""),
+                    summary["episodes"],
+                    summary["frames"],
+                    summary["written"].as_array().map_or(0, |a| a.len()),
+                    summary["reused"].as_array().map_or(0, |a| a.len()),
+                );
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            if json {
+                println!("{}", serde_json::json!({"event": "failed", "stage": "shard", "error": e}));
+            } else {
+                eprintln!("dataset stage failed: {e}");
+            }
+            ExitCode::from(1)
+        }
+    }
+}
+
 fn load(path: &PathBuf) -> anyhow::Result<Manifest> {
     Ok(Manifest::load(path)?)
 }
@@ -245,18 +332,28 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         Command::Run { manifest, patients, stage, jobs, force, keep_going, wait, json } => {
             let manifest = load(&manifest)?;
             let selected = select(&manifest, &patients)?;
-            let stages: Vec<&'static dyn Stage> = match &stage {
-                None => stages::all(),
+            let dataset_too = stage.is_none() || stage.as_deref() == Some(surgforge_shard::STAGE);
+            let stages: Vec<&'static dyn Stage> = match stage.as_deref() {
+                None | Some(surgforge_shard::STAGE) => stages::all(),
                 Some(s) => stages::closure(s).ok_or_else(|| {
-                    let known: Vec<_> = stages::all().iter().map(|s| s.name()).collect();
+                    let mut known: Vec<_> = stages::all().iter().map(|s| s.name()).collect();
+                    known.push(surgforge_shard::STAGE);
                     anyhow::anyhow!("--stage {s:?}: no such stage (known: {})", known.join(", "))
                 })?,
             };
             let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let reporter = Reporter::new(json, (selected.len() * stages.len()) as u64);
             let opts = RunOptions { stages, jobs, force, keep_going, wait };
+            if dataset_too {
+                // Checked before any patient runs: a bad [stages.shard] is a manifest error.
+                pipeline::dataset::shard_params(&manifest)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", manifest.path.display()))?;
+            }
             let summary = run(&manifest, &selected, &opts, &reporter);
             if summary.failures.is_empty() {
+                if dataset_too {
+                    return Ok(run_dataset(&manifest, wait, force, json));
+                }
                 return Ok(ExitCode::SUCCESS);
             }
             if !json {
@@ -273,6 +370,74 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::from(1))
         }
+        Command::Release { manifest, json } => {
+            let manifest = load(&manifest)?;
+            let dir = pipeline::dataset::version_dir(&manifest);
+            if !dir.join("dataset.json").exists() {
+                eprintln!(
+                    "error: {}: no dataset version {} yet; run `pipeline run` first",
+                    dir.display(),
+                    manifest.dataset.version
+                );
+                return Ok(ExitCode::from(1));
+            }
+            match surgforge_shard::release(&dir, &manifest.out.join("releases")) {
+                Ok(summary) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&summary)?);
+                    } else {
+                        println!("{}", serde_json::to_string_pretty(&summary)?);
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    Ok(ExitCode::from(1))
+                }
+            }
+        }
+        Command::Verify { dir, json } => {
+            let problems = surgforge_shard::verify(&dir);
+            if json {
+                let list: Vec<_> =
+                    problems.iter().map(|p| serde_json::json!({"path": p.path, "what": p.what})).collect();
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "dir": dir, "problems": list }))?);
+            } else if problems.is_empty() {
+                println!("{}: ok", dir.display());
+            } else {
+                for p in &problems {
+                    eprintln!("{}: {p}", dir.display());
+                }
+            }
+            Ok(if problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Command::Diff { a, b, json } => match surgforge_shard::diff(&a, &b) {
+            Ok(d) => {
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&d)?);
+                } else {
+                    println!("{} → {}", d.a_version, d.b_version);
+                    for (what, list) in [
+                        ("episode added", &d.episodes_added),
+                        ("episode removed", &d.episodes_removed),
+                        ("episode changed", &d.episodes_changed),
+                        ("file added", &d.files_added),
+                        ("file removed", &d.files_removed),
+                        ("file changed", &d.files_changed),
+                    ] {
+                        for x in list {
+                            println!("  {what}: {x}");
+                        }
+                    }
+                    println!("  {} episodes and {} files unchanged", d.episodes_unchanged, d.files_unchanged);
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                Ok(ExitCode::from(1))
+            }
+        },
         Command::Status { manifest, patients, json } => {
             let manifest = load(&manifest)?;
             let selected = select(&manifest, &patients)?;
@@ -320,6 +485,55 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
                 Ok(ExitCode::from(1))
             }
         },
+        Command::SynthDemos { manifest, out, patients, episodes, seed, json } => {
+            let manifest = load(&manifest)?;
+            let selected = select(&manifest, &patients)?;
+            let table = manifest.stages.get("expert").cloned().unwrap_or_default();
+            let params: surgforge_expert::ExpertParams =
+                table.try_into().map_err(|e| anyhow::anyhow!("{}: [stages.expert]: {e}", manifest.path.display()))?;
+            let out = out.unwrap_or_else(|| manifest.out.join("synth-demos"));
+            let mut failed = 0;
+            for p in selected {
+                let scene = pipeline::store::PatientStore::new(&manifest.out, &p.id).stage_dir("scene");
+                if !scene.join("scene.json").exists() {
+                    eprintln!(
+                        "patient {}: no scene at {}; run `pipeline run --stage scene` first",
+                        p.id,
+                        scene.display()
+                    );
+                    failed += 1;
+                    continue;
+                }
+                let dir = out.join(&p.id);
+                std::fs::create_dir_all(&dir)?;
+                match surgforge_expert::synth_demos(&scene, episodes, seed, &params, &dir) {
+                    Ok(made) => {
+                        for e in made {
+                            if json {
+                                println!(
+                                    "{}",
+                                    serde_json::json!({"patient": p.id, "episode": e.id, "dir": e.dir, "frames": e.frames, "bytes": e.bytes})
+                                );
+                            } else {
+                                println!(
+                                    "{} {}: {} frames, {} bytes in {}",
+                                    p.id,
+                                    e.id,
+                                    e.frames,
+                                    e.bytes,
+                                    e.dir.display()
+                                );
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        eprintln!("patient {}: {e}", p.id);
+                        failed += 1;
+                    }
+                }
+            }
+            Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
         Command::Mesh { labels, label, out, set, json } => mesh_one(&labels, label, &out, &set, json),
         Command::SynthCt { out, cases, first, seed, shape, spacing, cyst, noise, json } => {
             let shape: [usize; 3] = shape.try_into().map_err(|_| anyhow::anyhow!("--shape needs three numbers"))?;

@@ -56,6 +56,10 @@ struct RawStages {
     scene: Option<surgforge_scene::SceneParams>,
     #[allow(dead_code)]
     demos: Option<surgforge_demos::DemoParams>,
+    #[allow(dead_code)]
+    shard: Option<surgforge_shard::ShardParams>,
+    #[allow(dead_code)]
+    expert: Option<surgforge_expert::ExpertParams>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -65,10 +69,41 @@ struct RawPatient {
     ct: Spanned<String>,
     labels: Option<Spanned<String>>,
     #[serde(default)]
-    demos: Vec<Spanned<String>>,
+    demos: RawDemos,
     #[serde(default)]
     #[allow(dead_code)]
     stages: RawStages,
+}
+
+/// `demos = ["a.mcap", "bags/*"]`, or `demos = { paths = [...], synthetic = { episodes = N, seed = S } }`.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum RawDemos {
+    Paths(Vec<String>),
+    Spec(RawDemoSpec),
+}
+
+impl Default for RawDemos {
+    fn default() -> Self {
+        RawDemos::Paths(Vec::new())
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDemoSpec {
+    #[serde(default)]
+    paths: Vec<String>,
+    synthetic: Option<SyntheticDemos>,
+}
+
+/// Scripted-expert demonstrations to make for a patient as part of the run.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SyntheticDemos {
+    pub episodes: usize,
+    #[serde(default)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -103,6 +138,8 @@ pub struct Patient {
     pub ct: PathBuf,
     pub labels: Option<PathBuf>,
     pub demos: Vec<PathBuf>,
+    /// Scripted-expert demonstrations to make (`demos = { synthetic = { ... } }`).
+    pub synthetic: Option<SyntheticDemos>,
     /// Per-stage overrides of `[stages.<stage>]`, key by key.
     pub overrides: BTreeMap<String, toml::Table>,
     /// Where in the manifest the patient is defined ("line 12" or "patient_sets[0], line 30").
@@ -184,7 +221,18 @@ impl Manifest {
                 id,
                 ct: resolve(p.ct.get_ref()),
                 labels: p.labels.as_ref().map(|l| resolve(l.get_ref())),
-                demos: expand_demos(&p.demos, &resolve).map_err(|e| fail(format!("patients[{n}].demos: {e}")))?,
+                demos: expand_demos(
+                    match &p.demos {
+                        RawDemos::Paths(v) => v,
+                        RawDemos::Spec(spec) => &spec.paths,
+                    },
+                    &resolve,
+                )
+                .map_err(|e| fail(format!("patients[{n}].demos: {e}")))?,
+                synthetic: match &p.demos {
+                    RawDemos::Spec(spec) => spec.synthetic.clone(),
+                    RawDemos::Paths(_) => None,
+                },
                 overrides,
                 origin: at(p.id.span()),
             });
@@ -206,6 +254,7 @@ impl Manifest {
                     labels: labels.map(|l| if l.is_absolute() { l } else { resolve(&l.to_string_lossy()) }),
                     ct,
                     demos: Vec::new(),
+                    synthetic: None,
                     overrides: BTreeMap::new(),
                     origin: where_.clone(),
                 });
@@ -249,18 +298,16 @@ impl Manifest {
     }
 }
 
-/// Demonstration paths, with globs expanded (sorted); a glob that matches nothing is an error.
-fn expand_demos(entries: &[Spanned<String>], resolve: &dyn Fn(&str) -> PathBuf) -> Result<Vec<PathBuf>, String> {
+/// Demonstration paths, with globs expanded (sorted); a glob may match nothing (the demos stage then
+/// warns that the patient has no demonstrations).
+fn expand_demos(entries: &[String], resolve: &dyn Fn(&str) -> PathBuf) -> Result<Vec<PathBuf>, String> {
     let mut out = Vec::new();
     for entry in entries {
-        let path = resolve(entry.get_ref());
+        let path = resolve(entry);
         let text = path.to_string_lossy();
         if text.contains(['*', '?', '[']) {
             let mut found: Vec<PathBuf> =
-                glob::glob(&text).map_err(|e| format!("{:?}: {e}", entry.get_ref()))?.filter_map(Result::ok).collect();
-            if found.is_empty() {
-                return Err(format!("{:?} matches no file", entry.get_ref()));
-            }
+                glob::glob(&text).map_err(|e| format!("{entry:?}: {e}"))?.filter_map(Result::ok).collect();
             found.sort();
             out.extend(found);
         } else {

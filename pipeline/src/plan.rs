@@ -24,7 +24,7 @@ pub fn plan_patient(
     let mut planned: Vec<Planned> = Vec::with_capacity(stages.len());
     for &stage in stages {
         let params = stage
-            .params(&manifest.stage_table(stage.name(), patient))
+            .params(&manifest.stage_table(stage.name(), patient), patient)
             .map_err(|e| (stage.name().to_string(), format!("parameters [stages.{}]: {e}", stage.name())))?;
         let mut inputs = BTreeMap::new();
         for (name, path) in stage.input_files(patient) {

@@ -30,7 +30,7 @@ pub trait Stage: Sync {
     /// The stages whose results this one reads, in the same patient.
     fn deps(&self) -> &'static [&'static str];
     /// Parses and checks the parameters, giving their canonical JSON with every default filled in.
-    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String>;
+    fn params(&self, table: &toml::Table, patient: &Patient) -> Result<serde_json::Value, String>;
     /// External files this stage reads for `patient` (name → path).
     fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)>;
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value>;
@@ -53,7 +53,7 @@ impl Stage for CtStage {
     fn deps(&self) -> &'static [&'static str] {
         &[]
     }
-    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+    fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
         let p: surgforge_ct::stage::CtParams = typed(table)?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
@@ -88,7 +88,7 @@ impl Stage for MeshStage {
     fn deps(&self) -> &'static [&'static str] {
         &["ct"]
     }
-    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+    fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
         let p: surgforge_mesh::MeshParams = typed(table)?;
         p.validate().map_err(|e| e.to_string())?;
         serde_json::to_value(p).map_err(|e| e.to_string())
@@ -169,7 +169,7 @@ impl Stage for SceneStage {
     fn deps(&self) -> &'static [&'static str] {
         &["ct", "mesh"]
     }
-    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+    fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
         let p: surgforge_scene::SceneParams = typed(table)?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
@@ -207,9 +207,9 @@ impl Stage for DemosStage {
         surgforge_demos::VERSION
     }
     fn deps(&self) -> &'static [&'static str] {
-        &["scene"]
+        &["expert"]
     }
-    fn params(&self, table: &toml::Table) -> Result<serde_json::Value, String> {
+    fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
         let p: surgforge_demos::DemoParams = typed(table)?;
         p.resolved_mapping()?;
         serde_json::to_value(p).map_err(|e| e.to_string())
@@ -221,11 +221,13 @@ impl Stage for DemosStage {
         let params: surgforge_demos::DemoParams = serde_json::from_value(ctx.params.clone())?;
         let episodes_dir = ctx.out_dir.join("episodes");
         std::fs::create_dir_all(&episodes_dir)?;
-        let scene_id = format!("{}/base", ctx.patient.id);
+        let scene_id = format!("{}_base", ctx.patient.id);
         let mut episodes = Vec::new();
         let mut failed = Vec::new();
         let mut warnings = Vec::new();
-        for (source, result) in surgforge_demos::ingest::ingest_all(&ctx.patient.demos, &params) {
+        let mut sources = ctx.patient.demos.clone();
+        sources.extend(synthetic_bags(&ctx.upstream["expert"])?);
+        for (source, result) in surgforge_demos::ingest::ingest_all(&sources, &params) {
             match result {
                 Ok(eps) => {
                     for mut ep in eps {
@@ -246,16 +248,66 @@ impl Stage for DemosStage {
                 }
             }
         }
-        if ctx.patient.demos.is_empty() {
+        if sources.is_empty() {
             warnings.push("no demonstrations listed for this patient (`demos` in the manifest)".to_string());
         }
         Ok(serde_json::json!({ "episodes": episodes, "failed": failed, "warnings": warnings }))
     }
 }
 
+/// The rosbag2 folders the expert stage wrote, sorted.
+fn synthetic_bags(expert_dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let bags = expert_dir.join("bags");
+    if !bags.exists() {
+        return Ok(Vec::new());
+    }
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&bags)?.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect();
+    v.sort();
+    Ok(v)
+}
+
+/// `expert`: scripted tumour-removal demonstrations of the patient's scene, rendered as RGB-D and
+/// written as ROS 2 bags, when the manifest asks for them (`demos = { synthetic = { ... } }`);
+/// otherwise it writes nothing.
+pub struct ExpertStage;
+
+impl Stage for ExpertStage {
+    fn name(&self) -> &'static str {
+        surgforge_expert::NAME
+    }
+    fn version(&self) -> u32 {
+        surgforge_expert::VERSION
+    }
+    fn deps(&self) -> &'static [&'static str] {
+        &["scene"]
+    }
+    fn params(&self, table: &toml::Table, patient: &Patient) -> Result<serde_json::Value, String> {
+        let p: surgforge_expert::ExpertParams = typed(table)?;
+        p.validate().map_err(|e| e.to_string())?;
+        Ok(serde_json::json!({ "expert": p, "synthetic": patient.synthetic }))
+    }
+    fn input_files(&self, _patient: &Patient) -> Vec<(String, PathBuf)> {
+        Vec::new()
+    }
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
+        let Some(spec) = &ctx.patient.synthetic else {
+            return Ok(serde_json::json!({ "episodes": [] }));
+        };
+        let params: surgforge_expert::ExpertParams = serde_json::from_value(ctx.params["expert"].clone())?;
+        let bags = ctx.out_dir.join("bags");
+        std::fs::create_dir_all(&bags)?;
+        let made = surgforge_expert::synth_demos(&ctx.upstream["scene"], spec.episodes, spec.seed, &params, &bags)?;
+        let episodes: Vec<serde_json::Value> = made
+            .iter()
+            .map(|e| serde_json::json!({ "id": e.id, "frames": e.frames, "messages": e.messages, "bytes": e.bytes }))
+            .collect();
+        Ok(serde_json::json!({ "episodes": episodes }))
+    }
+}
+
 /// Every stage, in an order where each comes after its dependencies.
 pub fn all() -> Vec<&'static dyn Stage> {
-    vec![&CtStage, &MeshStage, &SceneStage, &DemosStage]
+    vec![&CtStage, &MeshStage, &SceneStage, &ExpertStage, &DemosStage]
 }
 
 /// `name` and everything it depends on, in run order.

@@ -10,7 +10,7 @@ pub fn validate(manifest: &Manifest) -> Vec<String> {
     let mut problems = Vec::new();
     for patient in &manifest.patients {
         for stage in stages::all() {
-            if let Err(e) = stage.params(&manifest.stage_table(stage.name(), patient)) {
+            if let Err(e) = stage.params(&manifest.stage_table(stage.name(), patient), patient) {
                 problems.push(format!("patient {}: [stages.{}]: {e}", patient.id, stage.name()));
             }
         }

@@ -38,9 +38,16 @@ fn demos_parameters_match() {
 }
 
 #[test]
+fn expert_and_shard_parameters_match() {
+    assert_eq!(schema_keys("expert"), struct_keys(surgforge_expert::ExpertParams::default()));
+    assert_eq!(schema_keys("shard"), struct_keys(surgforge_shard::ShardParams::default()));
+}
+
+#[test]
 fn every_stage_has_a_schema_entry() {
     let listed: BTreeSet<String> =
         schema()["$defs"]["stages"]["properties"].as_object().unwrap().keys().cloned().collect();
-    let stages: BTreeSet<String> = pipeline::stages::all().iter().map(|s| s.name().to_string()).collect();
+    let mut stages: BTreeSet<String> = pipeline::stages::all().iter().map(|s| s.name().to_string()).collect();
+    stages.insert(surgforge_shard::STAGE.to_string());
     assert_eq!(listed, stages);
 }

@@ -25,6 +25,8 @@ def test_bags_become_episodes_and_a_broken_one_is_named(tmp_path, pipeline_bin):
     (bags / "c_truncated.mcap").write_bytes(good[: len(good) // 2])
     manifest = (REPO / "manifests/sample.toml").read_text().replace("../sample-data", str(REPO / "sample-data"))
     manifest = manifest.replace('out = "../build/sample"', 'out = "out"')
+    manifest = manifest.replace('demos = ["../sample-data/demos/case_00000/*"]\n', "")
+    manifest = "\n".join(line for line in manifest.splitlines() if "sample-data/demos/case_00000" not in line) + "\n"
     manifest = manifest.replace(
         'id = "case_00000"\n', f'id = "case_00000"\ndemos = ["{bags}/*.mcap", "{bags}/b_rosbag2"]\n', 1
     )
@@ -46,7 +48,7 @@ def test_bags_become_episodes_and_a_broken_one_is_named(tmp_path, pipeline_bin):
     # Fixing the bag reruns the demos stage only.
     (bags / "c_truncated.mcap").write_bytes(good)
     r = run(pipeline_bin, "run", "--manifest", m, "--patient", "case_00000", "--json")
-    done = [e["stage"] for e in map(json.loads, r.stdout.splitlines()) if e["event"] == "done"]
+    done = [e["stage"] for e in map(json.loads, r.stdout.splitlines()) if e["event"] == "done" and "patient" in e]
     assert done == ["demos"], r.stdout
 
 

@@ -47,7 +47,7 @@ pub fn events(o: &Output) -> Vec<serde_json::Value> {
 pub fn of_kind(events: &[serde_json::Value], kind: &str) -> Vec<(String, String)> {
     let mut v: Vec<_> = events
         .iter()
-        .filter(|e| e["event"] == kind)
+        .filter(|e| e["event"] == kind && e["patient"].is_string())
         .map(|e| (e["patient"].as_str().unwrap_or("").to_string(), e["stage"].as_str().unwrap_or("").to_string()))
         .collect();
     v.sort();
