@@ -71,9 +71,7 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
     let nifti_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
     let source = if inputs.ct.is_dir() {
         // A DICOM series: already HU on a RAS+ world affine (LPS converted by the reader).
-        crate::dicom::read_series(inputs.ct)
-            .map_err(|e| CtError { file: e.path, problem: e.problem })?
-            .volume
+        crate::dicom::read_series(inputs.ct).map_err(|e| CtError { file: e.path, problem: e.problem })?.volume
     } else {
         // Straight to HU: peak memory stays near the decoded volume's size.
         nifti::read_hu(inputs.ct).map_err(nifti_err)?
