@@ -1,0 +1,95 @@
+//! Shared by `benches/shard.rs` and `examples/throughput.rs`: the peers' benchmark frames
+//! (../shared/bench/peers/bench_07_parquet_mcap.py's cache under `$PEERS_DIR/data/frames`) as
+//! [`EpisodeInput`]s, and a process CPU-time reader.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use surgforge_shard::{DatasetInfo, DatasetInputs, EpisodeInput, FrameImages, Provenance};
+
+fn npy_f32(bytes: &[u8]) -> Vec<f32> {
+    let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    bytes[10 + hlen..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
+/// The peers' frames as `patients` patients of 10 episodes each, or `None`.
+pub fn peer_frames(n: usize, patients: usize) -> Option<Vec<EpisodeInput>> {
+    let dir = PathBuf::from(std::env::var("PEERS_DIR").unwrap_or_else(|_| "/tmp/peers".into())).join("data/frames");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join(format!("meta_{n}.json"))).ok()?).ok()?;
+    let rgb = std::fs::read(dir.join(format!("rgb_{n}.bin"))).ok()?;
+    let dep = std::fs::read(dir.join(format!("depth_{n}.bin"))).ok()?;
+    let states = npy_f32(&std::fs::read(dir.join(format!("state_{n}.npy"))).ok()?);
+    let split = |all: &[u8], lens: &serde_json::Value| -> Vec<Vec<u8>> {
+        let mut off = 0;
+        lens.as_array()
+            .unwrap_or(&vec![])
+            .iter()
+            .map(|l| {
+                let l = l.as_u64().unwrap_or(0) as usize;
+                off += l;
+                all[off - l..off].to_vec()
+            })
+            .collect()
+    };
+    let (rgb, dep) = (split(&rgb, &meta["rgb_len"]), split(&dep, &meta["depth_len"]));
+    let per_ep = n / (patients * 10);
+    let mut out = vec![];
+    for p in 0..patients {
+        for e in 0..10 {
+            let r = (p * 10 + e) * per_ep..(p * 10 + e + 1) * per_ep;
+            let st: Vec<[f32; 16]> = r.clone().map(|i| std::array::from_fn(|k| states[i * 16 + k])).collect();
+            out.push(EpisodeInput {
+                patient_id: format!("case_{p:05}"),
+                scene_id: format!("case_{p:05}"),
+                episode_id: format!("demo_{e:03}"),
+                timestamps_ns: r.clone().map(|i| i as i64 * 33_333_333).collect(),
+                actions: surgforge_demos::episode::actions_from_states(&st),
+                states: st,
+                camera_info: None,
+                images: FrameImages::Memory {
+                    color_png: Arc::new(rgb[r.clone()].to_vec()),
+                    depth_png: Some(Arc::new(dep[r].to_vec())),
+                },
+                scene: None,
+            });
+        }
+    }
+    Some(out)
+}
+
+pub fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
+    DatasetInputs {
+        info: DatasetInfo {
+            name: "bench".into(),
+            version: "0.0.0".into(),
+            description: String::new(),
+            license: String::new(),
+            creators: vec![],
+            url: None,
+        },
+        provenance: Provenance::default(),
+        episodes,
+        extra_files: vec![],
+    }
+}
+
+pub fn walk_size(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| if e.path().is_dir() { walk_size(&e.path()) } else { e.metadata().map_or(0, |m| m.len()) })
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+/// This process's user + system CPU seconds (from /proc/self/stat; 0 where there is none).
+pub fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // fields 14 and 15 (utime, stime) are the 12th and 13th after the ')'; clock ticks of 1/100 s
+    let tick = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
