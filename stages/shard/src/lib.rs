@@ -20,6 +20,7 @@
 //! bytes from rows), [`split`] and [`stats`] (pure functions), [`manifest`] (dataset.json types),
 //! then [`write`], [`release`], [`verify`] and [`diff`], which do the file work.
 
+mod checksummed_file;
 pub mod diff;
 pub mod error;
 pub mod features;

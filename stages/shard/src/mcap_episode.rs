@@ -17,7 +17,8 @@
 //! frame's millimetres / 1000. The JSON tool state keeps the dataset's units.
 
 use std::collections::BTreeMap;
-use std::io::Cursor;
+use std::io::Write;
+use std::sync::Arc;
 
 use foxglove::Encode;
 use foxglove::messages::{
@@ -25,6 +26,7 @@ use foxglove::messages::{
     Timestamp, TriangleListPrimitive, Vector3,
 };
 use mcap::records::{MessageHeader, Metadata};
+use mcap::write::NoSeek;
 use mcap::{Compression, WriteOptions};
 use surgforge_demos::STATE_NAMES;
 
@@ -83,18 +85,23 @@ fn named(v: &[f32; 16]) -> serde_json::Value {
     )
 }
 
-fn encode<T: Encode>(msg: &T) -> Result<Vec<u8>, String> {
-    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
-    msg.encode(&mut buf).map_err(|e| e.to_string())?;
-    Ok(buf)
+/// Frame `i` of an episode's PNGs as `Bytes`, sharing the loaded buffer (no copy of the image).
+struct Png(Arc<Vec<Vec<u8>>>, usize);
+
+impl AsRef<[u8]> for Png {
+    fn as_ref(&self) -> &[u8] {
+        &self.0[self.1]
+    }
 }
 
-struct Out {
-    w: mcap::Writer<Cursor<Vec<u8>>>,
+struct Out<W: Write> {
+    w: mcap::Writer<NoSeek<W>>,
     seq: BTreeMap<u16, u32>,
+    /// The message being encoded, reused (it stays in cache; one allocation per episode).
+    msg: Vec<u8>,
 }
 
-impl Out {
+impl<W: Write> Out<W> {
     fn channel<T: Encode>(&mut self, topic: &str) -> Result<u16, String> {
         let schema = T::get_schema().ok_or("message type without a schema")?;
         let sid = self.w.add_schema(&schema.name, &schema.encoding, &schema.data).map_err(|e| e.to_string())?;
@@ -108,15 +115,36 @@ impl Out {
         let header = MessageHeader { channel_id, sequence: *seq, log_time: t, publish_time: t };
         self.w.write_to_known_channel(&header, data).map_err(|e| e.to_string())
     }
+
+    /// Encodes `msg` into the reused buffer and writes it.
+    fn put_encoded<T: Encode>(&mut self, channel_id: u16, t_ns: i64, msg: &T) -> Result<(), String> {
+        let mut buf = std::mem::take(&mut self.msg);
+        buf.clear();
+        let r = msg.encode(&mut buf).map_err(|e| e.to_string()).and_then(|()| self.put(channel_id, t_ns, &buf));
+        self.msg = buf;
+        r
+    }
+
+    fn put_json(&mut self, channel_id: u16, t_ns: i64, value: &serde_json::Value) -> Result<(), String> {
+        let mut buf = std::mem::take(&mut self.msg);
+        buf.clear();
+        let r = serde_json::to_writer(&mut buf, value)
+            .map_err(|e| e.to_string())
+            .and_then(|()| self.put(channel_id, t_ns, &buf));
+        self.msg = buf;
+        r
+    }
 }
 
-/// The MCAP bytes of one episode.
-pub(crate) fn write_episode_mcap(
+/// Writes the MCAP bytes of one episode to `out` (front to back, no seeking: each chunk is
+/// assembled in memory, then written), and returns it.
+pub(crate) fn write_episode_mcap<W: Write>(
     ep: &EpisodeInput,
     images: &LoadedImages,
     split: &str,
     params: &ShardParams,
-) -> Result<Vec<u8>, String> {
+    out: W,
+) -> Result<W, String> {
     let opts = WriteOptions::new()
         .profile("")
         .library(format!("surgforge-shard {}", crate::VERSION))
@@ -126,11 +154,12 @@ pub(crate) fn write_episode_mcap(
         // per physical CPU, and zstd's multithreaded frames differ from single-threaded ones);
         // episodes are compressed in parallel instead.
         .compression_threads(0)
-        .chunk_size(Some(params.mcap_chunk_bytes));
-    let blobs: usize = images.color.iter().map(Vec::len).sum::<usize>()
-        + images.depth.as_ref().map_or(0, |d| d.iter().map(Vec::len).sum());
-    let w = opts.create(Cursor::new(Vec::with_capacity(blobs + blobs / 8 + (1 << 20)))).map_err(|e| e.to_string())?;
-    let mut out = Out { w, seq: BTreeMap::new() };
+        .chunk_size(Some(params.mcap_chunk_bytes))
+        // Same bytes as the seeking writer (which writes a placeholder chunk header and goes
+        // back), but a plain stream: the file is hashed while it is written.
+        .disable_seeking(true);
+    let w = opts.create(NoSeek::new(out)).map_err(|e| e.to_string())?;
+    let mut out = Out { w, seq: BTreeMap::new(), msg: Vec::new() };
 
     let color = out.channel::<CompressedImage>("/camera/color")?;
     let depth = if images.depth.is_some() { Some(out.channel::<CompressedImage>("/camera/depth")?) } else { None };
@@ -197,22 +226,22 @@ pub(crate) fn write_episode_mcap(
                 ..Default::default()
             })
             .collect();
-        out.put(ch, t0, &encode(&SceneUpdate { deletions: vec![], entities })?)?;
+        out.put_encoded(ch, t0, &SceneUpdate { deletions: vec![], entities })?;
     }
 
     for f in 0..ep.frames() {
         let t = ep.timestamps_ns[f];
-        let img = |data: &[u8]| CompressedImage {
+        let img = |all: &Arc<Vec<Vec<u8>>>| CompressedImage {
             timestamp: Some(ts(t)),
             frame_id: "camera".into(),
-            data: bytes::Bytes::copy_from_slice(data),
+            data: bytes::Bytes::from_owner(Png(all.clone(), f)),
             format: "png".into(),
         };
-        out.put(color, t, &encode(&img(&images.color[f]))?)?;
+        out.put_encoded(color, t, &img(&images.color))?;
         if let (Some(ch), Some(d)) = (depth, &images.depth)
             && !d[f].is_empty()
         {
-            out.put(ch, t, &encode(&img(&d[f]))?)?;
+            out.put_encoded(ch, t, &img(d))?;
         }
         if let (Some(ch), Some(ci)) = (calib, &ep.camera_info) {
             let msg = CameraCalibration {
@@ -226,21 +255,21 @@ pub(crate) fn write_episode_mcap(
                 r: ci.r.to_vec(),
                 p: ci.p.to_vec(),
             };
-            out.put(ch, t, &encode(&msg)?)?;
+            out.put_encoded(ch, t, &msg)?;
         }
         if let Some(cam) = ep.scene.as_ref().and_then(|s| s.camera_pose) {
-            out.put(tf, t, &encode(&transform(t, "camera", cam.translation_mm, cam.rotation_xyzw))?)?;
+            out.put_encoded(tf, t, &transform(t, "camera", cam.translation_mm, cam.rotation_xyzw))?;
         }
         let s = ep.states[f].map(f64::from);
-        out.put(tf, t, &encode(&transform(t, "cauter", [s[0], s[1], s[2]], [s[3], s[4], s[5], s[6]]))?)?;
-        out.put(tf, t, &encode(&transform(t, "grasper", [s[7], s[8], s[9]], [s[10], s[11], s[12], s[13]]))?)?;
+        out.put_encoded(tf, t, &transform(t, "cauter", [s[0], s[1], s[2]], [s[3], s[4], s[5], s[6]]))?;
+        out.put_encoded(tf, t, &transform(t, "grasper", [s[7], s[8], s[9]], [s[10], s[11], s[12], s[13]]))?;
         let json = serde_json::json!({
             "frame_index": f,
             "timestamp_ns": t,
             "state": named(&ep.states[f]),
             "action": named(&ep.actions[f]),
         });
-        out.put(tool, t, json.to_string().as_bytes())?;
+        out.put_json(tool, t, &json)?;
     }
     out.w.finish().map_err(|e| e.to_string())?;
     Ok(out.w.into_inner().into_inner())

@@ -4,6 +4,7 @@
 //! statistics on the scalar columns, none and no dictionary on the PNG blobs) make the bytes a
 //! function of the rows alone.
 
+use std::io::Write;
 use std::sync::Arc;
 
 use arrow_array::{
@@ -173,19 +174,14 @@ fn batch(rows: &[(&ShardEpisode, usize)]) -> Result<RecordBatch, String> {
     RecordBatch::try_new(frame_schema(), cols).map_err(|e| e.to_string())
 }
 
-/// The parquet bytes of a shard holding `episodes` in order.
-pub(crate) fn write_shard(episodes: &[ShardEpisode], params: &ShardParams) -> Result<Vec<u8>, String> {
+/// Writes the parquet bytes of a shard holding `episodes` in order to `out`, and returns it.
+pub(crate) fn write_shard<W: Write + Send>(
+    episodes: &[ShardEpisode],
+    params: &ShardParams,
+    out: W,
+) -> Result<W, String> {
     let props = writer_properties(params)?;
-    // Sized for the PNG bytes plus slack, so the output buffer is not regrown (and copied) ~20 times.
-    let blobs: usize = episodes
-        .iter()
-        .map(|e| {
-            e.images.color.iter().map(Vec::len).sum::<usize>()
-                + e.images.depth.as_ref().map_or(0, |d| d.iter().map(Vec::len).sum())
-        })
-        .sum();
-    let buf = Vec::with_capacity(blobs + blobs / 8 + (1 << 20));
-    let mut w = ArrowWriter::try_new(buf, frame_schema(), Some(props)).map_err(|e| e.to_string())?;
+    let mut w = ArrowWriter::try_new(out, frame_schema(), Some(props)).map_err(|e| e.to_string())?;
     let rows: Vec<(&ShardEpisode, usize)> =
         episodes.iter().flat_map(|e| (0..e.input.frames()).map(move |f| (e, f))).collect();
     for chunk in rows.chunks(params.row_group_rows) {

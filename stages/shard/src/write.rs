@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 
+use crate::checksummed_file::{Checksum, ChecksummedFile};
 use crate::error::{Result, ShardError, io_err};
 use crate::features::frame_features;
 use crate::input::{EpisodeInput, hex, is_safe_id, sha256_hex};
@@ -69,11 +70,15 @@ pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 fn entry(path: &str, kind: &str, bytes: &[u8]) -> FileEntry {
+    entry_of(path, kind, Checksum { sha256: sha256_hex(bytes), size: bytes.len() as u64 })
+}
+
+fn entry_of(path: &str, kind: &str, sum: Checksum) -> FileEntry {
     FileEntry {
         path: path.into(),
         kind: kind.into(),
-        sha256: sha256_hex(bytes),
-        size: bytes.len() as u64,
+        sha256: sum.sha256,
+        size: sum.size,
         rows: 0,
         episodes: vec![],
         patient_id: None,
@@ -89,12 +94,24 @@ fn read_prev(dir: Option<&Path>) -> Option<(PathBuf, DatasetManifest)> {
     Some((dir.to_path_buf(), serde_json::from_slice(&bytes).ok()?))
 }
 
-/// The previous version's bytes of `path` when it was made from the same `key` and is intact.
-fn reusable(prev: Option<&(PathBuf, DatasetManifest)>, path: &str, key: &str) -> Option<Vec<u8>> {
+/// Copies the previous version's `path` to `dest` when it was made from the same `key` and is
+/// intact (its sha256 is checked on the copy's bytes as they are written); `None` otherwise,
+/// leaving no file at `dest`.
+fn reuse(prev: Option<&(PathBuf, DatasetManifest)>, path: &str, key: &str, dest: &Path) -> Option<Checksum> {
     let (dir, m) = prev?;
     let e = m.files.iter().find(|f| f.path == path && f.content_key.as_deref() == Some(key))?;
-    let bytes = std::fs::read(dir.join(path)).ok()?;
-    (sha256_hex(&bytes) == e.sha256).then_some(bytes)
+    let mut src = std::fs::File::open(dir.join(path)).ok()?;
+    let copied = ChecksummedFile::create(dest).ok().and_then(|mut out| {
+        std::io::copy(&mut src, &mut out).ok()?;
+        out.finish().ok()
+    });
+    match copied {
+        Some(sum) if sum.sha256 == e.sha256 && sum.size == e.size => Some(sum),
+        _ => {
+            let _ = std::fs::remove_file(dest);
+            None
+        }
+    }
 }
 
 fn key_of(parts: &[&[u8]]) -> String {
@@ -106,8 +123,8 @@ fn key_of(parts: &[&[u8]]) -> String {
     hex(&h.finalize())
 }
 
-/// An episode's MCAP: path, content key, bytes, whether reused; `None` without MCAPs.
-type McapOut = Option<(String, String, Vec<u8>, bool)>;
+/// An episode's MCAP: path, content key, checksum, whether reused; `None` without MCAPs.
+type McapOut = Option<(String, String, Checksum, bool)>;
 /// A patient's episodes with their (episode_index, index_start).
 type PatientEpisodes<'a> = Vec<(&'a EpisodeInput, (i64, i64))>;
 
@@ -166,10 +183,13 @@ fn shard_patient(
     let shard_path = format!("data/{split}/{patient}.parquet");
     let mut res = PatientResult { files: vec![], episodes: vec![], written: vec![], reused: vec![] };
 
+    // The shard and each MCAP are written (and hashed on the way) by their own task, so files of
+    // one patient are encoded side by side; no file is held whole in memory.
     let (shard, mcaps) = rayon::join(
-        || -> Result<(Vec<u8>, bool)> {
-            if let Some(b) = reusable(prev, &shard_path, &shard_key) {
-                return Ok((b, true));
+        || -> Result<(Checksum, bool)> {
+            let dest = tmp.join(&shard_path);
+            if let Some(sum) = reuse(prev, &shard_path, &shard_key, &dest) {
+                return Ok((sum, true));
             }
             let rows: Vec<ShardEpisode> = eps
                 .iter()
@@ -182,9 +202,9 @@ fn shard_patient(
                     split,
                 })
                 .collect();
-            let bytes = write_shard(&rows, params)
-                .map_err(|reason| ShardError::Parquet { path: tmp.join(&shard_path), reason })?;
-            Ok((bytes, false))
+            let file = write_shard(&rows, params, ChecksummedFile::create(&dest)?)
+                .map_err(|reason| ShardError::Parquet { path: dest.clone(), reason })?;
+            Ok((file.finish()?, false))
         },
         || -> Result<Vec<McapOut>> {
             if !params.write_mcap {
@@ -197,18 +217,18 @@ fn shard_patient(
                 .map(|(((e, _), im), h)| {
                     let path = format!("mcap/{patient}/{}.mcap", e.episode_id);
                     let key = key_of(&[&version[..], mc_params.as_bytes(), split.as_bytes(), h.as_bytes()]);
-                    if let Some(b) = reusable(prev, &path, &key) {
-                        return Ok(Some((path, key, b, true)));
+                    let dest = tmp.join(&path);
+                    if let Some(sum) = reuse(prev, &path, &key, &dest) {
+                        return Ok(Some((path, key, sum, true)));
                     }
-                    let b = crate::mcap_episode::write_episode_mcap(e, im, split, params)
-                        .map_err(|reason| ShardError::Mcap { path: tmp.join(&path), reason })?;
-                    Ok(Some((path, key, b, false)))
+                    let file = crate::mcap_episode::write_episode_mcap(e, im, split, params, ChecksummedFile::create(&dest)?)
+                        .map_err(|reason| ShardError::Mcap { path: dest.clone(), reason })?;
+                    Ok(Some((path, key, file.finish()?, false)))
                 })
                 .collect()
         },
     );
     let (shard, shard_reused) = shard?;
-    write_file(&tmp.join(&shard_path), &shard)?;
     let keys: Vec<String> = eps.iter().map(|(e, _)| format!("{patient}/{}", e.episode_id)).collect();
     let total: u64 = eps.iter().map(|(e, _)| e.frames() as u64).sum();
     res.files.push(FileEntry {
@@ -217,22 +237,21 @@ fn shard_patient(
         patient_id: Some(patient.into()),
         split: Some(split.into()),
         content_key: Some(shard_key),
-        ..entry(&shard_path, "parquet", &shard)
+        ..entry_of(&shard_path, "parquet", shard)
     });
     (if shard_reused { &mut res.reused } else { &mut res.written }).push(shard_path.clone());
 
     let mut row = 0u64;
     for (i, (((e, (ei, ix)), h), mc)) in eps.iter().zip(&hashes).zip(mcaps?).enumerate() {
         let mut mcap_path = None;
-        if let Some((path, key, bytes, reused)) = mc {
-            write_file(&tmp.join(&path), &bytes)?;
+        if let Some((path, key, sum, reused)) = mc {
             res.files.push(FileEntry {
                 rows: e.frames() as u64,
                 episodes: vec![keys[i].clone()],
                 patient_id: Some(patient.into()),
                 split: Some(split.into()),
                 content_key: Some(key),
-                ..entry(&path, "mcap", &bytes)
+                ..entry_of(&path, "mcap", sum)
             });
             (if reused { &mut res.reused } else { &mut res.written }).push(path.clone());
             mcap_path = Some(path);
