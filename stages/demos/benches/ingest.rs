@@ -1,13 +1,16 @@
 //! Frames per second ingesting a 30 Hz 640×480 RGB-D ROS 2 bag (tools at 125 Hz):
-//! `read+sync` (decode the bag, validate, interpolate), `write` (PNG RGB + PNG16 depth over
-//! rayon's threads) and `end_to_end`. Throughput is reported in frames.
+//! `read+sync` (decode the bag, validate, interpolate: `ingest_path`), `write_png` (PNG RGB +
+//! PNG16 depth of decoded frames over rayon's threads: `write_episode_dir`, the peer that
+//! end-to-end ingestion should approach), `end_to_end` (zstd bag → episode directory with
+//! `ingest_to_dir`, PNG encoding overlapping the reading) and `end_to_end_two_pass`
+//! (`ingest_path` then `write_episode_dir`). Throughput is reported in frames.
 
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use surgforge_demos::bag::ChunkCompression;
 use surgforge_demos::synthetic::{SyntheticSpec, write_synthetic_bag};
-use surgforge_demos::{DemoParams, ingest_path, write_episode_dir};
+use surgforge_demos::{DemoParams, ingest_path, ingest_to_dir, write_episode_dir};
 
 const FRAMES: usize = 60;
 
@@ -28,7 +31,8 @@ fn bench(c: &mut Criterion) {
             let out = dir.path().join("out");
             std::fs::create_dir_all(&out).expect("out");
             group.bench_function("write_png", |b| b.iter(|| write_episode_dir(&eps[0], &out).expect("write")));
-            group.bench_function("end_to_end/Zstd", |b| {
+            group.bench_function("end_to_end/Zstd", |b| b.iter(|| ingest_to_dir(&bag, &params, &out).expect("ingest")));
+            group.bench_function("end_to_end_two_pass/Zstd", |b| {
                 b.iter(|| {
                     let eps = ingest_path(&bag, &params).expect("ingest");
                     write_episode_dir(&eps[0], &out).expect("write")

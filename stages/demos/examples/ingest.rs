@@ -1,4 +1,4 @@
-//! Ingest one recording and write its episodes:
+//! Ingest one recording and write its episodes (`ingest_to_dir`: PNG encoding overlaps the reading):
 //!
 //!     ingest BAG OUTDIR [--params PARAMS.json]   episodes to OUTDIR/<id>/, a JSON summary on stdout
 //!     ingest --inspect BAG                       the bag's BagSummary as JSON
@@ -8,7 +8,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use surgforge_demos::{DemoParams, ingest_path, inspect_bag, write_episode_dir};
+use surgforge_demos::{DemoParams, ingest_to_dir, inspect_bag};
 
 fn run() -> Result<(), String> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -34,15 +34,14 @@ fn run() -> Result<(), String> {
         return Err("usage: ingest BAG OUTDIR [--params PARAMS.json]".into());
     };
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let episodes = ingest_path(bag, &params).map_err(|e| e.to_string())?;
+    let episodes = ingest_to_dir(bag, &params, out).map_err(|e| e.to_string())?;
     let mut summary = Vec::new();
     for ep in &episodes {
-        let dir = write_episode_dir(ep, out).map_err(|e| e.to_string())?;
         summary.push(serde_json::json!({
             "id": ep.id,
-            "dir": dir,
-            "frames": ep.frames.len(),
-            "timestamps_ns": ep.frames.iter().map(|f| f.timestamp_ns).collect::<Vec<_>>(),
+            "dir": ep.dir,
+            "frames": ep.timestamps_ns.len(),
+            "timestamps_ns": ep.timestamps_ns,
             "findings": ep.report.findings,
             "drops": ep.report.drops,
         }));

@@ -12,6 +12,7 @@
 //! episode.json          id, frame count, units, state names, crate VERSION
 //! ```
 
+use std::borrow::Cow;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -100,6 +101,12 @@ fn to_json<T: serde::Serialize>(v: &T) -> Vec<u8> {
 
 /// The text of `states.csv`.
 pub fn states_csv(ep: &Episode) -> String {
+    let timestamps: Vec<i64> = ep.frames.iter().map(|f| f.timestamp_ns).collect();
+    states_csv_of(&timestamps, &ep.states, &ep.actions)
+}
+
+fn states_csv_of(timestamps: &[i64], states: &[[f32; 16]], actions: &[[f32; 16]]) -> String {
+    use std::fmt::Write as _;
     let mut s = String::from("frame,timestamp_ns");
     for n in STATE_NAMES {
         s.push(',');
@@ -110,10 +117,11 @@ pub fn states_csv(ep: &Episode) -> String {
         s.push_str(n);
     }
     s.push('\n');
-    for (i, f) in ep.frames.iter().enumerate() {
-        s.push_str(&format!("{i},{}", f.timestamp_ns));
-        for v in ep.states[i].iter().chain(&ep.actions[i]) {
-            s.push_str(&format!(",{v}"));
+    for (i, t) in timestamps.iter().enumerate() {
+        // Writing into a String cannot fail.
+        let _ = write!(s, "{i},{t}");
+        for v in states[i].iter().chain(&actions[i]) {
+            let _ = write!(s, ",{v}");
         }
         s.push('\n');
     }
@@ -124,41 +132,80 @@ pub fn states_csv(ep: &Episode) -> String {
 /// same bytes. The directory appears whole: it is written beside and renamed into place,
 /// replacing an older one.
 pub fn write_episode_dir(episode: &Episode, out_dir: &Path) -> Result<PathBuf> {
-    let final_dir = out_dir.join(&episode.id);
+    let timestamps: Vec<i64> = episode.frames.iter().map(|f| f.timestamp_ns).collect();
+    let content = EpisodeContent {
+        id: &episode.id,
+        timestamps_ns: &timestamps,
+        states: &episode.states,
+        actions: &episode.actions,
+        camera_info: episode.camera_info.as_ref(),
+        report: &episode.report,
+        has_depth: episode.frames.iter().any(|f| f.depth.is_some()),
+    };
+    let color = |i: usize| Some(encode_png_rgb(&episode.frames[i].color).map(Cow::Owned));
+    let depth = |i: usize| episode.frames[i].depth.as_ref().map(|d| encode_png_depth(d).map(Cow::Owned));
+    write_episode_content(&content, &color, &depth, out_dir)
+}
+
+/// Everything of an episode but its pixels.
+pub(crate) struct EpisodeContent<'a> {
+    pub id: &'a str,
+    pub timestamps_ns: &'a [i64],
+    pub states: &'a [[f32; 16]],
+    pub actions: &'a [[f32; 16]],
+    pub camera_info: Option<&'a CameraInfo>,
+    pub report: &'a SyncReport,
+    pub has_depth: bool,
+}
+
+/// Frame `i`'s PNG bytes, `None` where it has none (depth).
+pub(crate) type PngOf<'a> = dyn Fn(usize) -> Option<std::result::Result<Cow<'a, [u8]>, image::ImageError>> + Sync + 'a;
+
+/// [`write_episode_dir`] with the PNG bytes of each frame from `color` and `depth`; the
+/// frames are written over rayon's threads.
+pub(crate) fn write_episode_content<'a>(
+    episode: &EpisodeContent<'_>,
+    color: &PngOf<'a>,
+    depth: &PngOf<'a>,
+    out_dir: &Path,
+) -> Result<PathBuf> {
+    let final_dir = out_dir.join(episode.id);
     let tmp = out_dir.join(format!(".{}.tmp-{}", episode.id, std::process::id()));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    let has_depth = episode.frames.iter().any(|f| f.depth.is_some());
     std::fs::create_dir_all(tmp.join("color")).map_err(io_err(&tmp))?;
-    if has_depth {
+    if episode.has_depth {
         std::fs::create_dir_all(tmp.join("depth")).map_err(io_err(&tmp))?;
     }
     let img_err = |p: &Path, e: image::ImageError| DemoError::Image { path: p.to_path_buf(), reason: e.to_string() };
     let result = (|| {
-        episode.frames.par_iter().enumerate().try_for_each(|(i, f)| -> Result<()> {
+        (0..episode.timestamps_ns.len()).into_par_iter().try_for_each(|i| -> Result<()> {
             let p = tmp.join("color").join(format!("{i:06}.png"));
-            write_file(&p, &encode_png_rgb(&f.color).map_err(|e| img_err(&p, e))?)?;
-            if let Some(d) = &f.depth {
+            if let Some(png) = color(i) {
+                write_file(&p, &png.map_err(|e| img_err(&p, e))?)?;
+            }
+            if let Some(png) = depth(i) {
                 let p = tmp.join("depth").join(format!("{i:06}.png"));
-                write_file(&p, &encode_png_depth(d).map_err(|e| img_err(&p, e))?)?;
+                write_file(&p, &png.map_err(|e| img_err(&p, e))?)?;
             }
             Ok(())
         })?;
-        write_file(&tmp.join("states.csv"), states_csv(episode).as_bytes())?;
-        if let Some(ci) = &episode.camera_info {
+        let csv = states_csv_of(episode.timestamps_ns, episode.states, episode.actions);
+        write_file(&tmp.join("states.csv"), csv.as_bytes())?;
+        if let Some(ci) = episode.camera_info {
             write_file(&tmp.join("camera_info.json"), &to_json(ci))?;
         }
-        write_file(&tmp.join("report.json"), &to_json(&episode.report))?;
+        write_file(&tmp.join("report.json"), &to_json(episode.report))?;
         let meta = EpisodeJson {
-            id: &episode.id,
-            frames: episode.frames.len(),
-            has_depth,
+            id: episode.id,
+            frames: episode.timestamps_ns.len(),
+            has_depth: episode.has_depth,
             depth_unit: "mm",
             position_unit: "mm",
             state_names: &STATE_NAMES,
-            first_timestamp_ns: episode.frames.first().map(|f| f.timestamp_ns),
-            last_timestamp_ns: episode.frames.last().map(|f| f.timestamp_ns),
+            first_timestamp_ns: episode.timestamps_ns.first().copied(),
+            last_timestamp_ns: episode.timestamps_ns.last().copied(),
             demos_version: crate::VERSION,
         };
         write_file(&tmp.join("episode.json"), &to_json(&meta))?;

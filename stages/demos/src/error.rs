@@ -47,6 +47,9 @@ pub enum DemoError {
     /// A topic the mapping requires is not in the recording.
     #[error("{path}: missing topic {topic} (mapped as {role}); topics present: {present}")]
     MissingTopic { path: PathBuf, topic: String, role: &'static str, present: String },
+    /// The mapping's recorded scene transform (`scene_tf`) is not in the recording.
+    #[error("{path}: no transform {parent} ← {child} on {topics} (mapped as scene_tf); {seen}")]
+    MissingTransform { path: PathBuf, parent: String, child: String, topics: String, seen: String },
     /// A topic exists but has a type that cannot serve its role.
     #[error("{path}: topic {topic} has type {found}, which cannot serve as {role}")]
     WrongType { path: PathBuf, topic: String, role: &'static str, found: String },

@@ -1,14 +1,17 @@
 //! Recording → episodes: read the mapped topics, validate, synchronise, assemble.
 
-use std::collections::HashMap;
+use std::borrow::Cow;
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use crate::bag::{Channel, read_bag};
-use crate::episode::{Episode, Frame, actions_from_states};
+use crate::episode::{Episode, EpisodeContent, Frame, actions_from_states, write_episode_content};
 use crate::error::{DecodeError, DemoError, Result};
+use crate::frames::{Camera, FrameJob, FrameJobs, FrameOutput, FramePayload, FrameStore};
 use crate::mapping::{CuttingSource, DemoMapping, JawSource, PoseSource, TimeSource};
-use crate::messages::{Pose, RosMessage, decode};
-use crate::pixels;
+use crate::messages::{CameraInfo, MsgKind, Pose, RosMessage, decode, decode_image_view};
+use crate::pixels::{self, DepthImage, RgbImage};
+use crate::scene_tf::{RecordedTransform, SceneTfSource, apply_recorded_transform};
 use crate::series::{Recording, Track};
 use crate::sync::{SyncParams, SyncReport, ToolTracks, sync_to_camera_clock, topic_stats};
 use crate::validate::{Finding, FindingKind, ValidationParams, validate_recording};
@@ -60,6 +63,7 @@ enum Role {
     Grasper,
     Jaw,
     Cutting,
+    SceneTf,
 }
 
 impl Role {
@@ -72,7 +76,12 @@ impl Role {
             Role::Grasper => "grasper_pose",
             Role::Jaw => "grasper_jaw",
             Role::Cutting => "cutting",
+            Role::SceneTf => "scene_tf",
         }
+    }
+
+    fn is_camera(self) -> bool {
+        matches!(self, Role::Color | Role::Depth)
     }
 }
 
@@ -94,13 +103,17 @@ fn roles_by_topic(m: &DemoMapping) -> HashMap<String, Vec<Role>> {
     if let Some(c) = &m.cutting {
         add(c.topic(), Role::Cutting);
     }
+    if let Some(tf) = &m.scene_tf {
+        for t in &tf.topics {
+            add(t, Role::SceneTf);
+        }
+    }
     r
 }
 
-fn scene_pose(m: &DemoMapping, p: &Pose) -> Pose {
-    let pos = p.position.map(|v| v * m.position_mm_per_unit);
-    let (position, orientation) = m.to_scene.apply(&pos, &p.orientation);
-    Pose { position, orientation }
+/// A recorded pose in millimetres, still in the recording's frame.
+fn pose_mm(m: &DemoMapping, p: &Pose) -> Pose {
+    Pose { position: p.position.map(|v| v * m.position_mm_per_unit), orientation: p.orientation }
 }
 
 /// Poses of `msg` for `src`, each with its own header stamp.
@@ -132,10 +145,16 @@ struct Reader<'a> {
     roles: HashMap<String, Vec<Role>>,
     formats: HashMap<String, WireFormat>,
     present: HashMap<String, String>,
-    rec: Recording,
+    rec: Recording<usize, usize>,
+    jobs: &'a FrameJobs,
+    /// Messages visited so far (file order).
+    seq: u64,
+    scene_tf: RecordedTransform,
+    /// `parent → child` pairs seen on the scene_tf topics, for the error when ours is not.
+    tf_pairs: BTreeSet<String>,
 }
 
-impl Reader<'_> {
+impl<'a> Reader<'a> {
     fn time(&self, stamp: Option<i64>, log: i64) -> i64 {
         match (self.m.time_source, stamp) {
             (TimeSource::Header, Some(s)) if s != 0 => s,
@@ -143,11 +162,19 @@ impl Reader<'_> {
         }
     }
 
-    fn visit(&mut self, ch: &Channel, log: i64, data: &[u8]) -> Result<()> {
+    fn visit<'s>(&mut self, ch: &Channel, log: i64, data: &[u8], scope: &rayon::Scope<'s>) -> Result<()>
+    where
+        'a: 's,
+    {
+        self.seq += 1;
         self.present.entry(ch.topic.clone()).or_insert_with(|| ch.msg_type.clone());
         let Some(roles) = self.roles.get(&ch.topic).cloned() else {
             return Ok(());
         };
+        if self.jobs.failed() {
+            // A frame failed to decode; that (earlier) error is the one reported.
+            return Err(DemoError::Container { path: self.path.to_path_buf(), reason: "stopped".into() });
+        }
         let format = match self.formats.get(&ch.topic) {
             Some(f) => *f,
             None => {
@@ -163,37 +190,57 @@ impl Reader<'_> {
             time_ns: log,
             source: Box::new(source),
         };
-        let msg = decode(&ch.msg_type, format, data).map_err(derr)?;
         let wrong = |role: Role| DemoError::WrongType {
             path: self.path.to_path_buf(),
             topic: ch.topic.clone(),
             role: role.name(),
             found: ch.msg_type.clone(),
         };
+        if let Some(&role) = roles.iter().find(|r| r.is_camera()) {
+            // Camera frames: read the header here (no copy of the pixels), decode elsewhere.
+            let kind = MsgKind::from_type_name(&ch.msg_type)
+                .ok_or_else(|| derr(DecodeError::UnsupportedType(ch.msg_type.clone())))?;
+            let view = decode_image_view(kind, format, data).map_err(derr)?.ok_or_else(|| wrong(role))?;
+            let t = self.time(Some(view.stamp_ns()), log);
+            for &role in roles.iter().filter(|r| r.is_camera()) {
+                let (camera, index) = match role {
+                    Role::Color => {
+                        let i = self.rec.color.samples.len();
+                        self.rec.color.samples.push((t, i));
+                        (Camera::Color, i)
+                    }
+                    _ => match self.rec.depth.as_mut() {
+                        Some(d) => {
+                            let i = d.samples.len();
+                            d.samples.push((t, i));
+                            (Camera::Depth, i)
+                        }
+                        None => continue,
+                    },
+                };
+                let job = FrameJob {
+                    camera,
+                    index,
+                    seq: self.seq,
+                    kind,
+                    format,
+                    bytes: data.to_vec(),
+                    depth_mm_per_unit: self.m.depth_mm_per_unit,
+                    topic: ch.topic.clone(),
+                    msg_type: ch.msg_type.clone(),
+                    log_time_ns: log,
+                };
+                self.jobs.spawn(scope, job);
+            }
+            if roles.iter().all(|r| r.is_camera()) {
+                return Ok(());
+            }
+        }
+        let msg = decode(&ch.msg_type, format, data).map_err(derr)?;
         let t = self.time(msg.stamp_ns(), log);
         for role in roles {
             match role {
-                Role::Color => {
-                    let img = match &msg {
-                        RosMessage::Image(i) => pixels::image_to_rgb(i),
-                        RosMessage::CompressedImage(c) => pixels::compressed_to_rgb(c),
-                        _ => return Err(wrong(role)),
-                    }
-                    .map_err(derr)?;
-                    self.rec.color.samples.push((t, img));
-                }
-                Role::Depth => {
-                    let k = self.m.depth_mm_per_unit;
-                    let img = match &msg {
-                        RosMessage::Image(i) => pixels::image_to_depth_mm(i, k),
-                        RosMessage::CompressedImage(c) => pixels::compressed_to_depth_mm(c, k),
-                        _ => return Err(wrong(role)),
-                    }
-                    .map_err(derr)?;
-                    if let Some(d) = self.rec.depth.as_mut() {
-                        d.samples.push((t, img));
-                    }
-                }
+                Role::Color | Role::Depth => {}
                 Role::CameraInfo => match &msg {
                     RosMessage::CameraInfo(ci) => {
                         if self.rec.camera_info.is_none() {
@@ -206,7 +253,7 @@ impl Reader<'_> {
                     let src = if role == Role::Cauter { &self.m.cauter_pose } else { &self.m.grasper_pose };
                     let poses = poses_of(&msg, src).map_err(|_| wrong(role))?;
                     for (stamp, p) in poses {
-                        let s = (self.time(stamp, log), scene_pose(self.m, &p));
+                        let s = (self.time(stamp, log), pose_mm(self.m, &p));
                         if role == Role::Cauter {
                             self.rec.cauter.samples.push(s);
                         } else {
@@ -243,6 +290,30 @@ impl Reader<'_> {
                         c.samples.push((t, v));
                     }
                 }
+                Role::SceneTf => {
+                    let transforms = match &msg {
+                        RosMessage::TfMessage(tf) => tf.transforms.as_slice(),
+                        RosMessage::TransformStamped(ts) => std::slice::from_ref(ts),
+                        _ => return Err(wrong(role)),
+                    };
+                    let (Some(src), fixed) = (&self.m.scene_tf, SceneTfSource::is_static_topic(&ch.topic)) else {
+                        continue;
+                    };
+                    for ts in transforms {
+                        if self.tf_pairs.len() < 32 {
+                            self.tf_pairs.insert(format!("{} → {}", ts.header.frame_id, ts.child_frame_id));
+                        }
+                        if !src.matches(ts) {
+                            continue;
+                        }
+                        if fixed {
+                            self.scene_tf.fixed = Some(ts.transform);
+                        } else {
+                            let t = self.time(Some(ts.header.stamp_ns), log);
+                            self.scene_tf.dynamic.push((t, ts.transform));
+                        }
+                    }
+                }
             }
         }
         Ok(())
@@ -250,7 +321,7 @@ impl Reader<'_> {
 }
 
 /// An empty recording with the mapping's topics.
-pub fn empty_recording(source: &Path, m: &DemoMapping) -> Recording {
+pub fn empty_recording<C, D>(source: &Path, m: &DemoMapping) -> Recording<C, D> {
     Recording {
         source: source.to_path_buf(),
         color: Track::new(&m.color_topic),
@@ -263,9 +334,55 @@ pub fn empty_recording(source: &Path, m: &DemoMapping) -> Recording {
     }
 }
 
-/// Reads the mapped topics of a bag (MCAP file, rosbag2 directory, ROS 1 bag). Missing required
-/// topics are an error; missing optional ones (camera info, jaw, cutting) become findings.
-pub fn read_bag_recording(path: &Path, m: &DemoMapping) -> Result<(Recording, Vec<Finding>)> {
+/// Puts the tool poses (millimetres, recording frame) into the scene frame: the recorded
+/// transform if the mapping names one, then `to_scene`.
+fn poses_to_scene<C, D>(
+    path: &Path,
+    m: &DemoMapping,
+    rec: &mut Recording<C, D>,
+    mut tf: RecordedTransform,
+    findings: &mut Vec<Finding>,
+) -> Result<()> {
+    if let Some(src) = &m.scene_tf {
+        tf.prepare().map_err(|(t, n)| DemoError::Container {
+            path: path.to_path_buf(),
+            reason: format!(
+                "scene_tf {} ← {}: the transform at {t} ns is not a rigid transform (rotation norm {n})",
+                src.parent_frame_id, src.child_frame_id
+            ),
+        })?;
+        for track in [&mut rec.cauter, &mut rec.grasper] {
+            let (n, first) = apply_recorded_transform(track, &tf, m.position_mm_per_unit);
+            if let Some(first) = first {
+                findings.push(Finding {
+                    kind: FindingKind::OutsideSceneTransform,
+                    topic: track.topic.clone(),
+                    time_ns: first,
+                    count: n,
+                    detail: format!(
+                        "{n} samples outside the time range of the recorded transform {} ← {}; dropped",
+                        src.parent_frame_id, src.child_frame_id
+                    ),
+                });
+            }
+        }
+    }
+    for track in [&mut rec.cauter, &mut rec.grasper] {
+        for (_, p) in &mut track.samples {
+            let (position, orientation) = m.to_scene.apply(&p.position, &p.orientation);
+            *p = Pose { position, orientation };
+        }
+    }
+    Ok(())
+}
+
+/// Reads the mapped topics of a bag, the camera frames decoded (or PNG-encoded) in parallel.
+fn read_bag_indexed(
+    path: &Path,
+    m: &DemoMapping,
+    output: FrameOutput,
+) -> Result<(Recording<usize, usize>, FrameStore, Vec<Finding>)> {
+    let jobs = FrameJobs::new(path.to_path_buf(), output);
     let mut r = Reader {
         path,
         m,
@@ -273,9 +390,21 @@ pub fn read_bag_recording(path: &Path, m: &DemoMapping) -> Result<(Recording, Ve
         formats: HashMap::new(),
         present: HashMap::new(),
         rec: empty_recording(path, m),
+        jobs: &jobs,
+        seq: 0,
+        scene_tf: RecordedTransform::default(),
+        tf_pairs: BTreeSet::new(),
     };
-    read_bag(path, &mut |ch, t, data| r.visit(ch, t, data))?;
-    let rec = r.rec;
+    let read = rayon::scope(|s| read_bag(path, &mut |ch, t, data| r.visit(ch, t, data, s)));
+    let Reader { mut rec, present, scene_tf, tf_pairs, .. } = r;
+    let n_depth = rec.depth.as_ref().map_or(0, |d| d.samples.len());
+    // A frame that failed to decode came before whatever stopped the reader.
+    if let Err(e) = read
+        && !jobs.has_errors()
+    {
+        return Err(e);
+    }
+    let store = jobs.finish(rec.color.samples.len(), n_depth)?;
     let counts = [
         ("color", rec.color.samples.len()),
         ("cauter_pose", rec.cauter.samples.len()),
@@ -286,7 +415,7 @@ pub fn read_bag_recording(path: &Path, m: &DemoMapping) -> Result<(Recording, Ve
         ("cutting", rec.cutting.as_ref().map_or(1, |d| d.samples.len())),
     ];
     let mut findings = Vec::new();
-    let mut present: Vec<String> = r.present.keys().cloned().collect();
+    let mut present: Vec<String> = present.keys().cloned().collect();
     present.sort();
     for (role, topic, required) in m.topics() {
         let n = counts.iter().find(|(r, _)| *r == role).map_or(0, |c| c.1);
@@ -316,7 +445,60 @@ pub fn read_bag_recording(path: &Path, m: &DemoMapping) -> Result<(Recording, Ve
             ),
         });
     }
-    Ok((rec, findings))
+    if let Some(src) = &m.scene_tf
+        && scene_tf.is_empty()
+    {
+        let seen: Vec<String> = tf_pairs.into_iter().collect();
+        return Err(DemoError::MissingTransform {
+            path: path.to_path_buf(),
+            parent: src.parent_frame_id.clone(),
+            child: src.child_frame_id.clone(),
+            topics: src.topics.join(", "),
+            seen: if seen.is_empty() {
+                format!("no transforms on those topics; topics present: {}", present.join(", "))
+            } else {
+                format!("pairs seen (parent → child): {}", seen.join(", "))
+            },
+        });
+    }
+    poses_to_scene(path, m, &mut rec, scene_tf, &mut findings)?;
+    Ok((rec, store, findings))
+}
+
+/// Puts pixel frames back into the tracks of an indexed recording.
+fn with_pixels(rec: Recording<usize, usize>, mut store: FrameStore) -> Recording {
+    let color = |i: usize, s: &mut FrameStore| match s.color.get_mut(i).and_then(Option::take) {
+        Some(FramePayload::Rgb(c)) => c,
+        _ => RgbImage { width: 0, height: 0, data: Vec::new() },
+    };
+    let depth = |i: usize, s: &mut FrameStore| match s.depth.get_mut(i).and_then(Option::take) {
+        Some(FramePayload::Depth(d)) => d,
+        _ => DepthImage { width: 0, height: 0, data: Vec::new() },
+    };
+    Recording {
+        source: rec.source,
+        color: Track {
+            topic: rec.color.topic,
+            samples: rec.color.samples.into_iter().map(|(t, i)| (t, color(i, &mut store))).collect(),
+        },
+        depth: rec.depth.map(|d| Track {
+            topic: d.topic,
+            samples: d.samples.into_iter().map(|(t, i)| (t, depth(i, &mut store))).collect(),
+        }),
+        camera_info: rec.camera_info,
+        cauter: rec.cauter,
+        grasper: rec.grasper,
+        jaw: rec.jaw,
+        cutting: rec.cutting,
+    }
+}
+
+/// Reads the mapped topics of a bag (MCAP file, rosbag2 directory, ROS 1 bag). Missing required
+/// topics are an error; missing optional ones (camera info, jaw, cutting) become findings.
+/// Camera frames are decoded in parallel with the reading.
+pub fn read_bag_recording(path: &Path, m: &DemoMapping) -> Result<(Recording, Vec<Finding>)> {
+    let (rec, store, findings) = read_bag_indexed(path, m, FrameOutput::Pixels)?;
+    Ok((with_pixels(rec, store), findings))
 }
 
 /// The name of a recording: the file stem, or the directory name.
@@ -325,13 +507,23 @@ pub fn recording_id(path: &Path) -> String {
     name.map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "episode".into())
 }
 
-/// Validates and synchronises `rec` into episodes (more than one after a split at a gap).
-pub fn episodes_from_recording(
-    mut rec: Recording,
+/// One episode before its frames are fetched: per frame the time and the indices of its colour
+/// and depth frames in their tracks.
+struct EpisodePlan {
+    id: String,
+    frames: Vec<(i64, usize, Option<usize>)>,
+    states: Vec<[f32; 16]>,
+    camera_info: Option<CameraInfo>,
+    report: SyncReport,
+}
+
+/// Validates and synchronises `rec` into episode plans (more than one after a split at a gap).
+fn plan_episodes(
+    mut rec: Recording<usize, usize>,
     mut findings: Vec<Finding>,
     id: &str,
     params: &DemoParams,
-) -> Result<Vec<Episode>> {
+) -> Result<Vec<EpisodePlan>> {
     let path = rec.source.clone();
     let v = validate_recording(&mut rec, &params.validation)
         .map_err(|f| DemoError::Rejected { path: path.clone(), finding: f.to_string() })?;
@@ -374,21 +566,21 @@ pub fn episodes_from_recording(
         });
     }
     let n_segments = synced.last().map_or(0, |f| f.segment) + 1;
-    let mut colors: Vec<Option<_>> = rec.color.samples.into_iter().map(|(_, c)| Some(c)).collect();
-    let depths = rec.depth.map(|d| d.samples);
-    let mut episodes = Vec::new();
+    let mut color_used = vec![false; rec.color.samples.len()];
+    let mut plans = Vec::new();
     for seg in 0..n_segments {
         let mut frames = Vec::new();
         let mut states = Vec::new();
         for f in synced.iter().filter(|f| f.segment == seg) {
-            let Some(color) = colors[f.color_index].take() else {
+            let c = rec.color.samples[f.color_index].1;
+            if std::mem::replace(&mut color_used[c], true) {
                 continue;
-            };
-            let depth = match (&depths, f.depth_index) {
-                (Some(d), Some(k)) => Some(d[k].1.clone()),
+            }
+            let depth = match (&rec.depth, f.depth_index) {
+                (Some(d), Some(k)) => Some(d.samples[k].1),
                 _ => None,
             };
-            frames.push(Frame { timestamp_ns: f.timestamp_ns, color, depth });
+            frames.push((f.timestamp_ns, c, depth));
             states.push(f.state.map(|v| v as f32));
         }
         if frames.is_empty() || frames.len() < params.min_frames {
@@ -403,31 +595,149 @@ pub fn episodes_from_recording(
             max_depth_offset_ns: max_off,
             findings: findings.clone(),
         };
-        episodes.push(Episode {
+        plans.push(EpisodePlan {
             id: if n_segments == 1 { id.to_string() } else { format!("{id}-{}", seg + 1) },
-            actions: actions_from_states(&states),
-            states,
             frames,
+            states,
             camera_info: rec.camera_info.clone(),
             report,
         });
     }
-    Ok(episodes)
+    Ok(plans)
+}
+
+/// The episodes of `plans` with their pixels moved (depth frames shared by several colour frames
+/// copied) out of `store`.
+fn episodes_with_pixels(plans: Vec<EpisodePlan>, mut store: FrameStore) -> Vec<Episode> {
+    let mut depth_uses = vec![0usize; store.depth.len()];
+    for p in &plans {
+        for &(_, _, d) in &p.frames {
+            if let Some(d) = d {
+                depth_uses[d] += 1;
+            }
+        }
+    }
+    plans
+        .into_iter()
+        .map(|p| {
+            let frames = p
+                .frames
+                .iter()
+                .map(|&(timestamp_ns, c, d)| {
+                    let color = match store.color[c].take() {
+                        Some(FramePayload::Rgb(img)) => img,
+                        _ => RgbImage { width: 0, height: 0, data: Vec::new() },
+                    };
+                    let depth = d.and_then(|d| {
+                        depth_uses[d] -= 1;
+                        let slot = &mut store.depth[d];
+                        let payload = if depth_uses[d] == 0 { slot.take() } else { slot.clone() };
+                        match payload {
+                            Some(FramePayload::Depth(img)) => Some(img),
+                            _ => None,
+                        }
+                    });
+                    Frame { timestamp_ns, color, depth }
+                })
+                .collect();
+            Episode {
+                id: p.id,
+                actions: actions_from_states(&p.states),
+                states: p.states,
+                frames,
+                camera_info: p.camera_info,
+                report: p.report,
+            }
+        })
+        .collect()
+}
+
+/// Validates and synchronises `rec` into episodes (more than one after a split at a gap).
+pub fn episodes_from_recording(
+    rec: Recording,
+    findings: Vec<Finding>,
+    id: &str,
+    params: &DemoParams,
+) -> Result<Vec<Episode>> {
+    let (rec, colors, depths) = rec.into_indexed();
+    let plans = plan_episodes(rec, findings, id, params)?;
+    Ok(episodes_with_pixels(plans, FrameStore::from_pixels(colors, depths)))
+}
+
+/// Reads any kind of recording into an indexed recording and its frames.
+fn read_any(
+    path: &Path,
+    params: &DemoParams,
+    output: FrameOutput,
+) -> Result<(Recording<usize, usize>, FrameStore, Vec<Finding>)> {
+    let m = params.resolved_mapping().map_err(|reason| DemoError::Container { path: path.to_path_buf(), reason })?;
+    let pixels = |rec: Recording| {
+        let (rec, colors, depths) = rec.into_indexed();
+        (rec, FrameStore::from_pixels(colors, depths), Vec::new())
+    };
+    Ok(if params.mapping.is_none() && params.preset == "jigsaws" {
+        pixels(crate::jigsaws::read_jigsaws_trial(path, &m)?)
+    } else if path.is_dir() && path.join(crate::folder::TOOLS_CSV).exists() {
+        pixels(crate::folder::read_recording_folder(path, &m)?)
+    } else {
+        read_bag_indexed(path, &m, output)?
+    })
 }
 
 /// Ingests one recording: a bag (`.mcap`, rosbag2 directory, ROS 1 `.bag`), a recording folder
 /// (with `tools.csv`) or a JIGSAWS trial folder (preset `jigsaws`).
 pub fn ingest_path(path: &Path, params: &DemoParams) -> Result<Vec<Episode>> {
-    let m = params.resolved_mapping().map_err(|reason| DemoError::Container { path: path.to_path_buf(), reason })?;
-    let id = recording_id(path);
-    let (rec, findings) = if params.mapping.is_none() && params.preset == "jigsaws" {
-        (crate::jigsaws::read_jigsaws_trial(path, &m)?, Vec::new())
-    } else if path.is_dir() && path.join(crate::folder::TOOLS_CSV).exists() {
-        (crate::folder::read_recording_folder(path, &m)?, Vec::new())
-    } else {
-        read_bag_recording(path, &m)?
-    };
-    episodes_from_recording(rec, findings, &id, params)
+    let (rec, store, findings) = read_any(path, params, FrameOutput::Pixels)?;
+    let plans = plan_episodes(rec, findings, &recording_id(path), params)?;
+    Ok(episodes_with_pixels(plans, store))
+}
+
+/// What [`ingest_to_dir`] wrote for one episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrittenEpisode {
+    pub id: String,
+    /// `out_dir/<id>/`.
+    pub dir: PathBuf,
+    /// Camera clock, one per frame.
+    pub timestamps_ns: Vec<i64>,
+    pub states: Vec<[f32; 16]>,
+    pub report: SyncReport,
+}
+
+/// Ingests one recording straight into episode directories (`out_dir/<id>/`, as
+/// [`crate::write_episode_dir`] writes them, byte for byte): the PNG encoding of a bag's frames runs
+/// while the bag is being read, and no episode's pixels are held in memory at once.
+pub fn ingest_to_dir(path: &Path, params: &DemoParams, out_dir: &Path) -> Result<Vec<WrittenEpisode>> {
+    let (rec, store, findings) = read_any(path, params, FrameOutput::Png)?;
+    let plans = plan_episodes(rec, findings, &recording_id(path), params)?;
+    fn png(p: Option<&FramePayload>) -> Option<std::result::Result<Cow<'_, [u8]>, image::ImageError>> {
+        Some(match p? {
+            FramePayload::Png(bytes) => Ok(Cow::Borrowed(bytes.as_slice())),
+            FramePayload::Rgb(img) => pixels::encode_png_rgb(img).map(Cow::Owned),
+            FramePayload::Depth(img) => pixels::encode_png_depth(img).map(Cow::Owned),
+        })
+    }
+    let mut written = Vec::with_capacity(plans.len());
+    for p in plans {
+        let actions = actions_from_states(&p.states);
+        let timestamps: Vec<i64> = p.frames.iter().map(|f| f.0).collect();
+        let content = EpisodeContent {
+            id: &p.id,
+            timestamps_ns: &timestamps,
+            states: &p.states,
+            actions: &actions,
+            camera_info: p.camera_info.as_ref(),
+            report: &p.report,
+            has_depth: p.frames.iter().any(|f| f.2.is_some()),
+        };
+        let frames = &p.frames;
+        let store = &store;
+        let color = |i: usize| png(store.color.get(frames[i].1).and_then(Option::as_ref));
+        let depth = |i: usize| png(frames[i].2.and_then(|d| store.depth.get(d)).and_then(Option::as_ref));
+        let dir = write_episode_content(&content, &color, &depth, out_dir)?;
+        written.push(WrittenEpisode { id: p.id, dir, timestamps_ns: timestamps, states: p.states, report: p.report });
+    }
+    Ok(written)
 }
 
 /// For callers that hold several recordings: each one's result, in order; one failing does not

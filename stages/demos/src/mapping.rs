@@ -2,6 +2,7 @@
 //! [`DemoMapping::dvrk`] and [`DemoMapping::jigsaws`] are presets.
 
 use crate::geometry::RigidTransform;
+use crate::scene_tf::SceneTfSource;
 
 /// A tool pose stream: `geometry_msgs/PoseStamped` or `TransformStamped`, or a
 /// `tf2_msgs/TFMessage` topic filtered by `child_frame_id`.
@@ -84,7 +85,14 @@ pub struct DemoMapping {
     pub depth_mm_per_unit: f64,
     /// Millimetres per unit of the recorded tool positions (1000: ROS metres).
     pub position_mm_per_unit: f64,
-    /// Recording frame → scene frame, applied to tool poses after the unit change.
+    /// A recorded transform (a `/tf` or `/tf_static` frame pair) from the tool poses' frame to
+    /// the scene frame, applied to each tool sample at its time after the unit change; see
+    /// [`crate::scene_tf`]. The configured `to_scene` is applied after it (leave that the
+    /// identity when the recorded parent frame is the scene frame).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene_tf: Option<SceneTfSource>,
+    /// Recording frame → scene frame (translation millimetres), applied to tool poses after the
+    /// unit change (and after `scene_tf`, if any).
     pub to_scene: RigidTransform,
     pub time_source: TimeSource,
 }
@@ -101,6 +109,7 @@ impl Default for DemoMapping {
             cutting: Some(CuttingSource::Bool { topic: "/tools/cauter/cutting".into() }),
             depth_mm_per_unit: 1.0,
             position_mm_per_unit: 1000.0,
+            scene_tf: None,
             to_scene: RigidTransform::default(),
             time_source: TimeSource::Header,
         }

@@ -71,6 +71,102 @@ pub struct CompressedImage {
     pub data: Vec<u8>,
 }
 
+/// A `sensor_msgs/Image` borrowed from its serialized bytes (no copy of the pixels).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageView<'a> {
+    pub stamp_ns: i64,
+    pub height: u32,
+    pub width: u32,
+    pub encoding: &'a str,
+    pub is_bigendian: bool,
+    /// Bytes per row (rows may be padded).
+    pub step: u32,
+    pub data: &'a [u8],
+}
+
+/// A `sensor_msgs/CompressedImage` borrowed from its serialized bytes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CompressedImageView<'a> {
+    pub stamp_ns: i64,
+    /// See [`CompressedImage::format`].
+    pub format: &'a str,
+    pub data: &'a [u8],
+}
+
+/// An image message of either kind, borrowed; see [`decode_image_view`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ImageMessageView<'a> {
+    Raw(ImageView<'a>),
+    Compressed(CompressedImageView<'a>),
+}
+
+impl ImageMessageView<'_> {
+    pub fn stamp_ns(&self) -> i64 {
+        match self {
+            ImageMessageView::Raw(v) => v.stamp_ns,
+            ImageMessageView::Compressed(v) => v.stamp_ns,
+        }
+    }
+}
+
+impl Image {
+    pub fn view(&self) -> ImageView<'_> {
+        ImageView {
+            stamp_ns: self.header.stamp_ns,
+            height: self.height,
+            width: self.width,
+            encoding: &self.encoding,
+            is_bigendian: self.is_bigendian,
+            step: self.step,
+            data: &self.data,
+        }
+    }
+}
+
+impl CompressedImage {
+    pub fn view(&self) -> CompressedImageView<'_> {
+        CompressedImageView { stamp_ns: self.header.stamp_ns, format: &self.format, data: &self.data }
+    }
+}
+
+/// Decodes an `Image` or `CompressedImage` without copying its data; `None` for other kinds.
+/// The header's `frame_id` (and ROS 1 `seq`) are checked and skipped.
+pub fn decode_image_view(kind: MsgKind, format: WireFormat, bytes: &[u8]) -> R<Option<ImageMessageView<'_>>> {
+    let mut r = WireReader::new(format, bytes)?;
+    let r = &mut r;
+    let mut stamp = || -> R<i64> {
+        if r.format() == WireFormat::Ros1 {
+            r.u32("header.seq")?;
+        }
+        let t = r.time_ns("header.stamp")?;
+        r.str_ref("header.frame_id")?;
+        Ok(t)
+    };
+    Ok(Some(match kind {
+        MsgKind::Image => {
+            let stamp_ns = stamp()?;
+            ImageMessageView::Raw(ImageView {
+                stamp_ns,
+                height: r.u32("height")?,
+                width: r.u32("width")?,
+                encoding: r.str_ref("encoding")?,
+                is_bigendian: r.bool("is_bigendian")?,
+                step: r.u32("step")?,
+                data: r.bytes("data")?,
+            })
+        }
+        MsgKind::CompressedImage => {
+            let stamp_ns = stamp()?;
+            ImageMessageView::Compressed(CompressedImageView {
+                stamp_ns,
+                format: r.str_ref("format")?,
+                data: r.bytes("data")?,
+            })
+        }
+        _ => return Ok(None),
+    }))
+}
+
 /// `sensor_msgs/RegionOfInterest`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct RegionOfInterest {

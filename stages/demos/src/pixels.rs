@@ -2,7 +2,7 @@
 //! encodings and from compressed (PNG/JPEG) images, and encoded as PNG with fixed settings.
 
 use crate::error::DecodeError;
-use crate::messages::{CompressedImage, Image};
+use crate::messages::{CompressedImage, CompressedImageView, Image, ImageMessageView, ImageView};
 
 /// Row-major interleaved RGB, 8 bits per channel.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -29,7 +29,7 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> DecodeError {
 }
 
 /// Checks `step` and the data length for `bpp` bytes per pixel; returns the row stride.
-fn stride(img: &Image, bpp: usize) -> R<usize> {
+fn stride(img: &ImageView<'_>, bpp: usize) -> R<usize> {
     let row = img.width as usize * bpp;
     let step = img.step as usize;
     if step < row {
@@ -44,7 +44,12 @@ fn stride(img: &Image, bpp: usize) -> R<usize> {
 
 /// Converts a raw image in `rgb8`, `bgr8`, `rgba8`, `bgra8` or `mono8` to RGB.
 pub fn image_to_rgb(img: &Image) -> R<RgbImage> {
-    let (bpp, order): (usize, [usize; 3]) = match img.encoding.as_str() {
+    view_to_rgb(&img.view())
+}
+
+/// [`image_to_rgb`] of a borrowed image.
+pub fn view_to_rgb(img: &ImageView<'_>) -> R<RgbImage> {
+    let (bpp, order): (usize, [usize; 3]) = match img.encoding {
         "rgb8" => (3, [0, 1, 2]),
         "bgr8" => (3, [2, 1, 0]),
         "rgba8" => (4, [0, 1, 2]),
@@ -77,30 +82,38 @@ pub fn image_to_rgb(img: &Image) -> R<RgbImage> {
 /// (1 for millimetre cameras); `32FC1` is metres (REP 118). NaN, Inf and values ≤ 0 become 0
 /// (no return); values past 65535 mm saturate.
 pub fn image_to_depth_mm(img: &Image, mm_per_unit: f64) -> R<DepthImage> {
+    view_to_depth_mm(&img.view(), mm_per_unit)
+}
+
+/// [`image_to_depth_mm`] of a borrowed image.
+pub fn view_to_depth_mm(img: &ImageView<'_>, mm_per_unit: f64) -> R<DepthImage> {
     let (w, h) = (img.width as usize, img.height as usize);
     let mut data = Vec::with_capacity(w * h);
-    match img.encoding.as_str() {
+    match img.encoding {
         "16UC1" | "mono16" => {
             let step = stride(img, 2)?;
+            let be = img.is_bigendian;
             for y in 0..h {
-                for px in img.data[y * step..y * step + w * 2].chunks_exact(2) {
-                    let v = if img.is_bigendian {
-                        u16::from_be_bytes([px[0], px[1]])
-                    } else {
-                        u16::from_le_bytes([px[0], px[1]])
-                    };
-                    data.push(if mm_per_unit == 1.0 { v } else { to_mm(f64::from(v) * mm_per_unit) });
+                let row = img.data[y * step..y * step + w * 2].chunks_exact(2).map(|px| {
+                    let v = u16::from_le_bytes([px[0], px[1]]);
+                    if be { v.swap_bytes() } else { v }
+                });
+                if mm_per_unit == 1.0 {
+                    data.extend(row);
+                } else {
+                    data.extend(row.map(|v| to_mm(f64::from(v) * mm_per_unit)));
                 }
             }
         }
         "32FC1" => {
             let step = stride(img, 4)?;
+            let be = img.is_bigendian;
             for y in 0..h {
-                for px in img.data[y * step..y * step + w * 4].chunks_exact(4) {
+                let row = img.data[y * step..y * step + w * 4].chunks_exact(4).map(|px| {
                     let b = [px[0], px[1], px[2], px[3]];
-                    let v = if img.is_bigendian { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) };
-                    data.push(to_mm(f64::from(v) * 1000.0));
-                }
+                    metres_to_mm(if be { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) })
+                });
+                data.extend(row);
             }
         }
         other => {
@@ -110,13 +123,18 @@ pub fn image_to_depth_mm(img: &Image, mm_per_unit: f64) -> R<DepthImage> {
     Ok(DepthImage { width: img.width, height: img.height, data })
 }
 
+/// Metres (REP 118 float depth) to millimetres, as [`view_to_depth_mm`] converts `32FC1`.
+pub fn metres_to_mm(v: f32) -> u16 {
+    to_mm(f64::from(v) * 1000.0)
+}
+
 fn to_mm(v: f64) -> u16 {
     if v.is_finite() && v > 0.0 { v.round().min(65535.0) as u16 } else { 0 }
 }
 
 /// The payload of a compressed image: image_transport's `compressedDepth` prefixes the PNG with
 /// a 12-byte configuration header (format i32, depth quantisation f32 × 2).
-fn compressed_payload(msg: &CompressedImage) -> R<&[u8]> {
+fn compressed_payload<'a>(msg: &CompressedImageView<'a>) -> R<&'a [u8]> {
     if msg.format.contains("compressedDepth") {
         let png = msg.data.get(12..).ok_or(DecodeError::Truncated {
             field: "data (compressedDepth header)",
@@ -126,7 +144,7 @@ fn compressed_payload(msg: &CompressedImage) -> R<&[u8]> {
         })?;
         Ok(png)
     } else {
-        Ok(&msg.data)
+        Ok(msg.data)
     }
 }
 
@@ -136,23 +154,33 @@ fn decode_image(bytes: &[u8]) -> R<image::DynamicImage> {
 
 /// Decodes a JPEG or PNG `CompressedImage` to RGB.
 pub fn compressed_to_rgb(msg: &CompressedImage) -> R<RgbImage> {
+    compressed_view_to_rgb(&msg.view())
+}
+
+/// [`compressed_to_rgb`] of a borrowed message.
+pub fn compressed_view_to_rgb(msg: &CompressedImageView<'_>) -> R<RgbImage> {
     let img = decode_image(compressed_payload(msg)?)?.to_rgb8();
     Ok(RgbImage { width: img.width(), height: img.height(), data: img.into_raw() })
 }
 
 /// Decodes a 16-bit PNG `CompressedImage` (plain or `compressedDepth`) to millimetres.
 pub fn compressed_to_depth_mm(msg: &CompressedImage, mm_per_unit: f64) -> R<DepthImage> {
+    compressed_view_to_depth_mm(&msg.view(), mm_per_unit)
+}
+
+/// [`compressed_to_depth_mm`] of a borrowed message.
+pub fn compressed_view_to_depth_mm(msg: &CompressedImageView<'_>, mm_per_unit: f64) -> R<DepthImage> {
     let img = decode_image(compressed_payload(msg)?)?;
     if !matches!(img, image::DynamicImage::ImageLuma16(_)) {
         return Err(invalid("data", format!("depth must be a 16-bit grey PNG, found {:?}", img.color())));
     }
     let img = img.into_luma16();
-    let data = if mm_per_unit == 1.0 {
-        img.as_raw().clone()
-    } else {
-        img.as_raw().iter().map(|&v| to_mm(f64::from(v) * mm_per_unit)).collect()
-    };
-    Ok(DepthImage { width: img.width(), height: img.height(), data })
+    let (width, height) = (img.width(), img.height());
+    let mut data = img.into_raw();
+    if mm_per_unit != 1.0 {
+        data.iter_mut().for_each(|v| *v = to_mm(f64::from(*v) * mm_per_unit));
+    }
+    Ok(DepthImage { width, height, data })
 }
 
 fn png_encoder(out: &mut Vec<u8>) -> image::codecs::png::PngEncoder<&mut Vec<u8>> {
@@ -190,10 +218,23 @@ pub fn decode_rgb_file(bytes: &[u8]) -> R<RgbImage> {
 
 /// Reads a 16-bit grey PNG (or TIFF where enabled) as millimetres × `mm_per_unit`.
 pub fn decode_depth_file(bytes: &[u8], mm_per_unit: f64) -> R<DepthImage> {
-    compressed_to_depth_mm(
-        &CompressedImage { format: "png".into(), data: bytes.to_vec(), ..Default::default() },
-        mm_per_unit,
-    )
+    compressed_view_to_depth_mm(&CompressedImageView { stamp_ns: 0, format: "png", data: bytes }, mm_per_unit)
+}
+
+/// An image message (raw or compressed) as RGB.
+pub fn message_to_rgb(msg: &ImageMessageView<'_>) -> R<RgbImage> {
+    match msg {
+        ImageMessageView::Raw(v) => view_to_rgb(v),
+        ImageMessageView::Compressed(v) => compressed_view_to_rgb(v),
+    }
+}
+
+/// An image message (raw or compressed) as millimetres.
+pub fn message_to_depth_mm(msg: &ImageMessageView<'_>, mm_per_unit: f64) -> R<DepthImage> {
+    match msg {
+        ImageMessageView::Raw(v) => view_to_depth_mm(v, mm_per_unit),
+        ImageMessageView::Compressed(v) => compressed_view_to_depth_mm(v, mm_per_unit),
+    }
 }
 
 #[cfg(test)]

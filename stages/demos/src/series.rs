@@ -25,16 +25,56 @@ impl<T> Track<T> {
 
 /// Every stream an episode is built from. Tool poses are in the scene frame, millimetres, once
 /// [`crate::ingest`] has applied the mapping's unit and transform.
+///
+/// The camera tracks hold the frames' pixels (`C`, `D`), or, while the pixels are still being
+/// decoded off the reading thread, their index among the frames of the track (`usize`).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Recording {
+pub struct Recording<C = RgbImage, D = DepthImage> {
     /// The bag, folder or file the recording came from.
     pub source: PathBuf,
-    pub color: Track<RgbImage>,
-    pub depth: Option<Track<DepthImage>>,
+    pub color: Track<C>,
+    pub depth: Option<Track<D>>,
     pub camera_info: Option<CameraInfo>,
     pub cauter: Track<Pose>,
     pub grasper: Track<Pose>,
     /// Grasper opening angle, radians.
     pub jaw: Option<Track<f64>>,
     pub cutting: Option<Track<bool>>,
+}
+
+fn indexed<T>(track: Track<T>) -> (Track<usize>, Vec<T>) {
+    let mut values = Vec::with_capacity(track.samples.len());
+    let samples = track
+        .samples
+        .into_iter()
+        .enumerate()
+        .map(|(i, (t, v))| {
+            values.push(v);
+            (t, i)
+        })
+        .collect();
+    (Track { topic: track.topic, samples }, values)
+}
+
+impl<C, D> Recording<C, D> {
+    /// The same recording with each camera frame replaced by its index in its track, and the
+    /// frames themselves, in that order.
+    pub fn into_indexed(self) -> (Recording<usize, usize>, Vec<C>, Vec<D>) {
+        let (color, colors) = indexed(self.color);
+        let (depth, depths) = match self.depth.map(indexed) {
+            Some((t, v)) => (Some(t), v),
+            None => (None, Vec::new()),
+        };
+        let rec = Recording {
+            source: self.source,
+            color,
+            depth,
+            camera_info: self.camera_info,
+            cauter: self.cauter,
+            grasper: self.grasper,
+            jaw: self.jaw,
+            cutting: self.cutting,
+        };
+        (rec, colors, depths)
+    }
 }

@@ -74,6 +74,8 @@ pub enum FindingKind {
     NonFinite,
     Gap,
     MissingTopic,
+    /// Tool samples outside the time range of the recorded scene transform (dropped).
+    OutsideSceneTransform,
 }
 
 /// One kind of problem on one topic: where it first happened and how often.
@@ -225,7 +227,7 @@ fn find_gaps<T>(
 }
 
 /// Checks and repairs `rec` in place. `Err` is the finding that rejected the episode.
-pub fn validate_recording(rec: &mut Recording, p: &ValidationParams) -> Result<Validated, Finding> {
+pub fn validate_recording<C, D>(rec: &mut Recording<C, D>, p: &ValidationParams) -> Result<Validated, Finding> {
     let mut c = Collector { findings: Vec::new() };
     let mut gaps = Vec::new();
     check_order(&mut rec.color, p, &mut c)?;

@@ -142,6 +142,11 @@ impl<'a> WireReader<'a> {
     }
 
     pub fn string(&mut self, field: &'static str) -> R<String> {
+        self.str_ref(field).map(str::to_string)
+    }
+
+    /// A string borrowed from the buffer.
+    pub fn str_ref(&mut self, field: &'static str) -> R<&'a str> {
         let n = self.seq_len(field, 1)?;
         let raw = self.take(n, field)?;
         let raw = match self.format {
@@ -149,7 +154,7 @@ impl<'a> WireReader<'a> {
             WireFormat::Cdr => raw.strip_suffix(&[0]).unwrap_or(raw),
             WireFormat::Ros1 => raw,
         };
-        String::from_utf8(raw.to_vec()).map_err(|e| DecodeError::Invalid { field, reason: format!("not UTF-8: {e}") })
+        std::str::from_utf8(raw).map_err(|e| DecodeError::Invalid { field, reason: format!("not UTF-8: {e}") })
     }
 
     /// `uint8[]`: borrowed from the buffer, no copy.
