@@ -9,6 +9,10 @@ ours (a fresh process), RUNS by fast_simplification.simplify(target_reduction=0.
 call). Prints per-round medians (wall and CPU ms), the median of the per-round ratios, and the
 peers' quality measure (bench_05.quality: all vertices + 50k area-weighted samples each way) of
 both outputs and of vtkQuadricDecimation(0.9) on the same input.
+
+BASE_EXE=PATH (optional) also times another build of the example (e.g. a copy of the binary from
+before a change) in every round, between ours and the peer, so before and after come from the same
+session; its output is written to raw_base_dec.ply and scored too.
 """
 import json
 import os
@@ -35,6 +39,9 @@ raw = trimesh.load(DIR / "raw.ply", process=False)
 v = np.asarray(raw.vertices, dtype=np.float64)
 f = np.asarray(raw.faces, dtype=np.int64)
 v32 = v.astype(np.float32)
+BASE = os.environ.get("BASE_EXE")
+if BASE:
+    (DIR / "raw_base.ply").write_bytes((DIR / "raw.ply").read_bytes())
 
 
 def peer(runs):
@@ -51,6 +58,8 @@ rows = []
 for r in range(ROUNDS):
     load = os.getloadavg()[0]
     ours = json.loads(subprocess.run([EXE, "time", DIR / "raw.ply", str(RUNS)], check=True, capture_output=True, text=True).stdout)
+    if BASE:
+        base = json.loads(subprocess.run([BASE, "time", DIR / "raw_base.ply", str(RUNS)], check=True, capture_output=True, text=True).stdout)
     pw, pc, fs_out = peer(RUNS)
     row = {
         "load": load,
@@ -61,6 +70,11 @@ for r in range(ROUNDS):
     }
     row["ratio_wall"] = row["ours_wall"] / row["fs_wall"]
     row["ratio_cpu"] = row["ours_cpu"] / row["fs_cpu"]
+    if BASE:
+        row["base_wall"] = statistics.median(base["ms"])
+        row["base_cpu"] = statistics.median(base["cpu_ms"])
+        row["base_ratio_wall"] = row["base_wall"] / row["fs_wall"]
+        row["base_ratio_cpu"] = row["base_cpu"] / row["fs_cpu"]
     rows.append(row)
     print(json.dumps({k: round(x, 3) for k, x in row.items()}), flush=True)
 
@@ -72,6 +86,10 @@ if os.environ.get("QUALITY", "1") == "1":
     dec = trimesh.load(DIR / "raw_dec.ply", process=False)
     q = quality(v, f, np.asarray(dec.vertices, dtype=np.float64), np.asarray(dec.faces, dtype=np.int64))
     print(f"ours quality: MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, dV {q['volume_change_pct']:+.3f} %")
+    if BASE:
+        dec = trimesh.load(DIR / "raw_base_dec.ply", process=False)
+        q = quality(v, f, np.asarray(dec.vertices, dtype=np.float64), np.asarray(dec.faces, dtype=np.int64))
+        print(f"base quality: MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, dV {q['volume_change_pct']:+.3f} %")
     vd, fd = fs_out
     q = quality(v, f, np.asarray(vd, dtype=np.float64), np.asarray(fd, dtype=np.int64))
     print(f"fast-simplification quality: MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, {len(fd)} faces")

@@ -4,6 +4,13 @@
 //! surrounding triangle would flip or degenerate. Candidates sit in a binary heap ordered by
 //! (cost, edge), and are invalidated lazily through per-vertex version stamps; the run is
 //! sequential, so the result is the same bytes every time.
+//!
+//! The run works on a spatially renumbered copy of the mesh ([`spatial_order`]) and maps the result
+//! back to the input's numbering; each vertex's state is one 128-byte block ([`Vertex`]), and the
+//! next candidate's blocks are prefetched while the current one is checked. The loop is bound by
+//! cache misses (the greedy order jumps across the mesh), so these three are most of its speed.
+
+mod spatial_order;
 
 use serde::{Deserialize, Serialize};
 
@@ -20,6 +27,8 @@ pub struct DecimationReport {
     /// around the merged vertices) of any collapse done, mm.
     pub max_error_mm: f64,
 }
+
+use spatial_order::spatial_order;
 
 /// A symmetric 4×4 quadric: a00 a01 a02 a03 a11 a12 a13 a22 a23 a33.
 #[derive(Debug, Clone, Copy, Default)]
@@ -134,6 +143,21 @@ impl Queue {
         Some(top)
     }
 
+    /// The least entry but the top (the least of the root's children).
+    fn min_child(&self) -> Option<u128> {
+        self.0.get(1..self.0.len().min(ARITY + 1))?.iter().copied().min()
+    }
+
+    /// Replaces the top with `x` (one sift down instead of a pop and a push).
+    fn replace_top(&mut self, x: u128) {
+        if self.0.is_empty() {
+            self.0.push(x);
+        } else {
+            self.0[0] = x;
+            self.sift_down(0);
+        }
+    }
+
     fn sift_down(&mut self, mut i: usize) {
         let h = &mut self.0;
         let n = h.len();
@@ -159,19 +183,24 @@ impl Queue {
     }
 }
 
+/// Where a vertex's incident triangles lie in the [`Incidence`] arena: `start`, `len`, `cap`. Kept
+/// in the vertex's block, next to its position, so the runs of a ring's vertices are found without
+/// another miss.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Span([u32; 3]);
+
 /// Vertex → triangles incidence in one flat arena: each vertex owns a run `[start, start + cap)`
 /// of which the first `len` slots are used. A run that fills up moves to the arena's end with
 /// twice the room, so pushes are amortised O(1) and nothing is allocated per collapse. Runs of
-/// nearby vertices sit side by side (marching cubes numbers vertices in scan order), which keeps
-/// the link and flip tests in cache; per-vertex `Vec`s cost a pointer chase and a miss each.
+/// nearby vertices sit side by side (vertices are in Z-curve order), which keeps the link and flip
+/// tests in cache; per-vertex `Vec`s cost a pointer chase and a miss each.
 struct Incidence {
-    /// start, len, cap per vertex.
-    span: Vec<[u32; 3]>,
     arena: Vec<u32>,
 }
 
 impl Incidence {
-    fn new(nv: usize, triangles: &[[u32; 3]]) -> Self {
+    /// The arena and each vertex's span.
+    fn new(nv: usize, triangles: &[[u32; 3]]) -> (Self, Vec<Span>) {
         let mut degree = vec![0u32; nv];
         for t in triangles {
             for &v in t {
@@ -183,74 +212,87 @@ impl Incidence {
         for &d in &degree {
             // Room to grow: a surviving vertex gains about two triangles per collapse into it.
             let cap = d + d / 2 + 2;
-            span.push([start, 0, cap]);
+            span.push(Span([start, 0, cap]));
             start += cap;
         }
-        let mut inc = Incidence { span, arena: vec![u32::MAX; start as usize] };
+        let mut inc = Incidence { arena: vec![u32::MAX; start as usize] };
         for (ti, t) in triangles.iter().enumerate() {
             for &v in t {
-                inc.push(v, ti as u32);
+                inc.push(&mut span[v as usize], ti as u32);
             }
         }
-        inc
+        (inc, span)
     }
 
+    /// The triangles of the run `s`.
     #[inline]
-    fn of(&self, v: u32) -> &[u32] {
-        let [start, len, _] = self.span[v as usize];
+    fn of(&self, s: Span) -> &[u32] {
+        let [start, len, _] = s.0;
         &self.arena[start as usize..(start + len) as usize]
     }
 
-    #[inline]
-    fn len(&self, v: u32) -> usize {
-        self.span[v as usize][1] as usize
-    }
-
-    fn push(&mut self, v: u32, t: u32) {
-        let [start, len, cap] = self.span[v as usize];
+    fn push(&mut self, s: &mut Span, t: u32) {
+        let [start, len, cap] = s.0;
         if len == cap {
             let new_start = self.arena.len() as u32;
             self.arena.extend_from_within(start as usize..(start + len) as usize);
             self.arena.resize(self.arena.len() + len as usize, u32::MAX);
-            self.span[v as usize] = [new_start, len, 2 * cap];
+            s.0 = [new_start, len, 2 * cap];
             self.arena[(new_start + len) as usize] = t;
         } else {
             self.arena[(start + len) as usize] = t;
         }
-        self.span[v as usize][1] += 1;
+        s.0[1] += 1;
     }
 
-    /// Removes `t` from v's run (order not kept).
-    fn remove(&mut self, v: u32, t: u32) {
-        let [start, len, _] = self.span[v as usize];
+    /// Removes `t` from the run (order not kept).
+    fn remove(&mut self, s: &mut Span, t: u32) {
+        let [start, len, _] = s.0;
         let run = &mut self.arena[start as usize..(start + len) as usize];
-        if let Some(i) = run.iter().position(|&s| s == t) {
+        if let Some(i) = run.iter().position(|&x| x == t) {
             run.swap(i, len as usize - 1);
-            self.span[v as usize][1] -= 1;
+            s.0[1] -= 1;
         }
-    }
-
-    /// Empties v's run.
-    fn clear(&mut self, v: u32) {
-        self.span[v as usize][1] = 0;
     }
 }
 
+/// One vertex's state, in two cache lines: the first holds what a ring vertex is read for (its
+/// position, mark and triangles) and what a popped edge is checked for first (alive, stamp), the
+/// second the rest of the quadric. A popped edge's placement and checks read its two ends' blocks and
+/// nothing else per vertex (separate arrays cost five or six misses per vertex).
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct Vertex {
+    pos: [f64; 3],
+    /// Link-condition mark (see [`Decimator::can_collapse`]).
+    mark: u32,
+    /// Bumped whenever the vertex moves or its quadric grows: queue entries carry the sum of
+    /// their ends' stamps.
+    stamp: u32,
+    /// This vertex's triangles in `Decimator::vtris`.
+    span: Span,
+    alive: bool,
+    /// Whether `Decimator::refused` lists partners for this vertex (rare: read only when set).
+    refused: bool,
+    quadric: Quadric,
+}
+
+const _: () = assert!(std::mem::size_of::<Vertex>() == 128);
+
 struct Decimator {
-    pos: Vec<[f64; 3]>,
-    quadric: Vec<Quadric>,
+    vert: Vec<Vertex>,
     tris: Vec<[u32; 3]>,
     tri_alive: Vec<bool>,
     vtris: Incidence,
-    stamp: Vec<u32>,
-    alive: Vec<bool>,
     queue: Queue,
     /// Per vertex, the partners of its edges whose collapse was refused: retried (queued again)
     /// when the vertex changes, since the refusal depended on its neighbourhood.
     refused: Vec<Vec<u32>>,
-    /// Per-vertex marks for the link condition, and the current mark value.
-    mark: Vec<u32>,
+    /// The current link-condition mark value.
     epoch: u32,
+    /// `Vertex::alive` again, packed: the purge reads it for every queue entry, and 128-byte
+    /// blocks would miss the cache for each.
+    alive: Vec<bool>,
     /// Scratch.
     fresh: Vec<u32>,
 }
@@ -270,11 +312,11 @@ impl Decimator {
     /// The initial quadrics in parallel: each vertex's sum of its triangles' planes in triangle
     /// order (the incidence runs start in that order), so the values are the same for any thread
     /// count.
-    fn new(mesh: &Mesh) -> Self {
+    fn new(vertices: Vec<[f64; 3]>, triangles: Vec<[u32; 3]>) -> Self {
         use rayon::prelude::*;
-        let nv = mesh.vertices.len();
+        let nv = vertices.len();
         let plane = |t: u32| {
-            let p = mesh.corners(&mesh.triangles[t as usize]);
+            let p = triangles[t as usize].map(|v| vertices[v as usize]);
             let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
             let l = norm(n);
             (l > 0.0).then(|| {
@@ -282,38 +324,87 @@ impl Decimator {
                 Quadric::plane(n, -dot(n, p[0]))
             })
         };
-        let vtris = Incidence::new(nv, &mesh.triangles);
+        let (vtris, spans) = Incidence::new(nv, &triangles);
         // Each triangle's plane is computed at each of its corners: cheaper than a 16 MB table.
-        let quadric: Vec<Quadric> = (0..nv as u32)
+        let vert: Vec<Vertex> = (0..nv as u32)
             .into_par_iter()
             .map(|v| {
-                let mut q = Quadric::default();
-                for p in vtris.of(v).iter().filter_map(|&t| plane(t)) {
-                    q.add(&p);
+                let mut quadric = Quadric::default();
+                let span = spans[v as usize];
+                for p in vtris.of(span).iter().filter_map(|&t| plane(t)) {
+                    quadric.add(&p);
                 }
-                q
+                Vertex { pos: vertices[v as usize], mark: 0, stamp: 0, span, alive: true, refused: false, quadric }
             })
             .collect();
         Decimator {
-            pos: mesh.vertices.clone(),
-            quadric,
-            tris: mesh.triangles.clone(),
-            tri_alive: vec![true; mesh.triangles.len()],
+            vert,
+            tri_alive: vec![true; triangles.len()],
+            tris: triangles,
             vtris,
-            stamp: vec![0; nv],
-            alive: vec![true; nv],
             queue: Queue::default(),
             refused: vec![Vec::new(); nv],
-            mark: vec![0; nv],
             epoch: 0,
+            alive: vec![true; nv],
             fresh: Vec::new(),
+        }
+    }
+
+    #[inline]
+    fn pos(&self, v: u32) -> [f64; 3] {
+        self.vert[v as usize].pos
+    }
+
+    #[inline]
+    fn alive(&self, v: u32) -> bool {
+        self.vert[v as usize].alive
+    }
+
+    /// v's incident triangles.
+    #[inline]
+    fn tris_of(&self, v: u32) -> &[u32] {
+        self.vtris.of(self.vert[v as usize].span)
+    }
+
+    /// The number of v's triangles (its degree, on a closed manifold).
+    #[inline]
+    fn degree(&self, v: u32) -> usize {
+        self.vert[v as usize].span.0[1] as usize
+    }
+
+    /// Asks for v's block ahead of use: a hint, nothing is read.
+    #[inline]
+    fn prefetch(&self, v: u32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let block = self.vert.as_ptr().wrapping_add(v as usize) as *const i8;
+            // SAFETY: a prefetch never faults and has no effect on memory (any address is
+            // allowed), and SSE, which it needs, is part of every x86_64 CPU.
+            unsafe {
+                _mm_prefetch::<_MM_HINT_T0>(block);
+                _mm_prefetch::<_MM_HINT_T0>(block.wrapping_add(64));
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = v;
+    }
+
+    /// Prefetches the ends of the queue's top entry.
+    #[inline]
+    fn prefetch_top(&self) {
+        if let Some(&top) = self.queue.0.first() {
+            let (a, b, _) = Queue::edge(top);
+            self.prefetch(a);
+            self.prefetch(b);
         }
     }
 
     /// Where the merged vertex goes and its quadric error.
     fn placement(&self, u: u32, v: u32) -> ([f64; 3], f64) {
-        let q = Quadric::sum(&self.quadric[u as usize], &self.quadric[v as usize]);
-        let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
+        let (a, b) = (&self.vert[u as usize], &self.vert[v as usize]);
+        let q = Quadric::sum(&a.quadric, &b.quadric);
+        let (pu, pv) = (a.pos, b.pos);
         let mid = std::array::from_fn(|a| 0.5 * (pu[a] + pv[a]));
         let d = sub(pu, pv);
         // The optimum, where it exists and lies near the edge (on staircase surfaces it runs
@@ -342,12 +433,12 @@ impl Decimator {
 
     /// Quadric error `e` of edge uv plus the length regulariser.
     fn regularised(&self, u: u32, v: u32, e: f64) -> f64 {
-        let d = sub(self.pos[u as usize], self.pos[v as usize]);
+        let d = sub(self.pos(u), self.pos(v));
         e + LENGTH_WEIGHT * dot(d, d)
     }
 
     fn stamps(&self, u: u32, v: u32) -> u32 {
-        self.stamp[u as usize].wrapping_add(self.stamp[v as usize])
+        self.vert[u as usize].stamp.wrapping_add(self.vert[v as usize].stamp)
     }
 
     fn push(&mut self, a: u32, b: u32) {
@@ -357,11 +448,11 @@ impl Decimator {
 
     /// Queues every edge of the initial mesh once, costs computed in parallel (same values, so
     /// the same order, for any thread count).
-    fn queue_all_edges(&mut self, triangles: &[[u32; 3]]) {
+    fn queue_all_edges(&mut self) {
         use rayon::prelude::*;
         // Each edge of a closed mesh is used once in each direction: take it once.
         let edges: Vec<(u32, u32)> =
-            triangles.iter().flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3]))).filter(|(a, b)| a < b).collect();
+            self.tris.iter().flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3]))).filter(|(a, b)| a < b).collect();
         let this = &*self;
         let keys: Vec<u128> = edges.par_iter().map(|&(u, v)| Queue::entry(this.cost(u, v), u, v, 0)).collect();
         self.queue = Queue::from_vec(keys);
@@ -372,7 +463,7 @@ impl Decimator {
         // The two triangles on edge uv and their opposite vertices.
         let mut opposite = [u32::MAX; 2];
         let mut n_edge = 0;
-        for &t in self.vtris.of(u) {
+        for &t in self.vtris.of(self.vert[u as usize].span) {
             let tri = self.tris[t as usize];
             if tri.contains(&v) {
                 if n_edge == 2 {
@@ -390,36 +481,38 @@ impl Decimator {
         // two opposite vertices. Common vertices are re-marked `epoch + 1` (counted once);
         // [`Self::collapse`] reads these marks right after.
         if self.epoch >= u32::MAX - 2 {
-            self.mark.fill(0);
+            for w in &mut self.vert {
+                w.mark = 0;
+            }
             self.epoch = 0;
         }
         self.epoch += 2;
         let (ring_u, common_mark) = (self.epoch, self.epoch + 1);
-        for &t in self.vtris.of(u) {
+        for &t in self.vtris.of(self.vert[u as usize].span) {
             for &w in &self.tris[t as usize] {
-                self.mark[w as usize] = ring_u;
+                self.vert[w as usize].mark = ring_u;
             }
         }
         let mut common = 0;
-        for &t in self.vtris.of(v) {
+        for &t in self.vtris.of(self.vert[v as usize].span) {
             for &w in &self.tris[t as usize] {
-                if w != u && w != v && self.mark[w as usize] == ring_u {
+                if w != u && w != v && self.vert[w as usize].mark == ring_u {
                     if w != opposite[0] && w != opposite[1] {
                         return false;
                     }
                     common += 1;
-                    self.mark[w as usize] = common_mark;
+                    self.vert[w as usize].mark = common_mark;
                 }
             }
         }
         // A component with only the two wings (a tetrahedron: on a closed manifold a vertex has
         // as many neighbours as triangles) must not fold flat.
-        if common != 2 || (self.vtris.len(u) == 3 && self.vtris.len(v) == 3) {
+        if common != 2 || (self.degree(u) == 3 && self.degree(v) == 3) {
             return false;
         }
         // Edge-link: the opposite vertices must not form a triangle with u and with v both.
         let has_tri = |s: &Self, a: u32| {
-            s.vtris.of(a).iter().any(|&t| {
+            s.tris_of(a).iter().any(|&t| {
                 let tri = s.tris[t as usize];
                 tri.contains(&opposite[0]) && tri.contains(&opposite[1])
             })
@@ -431,17 +524,17 @@ impl Decimator {
         // Squared forms, no square roots: |n1| ≤ 1e-12 |e|² is degenerate, and
         // n0·n1 ≥ c |n0| |n1| ⇔ n0·n1 ≥ 0 and (n0·n1)² ≥ c² |n0|² |n1|².
         for &a in &[u, v] {
-            if x == self.pos[a as usize] {
+            if x == self.pos(a) {
                 // a does not move: its triangles (but the two that vanish) stay as they are.
                 continue;
             }
-            for &t in self.vtris.of(a) {
+            for &t in self.tris_of(a) {
                 let tri = self.tris[t as usize];
                 if tri.contains(&u) && tri.contains(&v) {
                     continue;
                 }
-                let old = tri.map(|w| self.pos[w as usize]);
-                let new = tri.map(|w| if w == a { x } else { self.pos[w as usize] });
+                let old = tri.map(|w| self.pos(w));
+                let new = tri.map(|w| if w == a { x } else { self.pos(w) });
                 let n0 = cross(sub(old[1], old[0]), sub(old[2], old[0]));
                 let e = sub(new[1], new[0]);
                 let n1 = cross(e, sub(new[2], new[0]));
@@ -481,9 +574,9 @@ impl Decimator {
         let mut fresh = std::mem::take(&mut self.fresh);
         fresh.clear();
         let (ring_u, seen) = (self.epoch, self.epoch + 1);
-        for &t in self.vtris.of(v) {
+        for &t in self.vtris.of(self.vert[v as usize].span) {
             for &w in &self.tris[t as usize] {
-                let m = &mut self.mark[w as usize];
+                let m = &mut self.vert[w as usize].mark;
                 if w != v && *m != ring_u && *m != seen {
                     *m = seen;
                     fresh.push(w);
@@ -491,33 +584,39 @@ impl Decimator {
             }
         }
         for a in [u, v] {
-            let r = std::mem::take(&mut self.refused[a as usize]);
-            fresh.extend(r.into_iter().filter(|&w| w != u && w != v && self.alive[w as usize]));
+            if std::mem::take(&mut self.vert[a as usize].refused) {
+                let r = std::mem::take(&mut self.refused[a as usize]);
+                fresh.extend(r.into_iter().filter(|&w| w != u && w != v && self.alive(w)));
+            }
         }
         fresh.sort_unstable();
         fresh.dedup();
-        self.pos[u as usize] = x;
-        let qv = self.quadric[v as usize];
-        self.quadric[u as usize].add(&qv);
+        let qv = self.vert[v as usize].quadric;
+        let vu = &mut self.vert[u as usize];
+        vu.pos = x;
+        vu.quadric.add(&qv);
+        vu.stamp += 1;
+        let vv = &mut self.vert[v as usize];
+        vv.alive = false;
+        vv.stamp += 1;
         self.alive[v as usize] = false;
-        self.stamp[u as usize] += 1;
-        self.stamp[v as usize] += 1;
-        for i in 0..self.vtris.len(v) {
-            let t = self.vtris.of(v)[i];
+        let span_v = self.vert[v as usize].span;
+        for i in 0..span_v.0[1] as usize {
+            let t = self.vtris.of(span_v)[i];
             let tri = self.tris[t as usize];
             if tri.contains(&u) {
                 self.tri_alive[t as usize] = false;
                 for &w in &tri {
                     if w != v {
-                        self.vtris.remove(w, t);
+                        self.vtris.remove(&mut self.vert[w as usize].span, t);
                     }
                 }
             } else {
                 self.tris[t as usize] = tri.map(|w| if w == v { u } else { w });
-                self.vtris.push(u, t);
+                self.vtris.push(&mut self.vert[u as usize].span, t);
             }
         }
-        self.vtris.clear(v);
+        self.vert[v as usize].span.0[1] = 0;
         for &w in &fresh {
             self.push(u, w);
         }
@@ -545,8 +644,9 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
         (target_ratio.max(0.0) * before as f64).round() as usize
     };
     let max_err2 = max_error_mm.map(|e| e * e).unwrap_or(f64::INFINITY);
-    let mut d = Decimator::new(mesh);
-    d.queue_all_edges(&mesh.triangles);
+    let order = spatial_order(&mesh.vertices, &mesh.triangles);
+    let mut d = Decimator::new(order.vertices, order.triangles);
+    d.queue_all_edges();
     let mut live = before;
     let mut collapses = 0;
     let mut worst = 0.0f64;
@@ -555,27 +655,38 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
         if d.queue.0.len() > PURGE_NUM * (3 * live / 2) / PURGE_DEN + 1024 {
             d.purge();
         }
-        let Some(key) = d.queue.pop() else { break };
+        // The top is looked at in place; whatever it turns out to be, the next top's blocks are
+        // prefetched as soon as it is known (the next look is most likely at it).
+        let Some(&key) = d.queue.0.first() else { break };
         let (u, v, stamps) = Queue::edge(key);
-        if !d.alive[u as usize] || !d.alive[v as usize] {
+        if !d.alive(u) || !d.alive(v) {
+            d.queue.pop();
+            d.prefetch_top();
             continue;
         }
         let (x, e) = d.placement(u, v);
         if d.stamps(u, v) != stamps {
-            // Stale: re-queue at today's cost, unless that is still the cheapest entry, in which
-            // case the heap would hand it straight back (same order, one push and pop saved).
+            // Stale: re-queue at today's cost, unless that is still the cheapest entry (the heap
+            // would hand it straight back). Re-queued in place of the top: today's cost is
+            // usually only a little higher, so it sinks a few levels, where a pop sinks the last
+            // entry all the way and a push climbs again.
             let entry = Queue::entry(d.regularised(u, v, e), u, v, d.stamps(u, v));
-            if d.queue.0.first().is_some_and(|&top| top < entry) {
-                d.queue.push(entry);
+            if d.queue.min_child().is_some_and(|c| c < entry) {
+                d.queue.replace_top(entry);
+                d.prefetch_top();
                 continue;
             }
         }
+        d.queue.pop();
+        d.prefetch_top();
         if e > max_err2 {
             break;
         }
         if !d.can_collapse(u, v, x) {
-            d.refused[u as usize].push(v);
-            d.refused[v as usize].push(u);
+            for (a, b) in [(u, v), (v, u)] {
+                d.refused[a as usize].push(b);
+                d.vert[a as usize].refused = true;
+            }
             continue;
         }
         d.collapse(u, v, x);
@@ -583,9 +694,16 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
         collapses += 1;
         live -= 2;
     }
-    let triangles: Vec<[u32; 3]> = d.tris.iter().zip(&d.tri_alive).filter(|(_, a)| **a).map(|(t, _)| *t).collect();
-    mesh.vertices = d.pos;
-    mesh.triangles = triangles;
+    // Back to the input's numbering: survivors in their input order, moved vertices in place.
+    let mut triangles: Vec<(u32, [u32; 3])> = (d.tris.iter().zip(&d.tri_alive).enumerate())
+        .filter(|(_, (_, a))| **a)
+        .map(|(t, (tri, _))| (order.old_triangle[t], tri.map(|w| order.old_vertex[w as usize])))
+        .collect();
+    triangles.sort_unstable_by_key(|&(old, _)| old);
+    for (new, w) in d.vert.iter().enumerate() {
+        mesh.vertices[order.old_vertex[new] as usize] = w.pos;
+    }
+    mesh.triangles = triangles.into_iter().map(|(_, t)| t).collect();
     remove_unused_vertices(mesh);
     DecimationReport {
         triangles_before: before,
@@ -670,16 +788,16 @@ mod tests {
         assert_eq!(popped, entries);
         assert_eq!(Queue::edge(Queue::entry(2.5, 11, 12, 13)), (11, 12, 13));
 
-        let mut inc = Incidence::new(3, &[[0, 1, 2]]);
+        let (mut inc, mut span) = Incidence::new(3, &[[0, 1, 2]]);
         for t in 1..40 {
-            inc.push(0, t);
+            inc.push(&mut span[0], t);
         }
-        inc.remove(0, 5);
-        inc.remove(2, 0);
-        let mut run = inc.of(0).to_vec();
+        inc.remove(&mut span[0], 5);
+        inc.remove(&mut span[2], 0);
+        let mut run = inc.of(span[0]).to_vec();
         run.sort_unstable();
         assert_eq!(run, (0..40).filter(|&t| t != 5).collect::<Vec<u32>>());
-        assert_eq!((inc.of(1), inc.len(2)), (&[0u32][..], 0));
+        assert_eq!((inc.of(span[1]), span[2].0[1]), (&[0u32][..], 0));
     }
 
     #[test]

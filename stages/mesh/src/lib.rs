@@ -43,7 +43,7 @@ pub use mesh::Mesh;
 pub use quality::MeshQa;
 
 /// The stage's version: bump it whenever the same inputs and parameters would give other bytes.
-pub const VERSION: u32 = 2; // 2: decimation rework (tie-breaking, placement rule, lazy re-costing)
+pub const VERSION: u32 = 3; // 2: decimation rework (tie-breaking, placement rule, lazy re-costing); 3: decimation in Z-curve order (ties differ)
 
 /// The stage's name in the pipeline.
 pub const STAGE: &str = "mesh";
