@@ -4,9 +4,13 @@
 //! [`header`] parses the header over bytes; [`source`] finds the files and streams them (inflating on
 //! the fly, so the compressed file is never held whole in memory); this module decodes stored voxels
 //! (any datatype, either byte order, with scl_slope/scl_inter) to the canonical types: i16 Hounsfield
-//! units for CTs and u8 labels. [`read_hu`] inflates on one thread while it converts on another.
+//! units for CTs and u8 labels. A single-member `.nii.gz` is inflated on two threads straight into the
+//! final buffer ([`parallel_inflate`]); anything else, or anything that goes wrong there, takes the
+//! streaming path, where [`read_hu`] inflates on one thread while it converts on another.
 
 pub mod header;
+pub(crate) mod inflate;
+pub mod parallel_inflate;
 pub(crate) mod source;
 
 use crate::volume::{Affine, Volume};
@@ -44,8 +48,44 @@ fn is_gzip(path: &Path) -> bool {
 /// Reads a whole image: `.nii`, `.nii.gz`, or either file of a `.hdr`/`.img` pair (`.hdr.gz`,
 /// `.img.gz` too).
 pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
-    let (header, extensions, data) = source::open_image(path)?.read_all()?;
+    let opened = source::open_image(path)?;
+    if let Some(mut data) = inflate_parallel_with(&opened, 0, |len| vec![0u8; len], |b| b.as_mut_slice()) {
+        data.truncate(opened.header.data_len());
+        data.shrink_to_fit();
+        return Ok(NiftiImage { header: opened.header, extensions: opened.extensions, data });
+    }
+    let (header, extensions, data) = opened.read_all()?;
     Ok(NiftiImage { header, extensions, data })
+}
+
+/// The two-thread inflate of a single-file `.nii.gz` into a buffer made by `alloc(bytes)` (zeroed, so
+/// that its untouched pages stay unmapped), viewed as bytes by `bytes`, with room for at least
+/// `min_bytes`: the stored data at its start. `None` when it does not apply (not gzip, a pair, several
+/// members, a trailer that disagrees with the header) or fails for any reason: the caller then takes
+/// the streaming path, which also names the problem.
+fn inflate_parallel_with<B>(
+    opened: &source::Opened,
+    min_bytes: usize,
+    alloc: impl FnOnce(usize) -> B,
+    bytes: impl FnOnce(&mut B) -> &mut [u8],
+) -> Option<B> {
+    let h = &opened.header;
+    if !opened.stream.gzip || !h.is_single_file() {
+        return None;
+    }
+    let skip = usize::try_from(h.data_offset()).ok()?;
+    let file = std::fs::File::open(&opened.stream.path).ok()?;
+    let member = parallel_inflate::gzip_member(&file).ok()?;
+    let total = member.isize as usize;
+    let produced = total.checked_sub(skip)?;
+    // A trailer that promises less than the header needs, or more than gzip could hold: let the
+    // streaming path say what is wrong.
+    if produced < h.data_len() || (total as u64) > opened.stream.file_len.saturating_mul(1032) {
+        return None;
+    }
+    let mut buf = alloc(produced.max(min_bytes) + parallel_inflate::slack_for(produced));
+    let n = parallel_inflate::inflate_gzip_file(&opened.stream.path, skip, bytes(&mut buf)).ok()?;
+    (n == produced).then_some(buf)
 }
 
 /// Reads only the header and extensions (the data is not read, nor checked).
@@ -62,12 +102,37 @@ const CHUNK: usize = 512 * 1024;
 /// holding the stored bytes: one thread reads and inflates while this one converts, so peak memory is
 /// the volume plus a few chunks.
 pub fn read_hu(path: &Path) -> Result<Volume<i16>, NiftiError> {
+    read_hu_with(path, true)
+}
+
+/// [`read_hu`] without the two-thread inflate: always the streaming path (one thread inflates with
+/// flate2/zlib-rs, this one converts). For comparisons.
+pub fn read_hu_streaming(path: &Path) -> Result<Volume<i16>, NiftiError> {
+    read_hu_with(path, false)
+}
+
+fn read_hu_with(path: &Path, parallel: bool) -> Result<Volume<i16>, NiftiError> {
     let opened = source::open_image(path)?;
     opened.check_plain_len()?;
     let h = opened.header.clone();
     let dims = dims3_of(&h).map_err(|p| NiftiError::new(&opened.stream.path, p))?;
     let need = h.data_len();
     let voxels = h.voxel_count();
+    if parallel {
+        // The stored bytes land in the volume's own buffer and are converted in place.
+        let buf = inflate_parallel_with(
+            &opened,
+            2 * voxels,
+            |len| vec![0i16; len.div_ceil(2)],
+            |b: &mut Vec<i16>| bytemuck::cast_slice_mut(b.as_mut_slice()),
+        );
+        if let Some(mut data) = buf {
+            hu_in_place(&h, &mut data, voxels);
+            data.truncate(voxels);
+            data.shrink_to_fit();
+            return Ok(Volume { dims, affine: h.affine(), data });
+        }
+    }
     let mut out: Vec<i16> = Vec::with_capacity(opened.stream.capacity_for(need) / h.datatype.size());
     let mut convert = HuConverter::new(&h);
     let source::Opened { mut stream, prefix, .. } = opened;
@@ -183,6 +248,46 @@ impl HuConverter {
 
     fn convert(&self, bytes: &[u8], out: &mut Vec<i16>) {
         push_hu(self.datatype, self.big, self.scaling, bytes, out);
+    }
+}
+
+/// Converts the stored voxels at the start of `buf` (viewed as bytes) to HU in place, as [`push_hu`]
+/// does: `buf` holds at least `voxels` i16s and the stored bytes. Values of 2 bytes convert where they
+/// are (in parallel); wider ones front to back (each HU value lands at or before its source), 1-byte
+/// ones back to front.
+fn hu_in_place(h: &NiftiHeader, buf: &mut [i16], voxels: usize) {
+    use rayon::prelude::*;
+    let (dt, big, scaling) = (h.datatype, h.big_endian, h.scaling());
+    let size = dt.size();
+    if dt == DataType::I16 && scaling.is_none() {
+        if big != cfg!(target_endian = "big") {
+            buf[..voxels].par_iter_mut().for_each(|v| *v = v.swap_bytes());
+        }
+        return;
+    }
+    let hu = move |c: &[u8]| {
+        let v = raw_value(dt, big, c);
+        hu_of(match scaling {
+            None => v,
+            Some((slope, inter)) => v * slope + inter,
+        })
+    };
+    if size == 2 {
+        buf[..voxels].par_iter_mut().for_each(|v| *v = hu(&v.to_ne_bytes()));
+        return;
+    }
+    let bytes: &mut [u8] = bytemuck::cast_slice_mut(buf);
+    if size > 2 {
+        let mut c = [0u8; 8];
+        for k in 0..voxels {
+            c[..size].copy_from_slice(&bytes[k * size..(k + 1) * size]);
+            bytes[2 * k..2 * k + 2].copy_from_slice(&hu(&c[..size]).to_ne_bytes());
+        }
+    } else {
+        for k in (0..voxels).rev() {
+            let v = hu(&bytes[k..k + 1]);
+            bytes[2 * k..2 * k + 2].copy_from_slice(&v.to_ne_bytes());
+        }
     }
 }
 
