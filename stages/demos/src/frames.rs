@@ -17,7 +17,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use crate::error::{DemoError, Result};
-use crate::messages::{MsgKind, decode_image_view};
+use crate::messages::{ImageMessageView, MsgKind, decode_image_view};
 use crate::pixels::{self, DepthImage, RgbImage};
 use crate::wire::WireFormat;
 
@@ -151,10 +151,20 @@ impl FrameJobs {
                 FramePayload::Depth(pixels::message_to_depth_mm(&view, job.depth_mm_per_unit).map_err(derr)?)
             }
             (Camera::Color, FrameOutput::Png) => {
+                if let ImageMessageView::Raw(raw) = &view
+                    && let Some(png) = pixels::encode_png_rgb_view(raw)
+                {
+                    return png.map(FramePayload::Png).map_err(png_err);
+                }
                 let img = pixels::message_to_rgb(&view).map_err(derr)?;
                 FramePayload::Png(pixels::encode_png_rgb(&img).map_err(png_err)?)
             }
             (Camera::Depth, FrameOutput::Png) => {
+                if let ImageMessageView::Raw(raw) = &view
+                    && let Some(png) = pixels::encode_png_depth_view(raw, job.depth_mm_per_unit)
+                {
+                    return png.map(FramePayload::Png).map_err(png_err);
+                }
                 let img = pixels::message_to_depth_mm(&view, job.depth_mm_per_unit).map_err(derr)?;
                 FramePayload::Png(pixels::encode_png_depth(&img).map_err(png_err)?)
             }

@@ -92,16 +92,17 @@ pub fn view_to_depth_mm(img: &ImageView<'_>, mm_per_unit: f64) -> R<DepthImage> 
     match img.encoding {
         "16UC1" | "mono16" => {
             let step = stride(img, 2)?;
-            let be = img.is_bigendian;
-            for y in 0..h {
-                let row = img.data[y * step..y * step + w * 2].chunks_exact(2).map(|px| {
-                    let v = u16::from_le_bytes([px[0], px[1]]);
-                    if be { v.swap_bytes() } else { v }
-                });
-                if mm_per_unit == 1.0 {
-                    data.extend(row);
-                } else {
-                    data.extend(row.map(|v| to_mm(f64::from(v) * mm_per_unit)));
+            data.resize(w * h, 0);
+            for (y, out) in data.chunks_exact_mut(w.max(1)).enumerate().take(h) {
+                let row = &img.data[y * step..y * step + w * 2];
+                for (v, px) in out.iter_mut().zip(row.chunks_exact(2)) {
+                    *v = u16::from_le_bytes([px[0], px[1]]);
+                }
+                if img.is_bigendian {
+                    out.iter_mut().for_each(|v| *v = v.swap_bytes());
+                }
+                if mm_per_unit != 1.0 {
+                    out.iter_mut().for_each(|v| *v = to_mm(f64::from(*v) * mm_per_unit));
                 }
             }
         }
@@ -205,9 +206,51 @@ pub fn encode_png_depth(img: &DepthImage) -> Result<Vec<u8>, image::ImageError> 
     use image::ImageEncoder;
     let mut out = Vec::new();
     // `write_image` takes native-endian 16-bit samples.
-    let native: Vec<u8> = img.data.iter().flat_map(|v| v.to_ne_bytes()).collect();
+    let mut native = vec![0u8; img.data.len() * 2];
+    for (b, v) in native.chunks_exact_mut(2).zip(&img.data) {
+        b.copy_from_slice(&v.to_ne_bytes());
+    }
     png_encoder(&mut out).write_image(&native, img.width, img.height, image::ExtendedColorType::L16)?;
     Ok(out)
+}
+
+/// The bytes of [`encode_png_rgb`]`(`[`view_to_rgb`]`(img))`, encoded straight from the message
+/// when its pixels need no conversion (`rgb8`, rows not padded); `None` otherwise.
+pub fn encode_png_rgb_view(img: &ImageView<'_>) -> Option<Result<Vec<u8>, image::ImageError>> {
+    use image::ImageEncoder;
+    let n = img.width as usize * img.height as usize * 3;
+    if img.encoding != "rgb8" || img.step as usize != img.width as usize * 3 || img.data.len() < n {
+        return None;
+    }
+    let mut out = Vec::new();
+    Some(
+        png_encoder(&mut out)
+            .write_image(&img.data[..n], img.width, img.height, image::ExtendedColorType::Rgb8)
+            .map(|()| out),
+    )
+}
+
+/// The bytes of [`encode_png_depth`]`(`[`view_to_depth_mm`]`(img, mm_per_unit))`, encoded
+/// straight from the message when its samples are millimetres in this machine's byte order
+/// (`16UC1`/`mono16`, `mm_per_unit` 1, rows not padded); `None` otherwise.
+pub fn encode_png_depth_view(img: &ImageView<'_>, mm_per_unit: f64) -> Option<Result<Vec<u8>, image::ImageError>> {
+    use image::ImageEncoder;
+    let n = img.width as usize * img.height as usize * 2;
+    let native = img.is_bigendian == cfg!(target_endian = "big");
+    if !matches!(img.encoding, "16UC1" | "mono16")
+        || mm_per_unit != 1.0
+        || !native
+        || img.step as usize != img.width as usize * 2
+        || img.data.len() < n
+    {
+        return None;
+    }
+    let mut out = Vec::new();
+    Some(
+        png_encoder(&mut out)
+            .write_image(&img.data[..n], img.width, img.height, image::ExtendedColorType::L16)
+            .map(|()| out),
+    )
 }
 
 /// Reads a colour image file's bytes (PNG or JPEG) as RGB.
