@@ -10,6 +10,7 @@
 //! next candidate's blocks are prefetched while the current one is checked. The loop is bound by
 //! cache misses (the greedy order jumps across the mesh), so these three are most of its speed.
 
+mod queue;
 mod spatial_order;
 
 use serde::{Deserialize, Serialize};
@@ -28,6 +29,7 @@ pub struct DecimationReport {
     pub max_error_mm: f64,
 }
 
+use queue::Queue;
 use spatial_order::spatial_order;
 
 /// A symmetric 4×4 quadric: a00 a01 a02 a03 a11 a12 a13 a22 a23 a33.
@@ -84,102 +86,6 @@ impl Quadric {
         let y = (a * (r[1] * f - e * r[2]) - r[0] * (b * f - e * c) + c * (b * r[2] - r[1] * c)) / det;
         let z = (a * (d * r[2] - r[1] * e) - b * (b * r[2] - r[1] * c) + r[0] * (b * e - d * c)) / det;
         Some([x, y, z])
-    }
-}
-
-/// A min-priority queue of candidate collapses: a 4-ary heap of `u128`s, each the cost as `f32`
-/// bits (non-negative floats order like their bits), the edge's two vertices (u < v) and
-/// stamp[u] + stamp[v] when queued (stamps only grow, so an equal sum means neither endpoint
-/// changed since). One integer compare orders by (cost, u, v), deterministically; the entry holds
-/// all a pop needs, and four children fill one cache line. (The 24-byte `BinaryHeap` entries spent
-/// most of the run in cache misses.)
-#[derive(Default)]
-struct Queue(Vec<u128>);
-
-/// Children per heap node.
-const ARITY: usize = 4;
-
-impl Queue {
-    fn entry(cost: f64, u: u32, v: u32, stamps: u32) -> u128 {
-        ((cost as f32).to_bits() as u128) << 96 | (u as u128) << 64 | (v as u128) << 32 | stamps as u128
-    }
-
-    /// (u, v, stamps) of an entry.
-    fn edge(e: u128) -> (u32, u32, u32) {
-        ((e >> 64) as u32, (e >> 32) as u32, e as u32)
-    }
-
-    /// Builds the heap from unordered entries in O(n).
-    fn from_vec(v: Vec<u128>) -> Self {
-        let mut q = Queue(v);
-        for i in (0..q.0.len().div_ceil(ARITY)).rev() {
-            q.sift_down(i);
-        }
-        q
-    }
-
-    fn push(&mut self, x: u128) {
-        let h = &mut self.0;
-        let mut i = h.len();
-        h.push(x);
-        while i > 0 {
-            let p = (i - 1) / ARITY;
-            if h[p] <= x {
-                break;
-            }
-            h[i] = h[p];
-            i = p;
-        }
-        h[i] = x;
-    }
-
-    fn pop(&mut self) -> Option<u128> {
-        let last = self.0.pop()?;
-        if self.0.is_empty() {
-            return Some(last);
-        }
-        let top = std::mem::replace(&mut self.0[0], last);
-        self.sift_down(0);
-        Some(top)
-    }
-
-    /// The least entry but the top (the least of the root's children).
-    fn min_child(&self) -> Option<u128> {
-        self.0.get(1..self.0.len().min(ARITY + 1))?.iter().copied().min()
-    }
-
-    /// Replaces the top with `x` (one sift down instead of a pop and a push).
-    fn replace_top(&mut self, x: u128) {
-        if self.0.is_empty() {
-            self.0.push(x);
-        } else {
-            self.0[0] = x;
-            self.sift_down(0);
-        }
-    }
-
-    fn sift_down(&mut self, mut i: usize) {
-        let h = &mut self.0;
-        let n = h.len();
-        let x = h[i];
-        loop {
-            let c = ARITY * i + 1;
-            if c >= n {
-                break;
-            }
-            let mut m = c;
-            for k in c + 1..(c + ARITY).min(n) {
-                if h[k] < h[m] {
-                    m = k;
-                }
-            }
-            if h[m] >= x {
-                break;
-            }
-            h[i] = h[m];
-            i = m;
-        }
-        h[i] = x;
     }
 }
 
@@ -290,7 +196,7 @@ struct Decimator {
     refused: Vec<Vec<u32>>,
     /// The current link-condition mark value.
     epoch: u32,
-    /// `Vertex::alive` again, packed: the purge reads it for every queue entry, and 128-byte
+    /// `Vertex::alive` again, packed: a queue refill reads it for every entry, and 128-byte
     /// blocks would miss the cache for each.
     alive: Vec<bool>,
     /// Scratch.
@@ -300,10 +206,6 @@ struct Decimator {
 /// Cost regulariser: among equal quadric errors (flat regions) short edges go first, which keeps
 /// triangles rounder. Relative to the squared edge length; negligible against real errors.
 const LENGTH_WEIGHT: f64 = 1e-4;
-
-/// The queue is purged when it holds PURGE_NUM / PURGE_DEN entries per live edge.
-const PURGE_NUM: usize = 5;
-const PURGE_DEN: usize = 4;
 
 /// Smallest accepted cosine between a triangle's normal before and after a collapse.
 const MIN_NORMAL_COS: f64 = 0.2;
@@ -372,29 +274,29 @@ impl Decimator {
         self.vert[v as usize].span.0[1] as usize
     }
 
-    /// Asks for v's block ahead of use: a hint, nothing is read.
+    /// Asks for v's block ahead of use.
     #[inline]
     fn prefetch(&self, v: u32) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let block = self.vert.as_ptr().wrapping_add(v as usize) as *const i8;
-            // SAFETY: a prefetch never faults and has no effect on memory (any address is
-            // allowed), and SSE, which it needs, is part of every x86_64 CPU.
-            unsafe {
-                _mm_prefetch::<_MM_HINT_T0>(block);
-                _mm_prefetch::<_MM_HINT_T0>(block.wrapping_add(64));
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = v;
+        let block = self.vert.as_ptr().wrapping_add(v as usize) as *const u8;
+        prefetch(block);
+        prefetch(block.wrapping_add(64));
     }
 
-    /// Prefetches the ends of the queue's top entry.
+    /// Asks for v's run of triangles ahead of use (v's block should be in cache by now).
+    #[inline]
+    fn prefetch_run(&self, v: u32) {
+        let [start, len, _] = self.vert[v as usize].span.0;
+        let first = self.vtris.arena.as_ptr().wrapping_add(start as usize) as *const u8;
+        prefetch(first);
+        prefetch(first.wrapping_add(4 * len.saturating_sub(1) as usize));
+    }
+
+    /// Prefetches the ends of the queue's top entry and of the runner-up (the top after the
+    /// next pop, unless something cheaper is pushed): the next iterations look at them.
     #[inline]
     fn prefetch_top(&self) {
-        if let Some(&top) = self.queue.0.first() {
-            let (a, b, _) = Queue::edge(top);
+        for e in [self.queue.first(), self.queue.runner_up()].into_iter().flatten() {
+            let (a, b, _) = queue::edge(e);
             self.prefetch(a);
             self.prefetch(b);
         }
@@ -443,7 +345,7 @@ impl Decimator {
 
     fn push(&mut self, a: u32, b: u32) {
         let (u, v) = (a.min(b), a.max(b));
-        self.queue.push(Queue::entry(self.cost(u, v), u, v, self.stamps(u, v)));
+        self.queue.push(queue::entry(self.cost(u, v), u, v, self.stamps(u, v)));
     }
 
     /// Queues every edge of the initial mesh once, costs computed in parallel (same values, so
@@ -454,8 +356,8 @@ impl Decimator {
         let edges: Vec<(u32, u32)> =
             self.tris.iter().flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3]))).filter(|(a, b)| a < b).collect();
         let this = &*self;
-        let keys: Vec<u128> = edges.par_iter().map(|&(u, v)| Queue::entry(this.cost(u, v), u, v, 0)).collect();
-        self.queue = Queue::from_vec(keys);
+        let keys: Vec<u128> = edges.par_iter().map(|&(u, v)| queue::entry(this.cost(u, v), u, v, 0)).collect();
+        self.queue = Queue::new(keys);
     }
 
     /// Link condition and the flip test; `x` is the merged position.
@@ -552,19 +454,6 @@ impl Decimator {
         true
     }
 
-    /// Drops the queue entries of edges that no longer exist (an end collapsed away) and rebuilds
-    /// the heap in O(n): popping them one by one instead, each a cache-missing walk down the heap,
-    /// was most of the run. Stale entries stay (they are re-costed when popped), so the order of
-    /// collapses is the same as without purging.
-    fn purge(&mut self) {
-        let alive = &self.alive;
-        self.queue.0.retain(|&e| {
-            let (u, v, _) = Queue::edge(e);
-            alive[u as usize] && alive[v as usize]
-        });
-        self.queue = Queue::from_vec(std::mem::take(&mut self.queue.0));
-    }
-
     /// Collapses v into u at `x`, right after [`Self::can_collapse`] accepted it (its marks tell
     /// u's ring apart). Queues the edges that are new to u (v's edges to vertices
     /// not adjacent to u) and the refused edges of u and v; u's other edges keep their queue
@@ -624,6 +513,20 @@ impl Decimator {
     }
 }
 
+/// Asks the CPU to bring the cache line at `p` in (a hint: nothing is read, no address faults).
+#[inline]
+fn prefetch(p: *const u8) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch has no effect on memory and never faults, whatever the address, and SSE,
+    // which it needs, is part of every x86_64 CPU.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>(p as *const i8);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Decimates a closed manifold `mesh` in place until at most `target_ratio` of its triangles remain
 /// (1 or more: no size target) or the next collapse would exceed `max_error_mm` (quadric error,
 /// mm; `None`: unbounded), whichever comes first. Stops early when no edge may collapse without
@@ -651,14 +554,16 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
     let mut collapses = 0;
     let mut worst = 0.0f64;
     while live > target.max(4) {
-        // A closed manifold has 3/2 edges per triangle: purge when a fifth of the entries are dead.
-        if d.queue.0.len() > PURGE_NUM * (3 * live / 2) / PURGE_DEN + 1024 {
-            d.purge();
-        }
         // The top is looked at in place; whatever it turns out to be, the next top's blocks are
         // prefetched as soon as it is known (the next look is most likely at it).
-        let Some(&key) = d.queue.0.first() else { break };
-        let (u, v, stamps) = Queue::edge(key);
+        let alive = &d.alive;
+        let Some(key) = d.queue.peek(|e| {
+            let (u, v, _) = queue::edge(e);
+            alive[u as usize] && alive[v as usize]
+        }) else {
+            break;
+        };
+        let (u, v, stamps) = queue::edge(key);
         if !d.alive(u) || !d.alive(v) {
             d.queue.pop();
             d.prefetch_top();
@@ -666,17 +571,18 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
         }
         let (x, e) = d.placement(u, v);
         if d.stamps(u, v) != stamps {
-            // Stale: re-queue at today's cost, unless that is still the cheapest entry (the heap
-            // would hand it straight back). Re-queued in place of the top: today's cost is
-            // usually only a little higher, so it sinks a few levels, where a pop sinks the last
-            // entry all the way and a push climbs again.
-            let entry = Queue::entry(d.regularised(u, v, e), u, v, d.stamps(u, v));
-            if d.queue.min_child().is_some_and(|c| c < entry) {
+            // Stale: re-queue at today's cost (in place of the top), unless that is still the
+            // cheapest entry (the queue would hand it straight back).
+            let entry = queue::entry(d.regularised(u, v, e), u, v, d.stamps(u, v));
+            if !d.queue.would_lead(entry) {
                 d.queue.replace_top(entry);
                 d.prefetch_top();
                 continue;
             }
         }
+        // The link and flip tests walk u's and v's runs: ask for them before the pop's sift.
+        d.prefetch_run(u);
+        d.prefetch_run(v);
         d.queue.pop();
         d.prefetch_top();
         if e > max_err2 {
@@ -765,29 +671,7 @@ mod tests {
     }
 
     #[test]
-    fn queue_pops_in_order_and_incidence_grows() {
-        // A fixed pseudo-random sequence (xorshift), with duplicates.
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
-        let mut entries: Vec<u128> = (0..2000).map(|_| Queue::entry((next() % 97) as f64 * 0.25, 3, 7, 0)).collect();
-        entries.extend((0..500).map(|_| Queue::entry(1.0, (next() % 50) as u32, 60, 1)));
-        let mut q = Queue::from_vec(entries[..1000].to_vec());
-        for &e in &entries[1000..] {
-            q.push(e);
-        }
-        let mut popped = Vec::new();
-        while let Some(e) = q.pop() {
-            popped.push(e);
-        }
-        entries.sort_unstable();
-        assert_eq!(popped, entries);
-        assert_eq!(Queue::edge(Queue::entry(2.5, 11, 12, 13)), (11, 12, 13));
-
+    fn incidence_grows_and_shrinks() {
         let (mut inc, mut span) = Incidence::new(3, &[[0, 1, 2]]);
         for t in 1..40 {
             inc.push(&mut span[0], t);
