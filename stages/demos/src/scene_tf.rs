@@ -69,7 +69,7 @@ impl RecordedTransform {
         self.dynamic.sort_by_key(|(t, _)| *t);
         let fix = |t: i64, p: &mut Pose| {
             let n = quat_norm(&p.orientation);
-            if !(n.is_finite() && n > 1e-6) || !p.position.iter().all(|v| v.is_finite()) {
+            if !(n.is_finite() && n > 1e-6 && p.position.iter().all(|v| v.is_finite())) {
                 return Err((t, n));
             }
             p.orientation = p.orientation.map(|v| v / n);

@@ -39,9 +39,9 @@ fn ingest_to_dir_writes_what_ingest_path_and_write_episode_dir_write() {
         let spec = SyntheticSpec { frames: 20, width: 64, height: 48, compression: c, ..Default::default() };
         let bag = dir.path().join(format!("demo-{c:?}.mcap"));
         synthetic::write_synthetic_bag(&bag, &spec).unwrap();
-        let mut params = DemoParams::default();
         // 2 mm per unit: no direct PNG path for depth, the converted pixels are encoded.
-        params.mapping = Some(surgforge_demos::DemoMapping { depth_mm_per_unit, ..Default::default() });
+        let mapping = surgforge_demos::DemoMapping { depth_mm_per_unit, ..Default::default() };
+        let params = DemoParams { mapping: Some(mapping), ..Default::default() };
         let (a, b) = (dir.path().join("a"), dir.path().join("b"));
         let eps = ingest_path(&bag, &params).unwrap();
         let pa = write_episode_dir(&eps[0], &a).unwrap();
