@@ -2,14 +2,16 @@
 //!
 //! ```text
 //! <dir>/color/<t_ns>.png|.jpg   colour frames, named by their timestamp in nanoseconds
-//! <dir>/depth/<t_ns>.png        16-bit grey PNG depth (× mapping.depth_mm_per_unit → mm), optional
+//! <dir>/depth/<t_ns>.png|.tif   depth, optional: 16-bit grey PNG or TIFF (× mapping.depth_mm_per_unit
+//!                               → mm), or 32-bit float grey TIFF in metres (as `32FC1`)
 //! <dir>/tools.csv               a header, then one row per tool sample: a time column
 //!                               (`timestamp_ns` integer ns, or `time` seconds) and the 16 state
 //!                               columns named as in STATE_NAMES (positions × position_mm_per_unit)
 //! <dir>/camera_info.json        CameraInfo fields as episode directories write them, optional
 //! ```
 //!
-//! [`parse_tools_csv`] is pure; [`read_recording_folder`] lists and reads the files.
+//! [`parse_tools_csv`] is pure; [`read_recording_folder`] lists and reads the files and decodes
+//! the images over rayon's threads.
 
 use std::path::{Path, PathBuf};
 
@@ -17,6 +19,8 @@ use crate::episode::STATE_NAMES;
 use crate::error::{DemoError, Result, io_err};
 use crate::mapping::DemoMapping;
 use crate::messages::{CameraInfo, Pose};
+use rayon::prelude::*;
+
 use crate::pixels;
 use crate::series::{Recording, Track};
 
@@ -65,13 +69,13 @@ pub fn parse_tools_csv(text: &str) -> std::result::Result<Vec<(i64, [f64; 16])>,
     Ok(rows)
 }
 
-/// Image files of `dir` named `<t_ns>.<ext>`, sorted by time.
-fn timed_files(dir: &Path) -> Result<Vec<(i64, PathBuf)>> {
+/// Image files of `dir` named `<t_ns>.<ext>` with one of `exts` (lower case), sorted by time.
+fn timed_files(dir: &Path, exts: &[&str]) -> Result<Vec<(i64, PathBuf)>> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).map_err(io_err(dir))? {
         let p = e.map_err(io_err(dir))?.path();
         let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-        if !matches!(ext.as_str(), "png" | "jpg" | "jpeg") {
+        if !exts.contains(&ext.as_str()) {
             continue;
         }
         let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or("");
@@ -89,6 +93,22 @@ fn scene_pose(m: &DemoMapping, v: &[f64]) -> Pose {
     let pos = [v[0], v[1], v[2]].map(|x| x * m.position_mm_per_unit);
     let (position, orientation) = m.to_scene.apply(&pos, &[v[3], v[4], v[5], v[6]]);
     Pose { position, orientation }
+}
+
+/// Reads `files` and decodes them in parallel; the first failure in `files`' order is the error.
+fn decode_files<T: Send>(
+    files: Vec<(i64, PathBuf)>,
+    decode: &(dyn Fn(&[u8]) -> std::result::Result<T, crate::error::DecodeError> + Sync),
+) -> Result<Vec<(i64, T)>> {
+    let decoded: Vec<Result<(i64, T)>> = files
+        .into_par_iter()
+        .map(|(t, p)| {
+            let bytes = std::fs::read(&p).map_err(io_err(&p))?;
+            let img = decode(&bytes).map_err(|e| DemoError::Image { path: p.clone(), reason: e.to_string() })?;
+            Ok((t, img))
+        })
+        .collect();
+    decoded.into_iter().collect()
 }
 
 /// Reads a recording folder (layout in the module doc).
@@ -117,13 +137,8 @@ pub fn read_recording_folder(dir: &Path, m: &DemoMapping) -> Result<Recording> {
             j.samples.push((*t, v[15]));
         }
     }
-    let img_err =
-        |p: &Path, e: crate::error::DecodeError| DemoError::Image { path: p.to_path_buf(), reason: e.to_string() };
-    for (t, p) in timed_files(&dir.join("color"))? {
-        let bytes = std::fs::read(&p).map_err(io_err(&p))?;
-        let img = pixels::decode_rgb_file(&bytes).map_err(|e| img_err(&p, e))?;
-        rec.color.samples.push((t, img));
-    }
+    rec.color.samples =
+        decode_files(timed_files(&dir.join("color"), &["png", "jpg", "jpeg"])?, &|b| pixels::decode_rgb_file(b))?;
     if rec.color.samples.is_empty() {
         return Err(DemoError::MissingTopic {
             path: dir.to_path_buf(),
@@ -135,11 +150,9 @@ pub fn read_recording_folder(dir: &Path, m: &DemoMapping) -> Result<Recording> {
     let depth_dir = dir.join("depth");
     if depth_dir.is_dir() {
         let mut d = Track::new(depth_dir.display().to_string());
-        for (t, p) in timed_files(&depth_dir)? {
-            let bytes = std::fs::read(&p).map_err(io_err(&p))?;
-            let img = pixels::decode_depth_file(&bytes, m.depth_mm_per_unit).map_err(|e| img_err(&p, e))?;
-            d.samples.push((t, img));
-        }
+        let k = m.depth_mm_per_unit;
+        d.samples =
+            decode_files(timed_files(&depth_dir, &["png", "tif", "tiff"])?, &|b| pixels::decode_depth_file(b, k))?;
         rec.depth = Some(d);
     }
     let ci = dir.join("camera_info.json");
@@ -204,5 +217,45 @@ mod tests {
         assert_eq!(eps.len(), 1);
         assert_eq!(eps[0].frames.len(), 2);
         assert_eq!(eps[0].states[1][15], 0.5);
+    }
+
+    fn tiff<C: tiff::encoder::colortype::ColorType>(w: u32, h: u32, data: &[C::Inner]) -> Vec<u8>
+    where
+        [C::Inner]: tiff::encoder::TiffValue,
+    {
+        let mut out = std::io::Cursor::new(Vec::new());
+        tiff::encoder::TiffEncoder::new(&mut out).unwrap().write_image::<C>(w, h, data).unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn reads_tiff_depth_16_bit_and_float_metres() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        std::fs::create_dir_all(d.join("color")).unwrap();
+        std::fs::create_dir_all(d.join("depth")).unwrap();
+        let row = "1,2,3,0,0,0,1,4,5,6,0,0,0,1,0,0.5";
+        std::fs::write(d.join(TOOLS_CSV), format!("{}\n0,{row}\n100000000,{row}\n", header("timestamp_ns"))).unwrap();
+        let rgb = pixels::RgbImage { width: 2, height: 2, data: (0..12).collect() };
+        for t in [0, 50_000_000] {
+            std::fs::write(d.join(format!("color/{t}.png")), pixels::encode_png_rgb(&rgb).unwrap()).unwrap();
+        }
+        use tiff::encoder::colortype::{Gray16, Gray32Float, RGB8};
+        std::fs::write(d.join("depth/0.tif"), tiff::<Gray16>(2, 2, &[0, 1, 1000, 65535])).unwrap();
+        let metres = [0.25f32, f32::NAN, -1.0, 70.0];
+        std::fs::write(d.join("depth/50000000.TIFF"), tiff::<Gray32Float>(2, 2, &metres)).unwrap();
+        let rec = read_recording_folder(d, &DemoMapping::default()).unwrap();
+        let depth = &rec.depth.as_ref().unwrap().samples;
+        assert_eq!(depth[0], (0, pixels::DepthImage { width: 2, height: 2, data: vec![0, 1, 1000, 65535] }));
+        assert_eq!(depth[1].1.data, vec![250, 0, 0, 65535]);
+        // The 16-bit scale applies to TIFF as to PNG; float TIFF is metres whatever it is.
+        let m = DemoMapping { depth_mm_per_unit: 0.5, ..Default::default() };
+        let rec = read_recording_folder(d, &m).unwrap();
+        assert_eq!(rec.depth.as_ref().unwrap().samples[0].1.data, vec![0, 1, 500, 32768]);
+        assert_eq!(rec.depth.as_ref().unwrap().samples[1].1.data, vec![250, 0, 0, 65535]);
+        // A colour TIFF is not depth; the error names the file.
+        std::fs::write(d.join("depth/0.tif"), tiff::<RGB8>(1, 1, &[1, 2, 3])).unwrap();
+        let e = read_recording_folder(d, &m).unwrap_err().to_string();
+        assert!(e.contains("depth/0.tif") && e.contains("grey"), "{e}");
     }
 }

@@ -259,9 +259,48 @@ pub fn decode_rgb_file(bytes: &[u8]) -> R<RgbImage> {
     Ok(RgbImage { width: img.width(), height: img.height(), data: img.into_raw() })
 }
 
-/// Reads a 16-bit grey PNG (or TIFF where enabled) as millimetres × `mm_per_unit`.
+/// Reads a depth image file: a 16-bit grey PNG or TIFF (× `mm_per_unit` → millimetres) or a
+/// 32-bit (or 64-bit) float grey TIFF in metres, converted as `32FC1` is.
 pub fn decode_depth_file(bytes: &[u8], mm_per_unit: f64) -> R<DepthImage> {
+    if bytes.starts_with(b"II") || bytes.starts_with(b"MM") {
+        return decode_depth_tiff(bytes, mm_per_unit);
+    }
     compressed_view_to_depth_mm(&CompressedImageView { stamp_ns: 0, format: "png", data: bytes }, mm_per_unit)
+}
+
+/// Reads a depth TIFF (see [`decode_depth_file`]).
+pub fn decode_depth_tiff(bytes: &[u8], mm_per_unit: f64) -> R<DepthImage> {
+    use tiff::decoder::{Decoder, DecodingResult};
+    let bad = |e: tiff::TiffError| invalid("data", format!("cannot decode TIFF: {e}"));
+    let mut dec = Decoder::new(std::io::Cursor::new(bytes)).map_err(bad)?;
+    let (width, height) = dec.dimensions().map_err(bad)?;
+    let color = dec.colortype().map_err(bad)?;
+    if !matches!(color, tiff::ColorType::Gray(16 | 32 | 64)) {
+        return Err(invalid(
+            "data",
+            format!("depth TIFF must be one 16-bit unsigned or 32-bit float grey sample per pixel, found {color:?}"),
+        ));
+    }
+    let data: Vec<u16> = match dec.read_image().map_err(bad)? {
+        DecodingResult::U16(mut v) => {
+            if mm_per_unit != 1.0 {
+                v.iter_mut().for_each(|d| *d = to_mm(f64::from(*d) * mm_per_unit));
+            }
+            v
+        }
+        DecodingResult::F32(v) => v.into_iter().map(metres_to_mm).collect(),
+        DecodingResult::F64(v) => v.into_iter().map(|m| to_mm(m * 1000.0)).collect(),
+        _ => {
+            return Err(invalid(
+                "data",
+                format!("depth TIFF must hold unsigned 16-bit or float samples ({color:?} has another sample format)"),
+            ));
+        }
+    };
+    if data.len() != width as usize * height as usize {
+        return Err(invalid("data", format!("TIFF of {width}×{height} decoded to {} samples", data.len())));
+    }
+    Ok(DepthImage { width, height, data })
 }
 
 /// An image message (raw or compressed) as RGB.
