@@ -1,5 +1,7 @@
 """Interop: bags written by the Python `rosbags` (and `mcap`) packages ingest with exact frame
-counts and values through surgforge-demos' `ingest` example; broken bags give clear errors.
+counts and values through surgforge-demos' `ingest` example; broken bags give clear errors;
+recorded scene transforms (`/tf`, `/tf_static`) are applied; recording folders with TIFF depth
+written by SimpleITK ingest.
 
 Run: .venv/bin/pytest tests/python/test_demos_rosbags.py   (CARGO overrides the cargo binary)
 """
@@ -69,8 +71,8 @@ def depth(i: int) -> np.ndarray:
     return (1000 + 10 * i + x + 4 * y).astype(np.uint16)
 
 
-def messages(ts, ros1: bool):
-    """(topic, msgtype, log time, message) in time order."""
+def messages(ts, ros1: bool, extra=()):
+    """(topic, msgtype, log time, message) in time order; `extra` adds more of them."""
     T = ts.types
     Time = T["builtin_interfaces/msg/Time"]
     Header = T["std_msgs/msg/Header"]
@@ -119,18 +121,19 @@ def messages(ts, ros1: bool):
         out.append(("/camera/depth/image_raw", "sensor_msgs/msg/Image", t, Image(
             header=hdr(t, "camera"), height=H, width=W, encoding="16UC1", is_bigendian=0, step=W * 2,
             data=depth(i).astype("<u2").view(np.uint8).ravel())))
+    out.extend(extra)
     out.sort(key=lambda m: m[2])
     return out
 
 
-def write_rosbag2(path: Path, compress: bool, skip: tuple[str, ...] = ()) -> Path:
+def write_rosbag2(path: Path, compress: bool, skip: tuple[str, ...] = (), extra=lambda ts, ros1: ()) -> Path:
     ts = get_typestore(Stores.ROS2_HUMBLE)
     w = Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compress:
         w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     conns = {}
     with w:
-        for topic, ty, t, msg in messages(ts, ros1=False):
+        for topic, ty, t, msg in messages(ts, ros1=False, extra=extra(ts, False)):
             if topic in skip:
                 continue
             if topic not in conns:
@@ -155,22 +158,26 @@ def write_mcap(path: Path, compression: CompressionType, encoding: str = "cdr") 
     return path
 
 
-def write_ros1(path: Path, fmt) -> Path:
+def write_ros1(path: Path, fmt, extra=lambda ts, ros1: ()) -> Path:
     ts = get_typestore(Stores.ROS1_NOETIC)
     w = Ros1Writer(path)
     if fmt is not None:
         w.set_compression(fmt)
     conns = {}
     with w:
-        for topic, ty, t, msg in messages(ts, ros1=True):
+        for topic, ty, t, msg in messages(ts, ros1=True, extra=extra(ts, True)):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, ty, typestore=ts)
             w.write(conns[topic], t, ts.serialize_ros1(msg, ty))
     return path
 
 
-def ingest(bag: Path, out: Path) -> subprocess.CompletedProcess:
+def ingest(bag: Path, out: Path, params: dict | None = None) -> subprocess.CompletedProcess:
     cmd = [CARGO, "run", "-q", "--release", "-p", "surgforge-demos", "--example", "ingest", "--", str(bag), str(out)]
+    if params is not None:
+        pfile = out.parent / "params.json"
+        pfile.write_text(json.dumps(params))
+        cmd += ["--params", str(pfile)]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
 
 
@@ -218,7 +225,8 @@ def read_png(path: Path) -> np.ndarray:
     return arr.reshape(h, w, channels) if channels > 1 else arr.reshape(h, w)
 
 
-def check_episode(out: Path, stdout: str):
+def check_episode(out: Path, stdout: str, scene=lambda t, p, q: (p, q)):
+    """`scene(t, p_mm, q)` is the expected transform of a tool pose into the scene frame."""
     summary = json.loads(stdout)
     assert len(summary["episodes"]) == 1
     ep = summary["episodes"][0]
@@ -231,12 +239,13 @@ def check_episode(out: Path, stdout: str):
         t = frame_t(i)
         assert int(row["timestamp_ns"]) == t
         (cp, cq), (gp, gq) = cauter(t), grasper(t)
+        (cp, cq), (gp, gq) = scene(t, np.array(cp) * 1000, cq), scene(t, np.array(gp) * 1000, gq)
         for k, ax in enumerate("xyz"):
-            assert float(row[f"cauter_{ax}"]) == pytest.approx(cp[k] * 1000, abs=1e-4)
-            assert float(row[f"grasper_{ax}"]) == pytest.approx(gp[k] * 1000, abs=1e-4)
+            assert float(row[f"cauter_{ax}"]) == pytest.approx(cp[k], abs=1e-3)
+            assert float(row[f"grasper_{ax}"]) == pytest.approx(gp[k], abs=1e-3)
         for k, ax in enumerate(["qx", "qy", "qz", "qw"]):
-            assert float(row[f"cauter_{ax}"]) == pytest.approx(cq[k], abs=1e-7)
-            assert float(row[f"grasper_{ax}"]) == pytest.approx(gq[k], abs=1e-7)
+            assert float(row[f"cauter_{ax}"]) == pytest.approx(cq[k], abs=1e-6)
+            assert float(row[f"grasper_{ax}"]) == pytest.approx(gq[k], abs=1e-6)
         assert float(row["cauter_cutting"]) == (1.0 if cutting(t) else 0.0)
         assert np.float32(row["grasper_jaw_rad"]) == np.float32(jaw(t))
         nxt = rows[min(i + 1, N - 1)]
@@ -301,3 +310,137 @@ def test_missing_topic_names_it(tmp_path):
     r = ingest(bag, tmp_path / "out")
     assert r.returncode == 1
     assert "missing topic /tools/grasper/pose" in r.stderr, r.stderr
+
+
+# --- Recorded scene transforms: scene <- base on /tf_static or /tf (tf2_msgs/TFMessage) ---------
+
+
+def qmul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def qrot(q, v):
+    x, y, z, w = q
+    r = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    return r @ np.asarray(v, dtype=float)
+
+
+def base_in_scene(t: int):
+    """The moving base: 20 mm/s along y and 0.4 rad/s about z from (0.1, 0, 0.02) m."""
+    s = (t - T0) / 1e9
+    a = 0.2 + 0.4 * s
+    return (0.1, 0.02 * s, 0.02), (0.0, 0.0, math.sin(a / 2), math.cos(a / 2))
+
+
+def tf_messages(times, static: bool):
+    def make(ts, ros1):
+        if "tf2_msgs/msg/TFMessage" not in ts.types:
+            # The ROS 1 store has no tf2_msgs: register it from its definition.
+            from rosbags.typesys import get_types_from_msg
+            ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+        T = ts.types
+        Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+        V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+        out = []
+        for t in times:
+            stamp = Time(sec=t // 10**9, nanosec=t % 10**9)
+            (p, q) = base_in_scene(t)
+
+            def stamped(parent, child, p, q):
+                hdr = Header(seq=0, stamp=stamp, frame_id=parent) if ros1 else Header(stamp=stamp, frame_id=parent)
+                return T["geometry_msgs/msg/TransformStamped"](
+                    header=hdr, child_frame_id=child,
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=V3(x=p[0], y=p[1], z=p[2]), rotation=Q(x=q[0], y=q[1], z=q[2], w=q[3])))
+
+            # Our pair, beside one that is not.
+            tfs = [stamped("world", "camera", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0)), stamped("scene", "base", p, q)]
+            topic = "/tf_static" if static else "/tf"
+            ty = "tf2_msgs/msg/TFMessage"
+            out.append((topic, ty, t, T[ty](transforms=tfs)))
+        return out
+
+    return make
+
+
+SCENE_TF = {"mapping": {"scene_tf": {"parent_frame_id": "scene", "child_frame_id": "base"}}}
+
+
+def test_static_scene_transform_from_tf_static(tmp_path):
+    bag = write_rosbag2(tmp_path / "static_bag", True, extra=tf_messages([T0 + 3 * DT], static=True))
+    r = ingest(bag, tmp_path / "out", SCENE_TF)
+    assert r.returncode == 0, r.stderr
+    tr, rot = base_in_scene(T0 + 3 * DT)
+    check_episode(tmp_path / "out", r.stdout,
+                  scene=lambda t, p, q: (qrot(rot, p) + np.array(tr) * 1000, qmul(rot, q)))
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_moving_scene_transform_on_tf_is_interpolated(tmp_path, ros1):
+    # Every other tool time (and the ends): the frames in between are interpolated; translation
+    # linear and rotation at a constant rate about z, so the interpolation is exact.
+    times = [TOOL_TIMES[0]] + TOOL_TIMES[2:-1:2] + [TOOL_TIMES[-1]]
+    extra = tf_messages(times, static=False)
+    bag = write_ros1(tmp_path / "moving.bag", None, extra=extra) if ros1 else \
+        write_rosbag2(tmp_path / "moving_bag", False, extra=extra)
+    r = ingest(bag, tmp_path / "out", SCENE_TF)
+    assert r.returncode == 0, r.stderr
+
+    def scene(t, p, q):
+        tr, rot = base_in_scene(t)
+        return qrot(rot, p) + np.array(tr) * 1000, qmul(rot, q)
+
+    check_episode(tmp_path / "out", r.stdout, scene=scene)
+
+
+def test_missing_scene_transform_names_the_pair(tmp_path):
+    bag = write_rosbag2(tmp_path / "no_tf", True)
+    r = ingest(bag, tmp_path / "out", {"mapping": {"scene_tf": {"parent_frame_id": "scene", "child_frame_id": "psm1"}}})
+    assert r.returncode == 1
+    assert "no transform scene ← psm1 on /tf, /tf_static" in r.stderr, r.stderr
+
+
+# --- Recording folders with TIFF depth written by SimpleITK ---------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["uint16", "float32"])
+def test_folder_with_tiff_depth(tmp_path, kind):
+    sitk = pytest.importorskip("SimpleITK")
+    rec = tmp_path / "rec"
+    (rec / "color").mkdir(parents=True)
+    (rec / "depth").mkdir()
+    names = ["timestamp_ns", "cauter_x", "cauter_y", "cauter_z", "cauter_qx", "cauter_qy", "cauter_qz", "cauter_qw",
+             "grasper_x", "grasper_y", "grasper_z", "grasper_qx", "grasper_qy", "grasper_qz", "grasper_qw",
+             "cauter_cutting", "grasper_jaw_rad"]
+    with open(rec / "tools.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        for t in TOOL_TIMES:
+            (cp, cq), (gp, gq) = cauter(t), grasper(t)
+            w.writerow([t, *cp, *cq, *gp, *gq, int(cutting(t)), repr(jaw(t))])
+    for i in range(N):
+        t = frame_t(i)
+        sitk.WriteImage(sitk.GetImageFromArray(color(i), isVector=True), str(rec / "color" / f"{t}.png"))
+        d = depth(i)
+        # Float depth is metres (REP 118): millimetres back after the conversion.
+        arr = d if kind == "uint16" else (d.astype(np.float32) / 1000)
+        sitk.WriteImage(sitk.GetImageFromArray(arr), str(rec / "depth" / f"{t}.tif"))
+    r = ingest(rec, tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    ep = summary["episodes"][0]
+    assert ep["timestamps_ns"] == [frame_t(i) for i in range(N)]
+    d = Path(ep["dir"])
+    rows = list(csv.DictReader(open(d / "states.csv")))
+    for i, row in enumerate(rows):
+        (cp, _), _ = cauter(frame_t(i)), None
+        assert float(row["cauter_x"]) == pytest.approx(cp[0] * 1000, abs=1e-3)
+        assert np.array_equal(read_png(d / "color" / f"{i:06}.png"), color(i))
+        assert np.array_equal(read_png(d / "depth" / f"{i:06}.png"), depth(i))
