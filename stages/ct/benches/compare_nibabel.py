@@ -32,7 +32,7 @@ def main():
     target = os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target"))
     ct_load = os.path.join(target, "release", "examples", "ct_load")
 
-    cpu = {"nibabel_gz": [], "ours_gz": []}
+    cpu = {"nibabel_gz": [], "ours_gz": []}  # more keys are added as they are measured
 
     def nibabel_load(path, **kw):
         t = time.perf_counter()
@@ -50,8 +50,9 @@ def main():
         r = subprocess.run([ct_load, path, "1"] + extra, capture_output=True, text=True, check=True)
         return json.loads(r.stdout)
 
-    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_raw", "zlib_rs_inflate_only", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
+    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_streaming", "ours_gz_raw", "zlib_rs_inflate_only", "own_inflate_1t", "own_inflate_2t", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
     peaks = {}
+    loadavg_start = open("/proc/loadavg").read().split()[:3]
     nibabel_load(gz)
     ours(gz)  # warm the page cache
     for _ in range(args.rounds):
@@ -60,10 +61,16 @@ def main():
         times["ours_gz"].append(r["median_s"])
         cpu["ours_gz"].append(r["cpu_s_per_run"])
         peaks["ours_gz"] = r["peak_over_decoded"]
+        r = ours(gz, flag="--streaming")
+        times["ours_gz_streaming"].append(r["median_s"])
+        cpu.setdefault("ours_gz_streaming", []).append(r["cpu_s_per_run"])
+        peaks["ours_gz_streaming"] = r["peak_over_decoded"]
         r = ours(gz, raw=True)
         times["ours_gz_raw"].append(r["median_s"])
         peaks["ours_gz_raw"] = r["peak_over_decoded"]
         times["zlib_rs_inflate_only"].append(ours(gz, flag="--inflate-only")["median_s"])
+        times["own_inflate_1t"].append(ours(gz, flag="--own-inflate-1t")["median_s"])
+        times["own_inflate_2t"].append(ours(gz, flag="--own-inflate-2t")["median_s"])
         times["nibabel_nii_nommap"].append(nibabel_load(nii, mmap=False))
         times["nibabel_nii_mmap_touch"].append(nibabel_load(nii))
         r = ours(nii)
@@ -75,10 +82,15 @@ def main():
     nib_peak = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     out = {
         "rounds": args.rounds,
+        # Per round, nibabel's .nii.gz time over ours (read_hu), in the same round.
+        "per_round_ratio_read_hu": [n / o for n, o in zip(times["nibabel_gz"], times["ours_gz"])],
         "median_s": med,
         "min_s": {k: min(v) for k, v in times.items()},
         "speedup_vs_nibabel": {
             "nii.gz read_hu": med["nibabel_gz"] / med["ours_gz"],
+            "nii.gz read_hu, old streaming path": med["nibabel_gz"] / med["ours_gz_streaming"],
+            "own inflate, 1 thread, in memory": med["nibabel_gz"] / med["own_inflate_1t"],
+            "own inflate, 2 threads, in memory": med["nibabel_gz"] / med["own_inflate_2t"],
             "nii.gz read (raw bytes)": med["nibabel_gz"] / med["ours_gz_raw"],
             "zlib-rs inflate alone (floor)": med["nibabel_gz"] / med["zlib_rs_inflate_only"],
             "nii read_hu vs mmap=False": med["nibabel_nii_nommap"] / med["ours_nii"],
@@ -87,6 +99,7 @@ def main():
         # CPU seconds per load (all threads): on a loaded machine wall time is shared with other work.
         "cpu_s_median": {k: statistics.median(v) for k, v in cpu.items()},
         "peak_rss_over_decoded": {**peaks, "nibabel_gz (includes the interpreter)": nib_peak / (512 * 512 * 256 * 2)},
+        "loadavg_start": loadavg_start,
         "loadavg": open("/proc/loadavg").read().split()[:3],
     }
     print(json.dumps(out, indent=2))

@@ -1,7 +1,11 @@
-//! Loads a NIfTI file with `nifti::read_hu` (or `nifti::read` with `--raw`) N times and prints the median
-//! wall time and the process's peak resident memory, as JSON: the memory half of the load benchmark.
+//! Loads a NIfTI file with `nifti::read_hu` (or `nifti::read` with `--raw`, the old streaming
+//! `read_hu` with `--streaming`) N times and prints the median wall time and the process's peak
+//! resident memory, as JSON: the memory half of the load benchmark. The inflate-only modes hold the
+//! whole compressed file in memory and only inflate it: `--inflate-only` with flate2/zlib-rs on one
+//! thread, `--own-inflate-1t` / `--own-inflate-2t` with our decoder on one or two threads.
 //!
-//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --inflate-only]
+//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --streaming |
+//!         --inflate-only | --own-inflate-1t | --own-inflate-2t]
 
 use std::path::Path;
 use std::time::Instant;
@@ -32,20 +36,34 @@ fn main() {
     let raw = args.iter().any(|a| a == "--raw");
     // The floor: the whole compressed file already in memory, inflated on one thread, nothing else.
     let inflate_only = args.iter().any(|a| a == "--inflate-only");
-    let blob = if inflate_only { std::fs::read(path).unwrap_or_default() } else { Vec::new() };
+    let streaming = args.iter().any(|a| a == "--streaming");
+    let own_threads = if args.iter().any(|a| a == "--own-inflate-1t") {
+        Some(1)
+    } else if args.iter().any(|a| a == "--own-inflate-2t") {
+        Some(2)
+    } else {
+        None
+    };
+    let blob = if inflate_only || own_threads.is_some() { std::fs::read(path).unwrap_or_default() } else { Vec::new() };
     let baseline = peak_rss_bytes();
     let mut times = Vec::new();
     let cpu_before = cpu_seconds();
     let mut bytes = 0usize;
     for _ in 0..runs {
         let t = Instant::now();
-        bytes = if inflate_only {
+        bytes = if let Some(threads) = own_threads {
+            surgforge_ct::nifti::parallel_inflate::inflate_gzip_bytes(&blob, threads)
+                .map(|out| out.len())
+                .map_err(|e| e.to_string())
+        } else if inflate_only {
             use std::io::Read;
             let mut out = Vec::with_capacity(blob.len() * 2);
             flate2::read::MultiGzDecoder::new(&blob[..])
                 .read_to_end(&mut out)
                 .map(|_| out.len())
                 .map_err(|e| e.to_string())
+        } else if streaming {
+            surgforge_ct::nifti::read_hu_streaming(Path::new(path)).map(|v| v.data.len() * 2).map_err(|e| e.to_string())
         } else if raw {
             surgforge_ct::nifti::read(Path::new(path)).map(|i| i.data.len()).map_err(|e| e.to_string())
         } else {
@@ -63,7 +81,7 @@ fn main() {
     println!(
         "{}",
         serde_json::json!({
-            "file": path, "raw": raw, "runs": runs,
+            "file": path, "raw": raw, "streaming": streaming, "runs": runs,
             "median_s": times[times.len() / 2], "min_s": times[0], "max_s": times[times.len() - 1],
             "decoded_bytes": bytes, "peak_rss_bytes": peak, "rss_before_bytes": baseline,
             "peak_over_decoded": peak.map(|p| p as f64 / bytes as f64),

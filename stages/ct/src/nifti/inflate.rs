@@ -6,8 +6,9 @@
 //!
 //! Two ways to decode a block: [`Inflater::block`] writes real bytes and fails on a back-reference
 //! before the start of its output; [`Inflater::block_marked`] is for a decoder started mid-stream with
-//! an unknown 32 KiB window: each output byte gets a tag (0: known, `w + 1`: the unknown window's byte
-//! `w`), copies propagate tags, and the caller fills the tagged bytes in once the window is known.
+//! an unknown 32 KiB window: each output byte copied from that window (directly or through earlier such
+//! bytes) is marked, with the index of the window byte it equals ([`Unknowns`]), and filled in once the
+//! window is known ([`Unknowns::resolve`]).
 //!
 //! Nothing here panics on any input: every failure is an [`InflateError`].
 
@@ -542,25 +543,51 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
 
     /// Decodes the symbols of a Huffman block into `out[op..]`, every back-reference landing at or
     /// after `out[0]`; returns the output position after the end-of-block code.
-    pub fn block(&mut self, out: &mut [u8], mut op: usize) -> Result<usize> {
-        let litlen = std::mem::take(&mut self.litlen);
-        let dist = std::mem::take(&mut self.dist);
-        let r = self.block_loop(&litlen, &dist, out, &mut op);
-        self.litlen = litlen;
-        self.dist = dist;
-        r?;
-        self.check_input()?;
+    pub fn block(&mut self, out: &mut [u8], op: usize) -> Result<usize> {
+        let mut op = op;
+        self.block_with::<false>(out, &mut op, &mut Unknowns::default())?;
         Ok(op)
     }
 
+    /// As [`Self::block`], for a decoder whose output `out[..]` follows an unknown 32 KiB window:
+    /// bytes that equal a window byte are marked in `unknown` (their placeholder in `out` is 0 until
+    /// [`Unknowns::resolve`]). `op` is advanced even on failure, so that the caller can undo a failed
+    /// attempt.
+    pub fn block_marked(&mut self, out: &mut [u8], op: &mut usize, unknown: &mut Unknowns) -> Result<()> {
+        self.block_with::<true>(out, op, unknown)
+    }
+
+    fn block_with<const MARKED: bool>(&mut self, out: &mut [u8], op: &mut usize, unknown: &mut Unknowns) -> Result<()> {
+        let litlen = std::mem::take(&mut self.litlen);
+        let dist = std::mem::take(&mut self.dist);
+        let r = self.block_loop::<MARKED>(&litlen, &dist, out, op, unknown);
+        self.litlen = litlen;
+        self.dist = dist;
+        r?;
+        self.check_input()
+    }
+
     #[inline(always)]
-    fn block_loop(&mut self, litlen: &[u32], dist: &[u32], out: &mut [u8], op: &mut usize) -> Result<()> {
+    fn block_loop<const MARKED: bool>(
+        &mut self,
+        litlen: &[u32],
+        dist: &[u32],
+        out: &mut [u8],
+        op: &mut usize,
+        unknown: &mut Unknowns,
+    ) -> Result<()> {
         const LMASK: u64 = (1 << LITLEN_BITS) - 1;
         const DMASK: u64 = (1 << DIST_BITS) - 1;
+        // Fixed-size views of the primary tables, so that masked lookups need no bounds checks.
+        let (Some(lprimary), Some(dprimary)) =
+            (litlen.first_chunk::<{ 1 << LITLEN_BITS }>(), dist.first_chunk::<{ 1 << DIST_BITS }>())
+        else {
+            return Err(InflateError::Corrupt("Huffman block without tables"));
+        };
         let mut o = *op;
         let result = loop {
             self.refill();
-            let mut e = litlen[(self.bitbuf & LMASK) as usize];
+            let mut e = lprimary[(self.bitbuf & LMASK) as usize];
             if e_kind(e) == KIND_SUBTABLE {
                 let i = e_value(e) as usize + ((self.bitbuf >> LITLEN_BITS) & ((1 << e_extra(e)) - 1)) as usize;
                 e = litlen.get(i).copied().unwrap_or(entry(KIND_INVALID, 1, 0, 0));
@@ -572,7 +599,7 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
                     *slot = e_value(e) as u8;
                     o += 1;
                     // A second literal without refilling: 56 - 15 bits are still there.
-                    let e2 = litlen[(self.bitbuf & LMASK) as usize];
+                    let e2 = lprimary[(self.bitbuf & LMASK) as usize];
                     if e_kind(e2) == KIND_LITERAL {
                         self.consume(e_len(e2));
                         let Some(slot) = out.get_mut(o) else { break Err(InflateError::OutputFull) };
@@ -585,7 +612,7 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
                     let extra = e_extra(e);
                     let len = e_value(e) as usize + (self.bitbuf & ((1 << extra) - 1)) as usize;
                     self.consume(extra);
-                    let mut d = dist[(self.bitbuf & DMASK) as usize];
+                    let mut d = dprimary[(self.bitbuf & DMASK) as usize];
                     if e_kind(d) == KIND_SUBTABLE {
                         let i = e_value(d) as usize + ((self.bitbuf >> DIST_BITS) & ((1 << e_extra(d)) - 1)) as usize;
                         d = dist.get(i).copied().unwrap_or(entry(KIND_INVALID, 1, 0, 0));
@@ -597,6 +624,16 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
                     let dextra = e_extra(d);
                     let distance = e_value(d) as usize + (self.bitbuf & ((1 << dextra) - 1)) as usize;
                     self.consume(dextra);
+                    if MARKED && (distance > o || unknown.any(o - distance, (o - distance + len).min(o))) {
+                        if o + len > out.len() {
+                            break Err(InflateError::OutputFull);
+                        }
+                        if let Err(e) = unknown.copy(out, o, distance, len) {
+                            break Err(e);
+                        }
+                        o += len;
+                        continue;
+                    }
                     if distance > o {
                         break Err(InflateError::Corrupt("distance too far back"));
                     }
@@ -619,82 +656,6 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
         result
     }
 
-    /// As [`Self::block`], for a decoder whose output `out[..]` follows an unknown 32 KiB window:
-    /// `tags` (one per output byte from `out[0]`, `tags.len() == op`) get 0 for known bytes and
-    /// `w + 1` for bytes equal to the window's byte `w`, whose placeholder in `out` is 0. Slower:
-    /// used only until the window's influence dies out.
-    pub fn block_marked(&mut self, out: &mut [u8], op: usize, tags: &mut Vec<u16>) -> Result<usize> {
-        let litlen = std::mem::take(&mut self.litlen);
-        let dist = std::mem::take(&mut self.dist);
-        let r = self.marked_loop(&litlen, &dist, out, op, tags);
-        self.litlen = litlen;
-        self.dist = dist;
-        let op = r?;
-        self.check_input()?;
-        Ok(op)
-    }
-
-    fn marked_loop(
-        &mut self,
-        litlen: &[u32],
-        dist: &[u32],
-        out: &mut [u8],
-        mut o: usize,
-        tags: &mut Vec<u16>,
-    ) -> Result<usize> {
-        let invalid = entry(KIND_INVALID, 1, 0, 0);
-        loop {
-            self.refill();
-            let mut e = litlen[(self.bitbuf & ((1 << LITLEN_BITS) - 1)) as usize];
-            if e_kind(e) == KIND_SUBTABLE {
-                let i = e_value(e) as usize + ((self.bitbuf >> LITLEN_BITS) & ((1 << e_extra(e)) - 1)) as usize;
-                e = litlen.get(i).copied().unwrap_or(invalid);
-            }
-            self.consume(e_len(e));
-            match e_kind(e) {
-                KIND_LITERAL => {
-                    *out.get_mut(o).ok_or(InflateError::OutputFull)? = e_value(e) as u8;
-                    tags.push(0);
-                    o += 1;
-                }
-                KIND_LENGTH => {
-                    let len = e_value(e) as usize + self.bits(e_extra(e)) as usize;
-                    let mut d = dist[(self.bitbuf & ((1 << DIST_BITS) - 1)) as usize];
-                    if e_kind(d) == KIND_SUBTABLE {
-                        let i = e_value(d) as usize + ((self.bitbuf >> DIST_BITS) & ((1 << e_extra(d)) - 1)) as usize;
-                        d = dist.get(i).copied().unwrap_or(invalid);
-                    }
-                    if e_kind(d) != KIND_DISTANCE {
-                        return Err(InflateError::Corrupt("invalid distance code"));
-                    }
-                    self.consume(e_len(d));
-                    let distance = e_value(d) as usize + self.bits(e_extra(d)) as usize;
-                    if o + len > out.len() {
-                        return Err(InflateError::OutputFull);
-                    }
-                    for _ in 0..len {
-                        if distance > o {
-                            // Before our first byte: the unknown window's byte WINDOW - (distance - o).
-                            let w = WINDOW + o - distance; // distance ≤ 32768, so no underflow past 0
-                            out[o] = 0;
-                            tags.push(w as u16 + 1);
-                        } else {
-                            out[o] = out[o - distance];
-                            let t = tags[o - distance];
-                            tags.push(t);
-                        }
-                        o += 1;
-                    }
-                }
-                KIND_END => return Ok(o),
-                _ => return Err(InflateError::Corrupt("invalid literal/length code")),
-            }
-            if self.overrun > 4 && self.past_end() {
-                return Err(InflateError::Truncated);
-            }
-        }
-    }
-
     /// Decodes one whole block (header included) into `out[op..]`.
     pub fn next_block(&mut self, out: &mut [u8], op: usize) -> Result<usize> {
         match self.header()? {
@@ -703,15 +664,14 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
         }
     }
 
-    /// As [`Self::next_block`], tagging window references (see [`Self::block_marked`]).
-    pub fn next_block_marked(&mut self, out: &mut [u8], op: usize, tags: &mut Vec<u16>) -> Result<usize> {
+    /// As [`Self::next_block`], recording copies of unknown bytes (see [`Self::block_marked`]).
+    pub fn next_block_marked(&mut self, out: &mut [u8], op: &mut usize, unknown: &mut Unknowns) -> Result<()> {
         match self.header()? {
             BlockKind::Stored(len) => {
-                let end = self.stored(len, out, op)?;
-                tags.resize(end, 0);
-                Ok(end)
+                *op = self.stored(len, out, *op)?;
+                Ok(())
             }
-            BlockKind::Huffman => self.block_marked(out, op, tags),
+            BlockKind::Huffman => self.block_marked(out, op, unknown),
         }
     }
 
@@ -723,6 +683,105 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
     /// The byte offset just after the stream's last bit (the gzip trailer starts there).
     pub fn byte_end(&self) -> u64 {
         self.bit_position().div_ceil(8)
+    }
+}
+
+/// The output bytes of a decoder started mid-stream that equal bytes of the unknown window before it:
+/// a bit per output byte (zero-initialised, so untouched pages cost nothing), the window index of each
+/// marked byte in output order, and the marks of the last 32 KiB by position, which is all a copy can
+/// read.
+#[derive(Default)]
+pub(crate) struct Unknowns {
+    bits: Vec<u64>,
+    /// Window index + 1 of each marked byte, in output order.
+    marks: Vec<u16>,
+    /// `recent[p % WINDOW]`: the mark of output byte `p`, valid while `p` is marked and in the window.
+    recent: Vec<u16>,
+    max_marks: usize,
+    /// One past the last marked byte.
+    pub end: usize,
+}
+
+impl Unknowns {
+    /// Room for `len` output bytes and at most `max_marks` marked ones.
+    pub fn new(len: usize, max_marks: usize) -> Self {
+        Unknowns { bits: vec![0; len.div_ceil(64)], marks: Vec::new(), recent: vec![0; WINDOW], max_marks, end: 0 }
+    }
+
+    /// Whether any byte in `start..end` is marked.
+    #[inline]
+    fn any(&self, start: usize, end: usize) -> bool {
+        if start >= end || start >= self.end {
+            return false;
+        }
+        let (first, last) = (start / 64, (end - 1) / 64);
+        let lo = !0u64 << (start % 64);
+        let hi = !0u64 >> (63 - (end - 1) % 64);
+        let Some(words) = self.bits.get(first..=last) else { return true };
+        match words {
+            [w] => w & lo & hi != 0,
+            [a, mid @ .., b] => a & lo != 0 || b & hi != 0 || mid.iter().any(|&w| w != 0),
+            [] => false,
+        }
+    }
+
+    #[inline]
+    fn is_marked(&self, p: usize) -> bool {
+        self.bits.get(p / 64).is_some_and(|w| w >> (p % 64) & 1 != 0)
+    }
+
+    /// A copy that reads the window or marked bytes, byte by byte (`o + len <= out.len()`).
+    fn copy(&mut self, out: &mut [u8], o: usize, distance: usize, len: usize) -> Result<()> {
+        if o + len > self.bits.len() * 64 {
+            return Err(InflateError::OutputFull);
+        }
+        for p in o..o + len {
+            let mark = if distance > p {
+                // The window's byte WINDOW - (distance - p); distance ≤ 32768, so no underflow.
+                (WINDOW + p - distance) as u16 + 1
+            } else if self.is_marked(p - distance) {
+                self.recent[(p - distance) % WINDOW]
+            } else {
+                0
+            };
+            if mark == 0 {
+                out[p] = out[p - distance];
+                continue;
+            }
+            if self.marks.len() >= self.max_marks {
+                return Err(InflateError::Fallback("the unknown window's bytes propagate too far"));
+            }
+            out[p] = 0;
+            self.bits[p / 64] |= 1 << (p % 64);
+            self.recent[p % WINDOW] = mark;
+            self.marks.push(mark);
+            self.end = p + 1;
+        }
+        Ok(())
+    }
+
+    /// Forgets everything (a failed start): clears the bits that were set.
+    pub fn clear(&mut self) {
+        let words = self.end.div_ceil(64).min(self.bits.len());
+        self.bits[..words].fill(0);
+        self.marks.clear();
+        self.end = 0;
+    }
+
+    /// Fills the marked bytes of `out` (the output, starting at its first byte) from `window`, the 32 KiB
+    /// that precede it.
+    pub fn resolve(&self, out: &mut [u8], window: &[u8]) {
+        let mut marks = self.marks.iter();
+        for (k, &word) in self.bits[..self.end.div_ceil(64).min(self.bits.len())].iter().enumerate() {
+            let mut w = word;
+            while w != 0 {
+                let p = k * 64 + w.trailing_zeros() as usize;
+                w &= w - 1;
+                if let (Some(&m), Some(byte)) = (marks.next(), out.get_mut(p)) {
+                    *byte = window[(m as usize - 1) % window.len().max(1)];
+                }
+            }
+        }
     }
 }
 

@@ -574,6 +574,44 @@ mod tests {
         assert_eq!(read_hu(&p).unwrap(), v);
     }
 
+    /// Files large enough for the two-thread inflate (level 6: zlib-rs's level 1 writes one huge block),
+    /// in several datatypes: the same volume as the streaming path, converted in place.
+    #[test]
+    fn parallel_inflate_matches_the_streaming_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut x = 99u32;
+        let mut noise = || {
+            x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+            (x >> 20) as f64 - 2048.0
+        };
+        let cases = [
+            (DataType::I16, false, 1.0, [512, 512, 8]),
+            (DataType::I16, true, 2.0, [256, 256, 24]),
+            (DataType::F32, false, 0.5, [256, 256, 16]),
+            (DataType::U8, false, 1.0, [512, 512, 12]),
+        ];
+        for (dt, big, slope, dims) in cases {
+            let mut h = NiftiHeader::for_volume(dims, dt, &IDENTITY);
+            h.big_endian = big;
+            h.scl_slope = slope;
+            h.scl_inter = if slope == 1.0 { 0.0 } else { -100.0 };
+            let n = dims.iter().product::<usize>();
+            let values: Vec<f64> = (0..n)
+                .map(|k| if dt == DataType::U8 { (noise() as i64 & 255) as f64 } else { noise() + (k % 7) as f64 })
+                .collect();
+            let bytes = image_bytes(&h, &stored(dt, big, &values));
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::new(6));
+            e.write_all(&bytes).unwrap();
+            let p = dir.path().join(format!("{dt:?}-{big}.nii.gz"));
+            std::fs::write(&p, e.finish().unwrap()).unwrap();
+            let fast = read_hu(&p).unwrap();
+            assert_eq!(fast, read_hu_streaming(&p).unwrap(), "{dt:?} big={big}");
+            let img = read(&p).unwrap();
+            assert_eq!(img.data, bytes[h.vox_offset as usize..], "{dt:?} big={big}");
+            assert_eq!(fast, img.to_hu().unwrap());
+        }
+    }
+
     #[test]
     fn unaligned_data_offsets_convert() {
         // vox_offset 357 puts f64 voxels across the streaming chunks' boundaries

@@ -18,7 +18,7 @@
 //! compressed input is read in 1 MiB pieces per thread ([`Source`]), never whole.
 
 pub use super::inflate::InflateError;
-use super::inflate::{Inflater, Source, WINDOW};
+use super::inflate::{Inflater, Source, Unknowns, WINDOW};
 use flate2::Crc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -39,7 +39,7 @@ pub struct Options {
 impl Default for Options {
     fn default() -> Self {
         // B also searches, tags, and its output is moved at the end: it gets a little less than half.
-        Options { threads: 2, split: 0.5, min_parallel: 2 << 20, search_span: 4 << 20 }
+        Options { threads: 2, split: 0.52, min_parallel: 2 << 20, search_span: 4 << 20 }
     }
 }
 
@@ -48,8 +48,12 @@ const VERIFY_BYTES: usize = 64 * 1024;
 /// Output bytes A decodes into a scratch buffer before writing into the caller's (holds the dropped
 /// `skip` bytes and the first window).
 const SCRATCH_MAX: usize = 8 << 20;
-/// Tags B may hold (bytes of output decoded with the window's influence) before giving up.
-const MAX_TAGS: usize = 4 << 20;
+/// Bytes B may mark as copies of the unknown window (2 bytes each) before giving up: at most an
+/// eighth of the output's size in memory. The bitmap of marked bytes adds at most a 16th of B's part,
+/// and only as far as marked bytes reach.
+fn max_unknown_copies(data_len: usize) -> usize {
+    (data_len / 16).max(1 << 20)
+}
 
 const OTHER_FAILED: &str = "the other half failed";
 const PENDING: u64 = u64::MAX;
@@ -154,16 +158,15 @@ pub(crate) fn inflate_gzip<S: Source + ?Sized>(
     if op < skip {
         return finish_check(&a, &member, &crc, size).and(Err(InflateError::Fallback("output shorter than skip")));
     }
-    out.get_mut(..op - skip).ok_or(InflateError::Corrupt("output longer than ISIZE"))?.copy_from_slice(&scratch[skip..op]);
+    out.get_mut(..op - skip)
+        .ok_or(InflateError::Corrupt("output longer than ISIZE"))?
+        .copy_from_slice(&scratch[skip..op]);
     drop(scratch);
     let mut op = op - skip;
 
     let deflate_len = size.saturating_sub(member.deflate_start + 8);
     let split = member.deflate_start + (deflate_len as f64 * opts.split.clamp(0.05, 0.95)) as u64;
-    let parallel = opts.threads >= 2
-        && !a.last
-        && deflate_len >= opts.min_parallel
-        && split * 8 > a.bit_position();
+    let parallel = opts.threads >= 2 && !a.last && deflate_len >= opts.min_parallel && split * 8 > a.bit_position();
     if !parallel {
         while !a.last {
             let start = op;
@@ -186,7 +189,7 @@ pub(crate) fn inflate_gzip<S: Source + ?Sized>(
     let (a_out, b_out) = out.split_at_mut(b_at);
     let (a_result, b_result) = std::thread::scope(|s| {
         let b = s.spawn(|| {
-            let r = second_half(src, size, split, opts.search_span, b_out, &shared);
+            let r = second_half(src, size, split, opts.search_span, max_unknown_copies(data_len), b_out, &shared);
             if r.is_err() {
                 shared.abort.store(true, Ordering::SeqCst);
             }
@@ -210,28 +213,47 @@ pub(crate) fn inflate_gzip<S: Source + ?Sized>(
     if a_len < WINDOW || a_len + b.len != data_len {
         return Err(InflateError::Fallback("the two halves do not add up to the trailer's ISIZE"));
     }
-    // Fill B's tagged bytes from the window A ended with.
+    // B's output follows A's, and the copies B could not do are redone with the real window.
+    move_down(out, b_at, a_len, b.len);
     let window = out[a_len - WINDOW..a_len].to_vec();
-    for (byte, &tag) in out[b_at..b_at + b.tags.len()].iter_mut().zip(&b.tags) {
-        if tag != 0 {
-            *byte = window[tag as usize - 1];
-        }
-    }
+    b.unknown.resolve(&mut out[a_len..a_len + b.known_from], &window);
+    drop(b.unknown);
     let mut head_crc = Crc::new();
-    head_crc.update(&out[b_at..b_at + b.tags.len()]);
+    head_crc.update(&out[a_len..a_len + b.known_from]);
     crc.combine(&head_crc);
     crc.combine(&b.tail_crc);
     if crc.sum() != member.crc || crc.amount() != member.isize {
         return Err(InflateError::Corrupt("CRC32 or ISIZE differs from the gzip trailer"));
     }
-    out.copy_within(b_at..b_at + b.len, a_len);
     Ok((data_len, Path::TwoThreads))
 }
 
+/// Moves `buf[from..from + len]` down to `buf[to..]` (`to <= from`), on two threads when it is long:
+/// the second half moves at the same time as the first, after saving the first half's last `from -
+/// to` source bytes, which the second half's destination covers.
+fn move_down(buf: &mut [u8], from: usize, to: usize, len: usize) {
+    let shift = from - to;
+    let half = len / 2;
+    if shift == 0 {
+        return;
+    }
+    if half <= shift || len < (4 << 20) {
+        buf.copy_within(from..from + len, to);
+        return;
+    }
+    let saved = buf[from + half - shift..from + half].to_vec();
+    let (left, right) = buf.split_at_mut(from + half - shift);
+    std::thread::scope(|s| {
+        s.spawn(|| right.copy_within(shift..shift + (len - half), 0));
+        left.copy_within(from..from + half - shift, to);
+        left[to + half - shift..to + half].copy_from_slice(&saved);
+    });
+}
+
 /// Slack to give [`inflate_gzip`]'s buffer beyond the output: room for B's guessed position to be off
-/// by 2 % of the output either way.
+/// by 0.8 % of the output either way.
 pub(crate) fn slack_for(len: usize) -> usize {
-    len / 25 + (1 << 20)
+    len / 64 + (1 << 20)
 }
 
 /// A full output buffer means a guess did not fit, not that the data is bad.
@@ -326,10 +348,12 @@ fn first_half<S: Source + ?Sized>(
     }
 }
 
-/// B's output: its length, the tags of its first `tags.len()` bytes, the CRC of the rest.
+/// B's output: its length, its bytes that are copies of the unknown window (all before `known_from`),
+/// and the CRC of the bytes from `known_from` on.
 struct SecondHalf {
     len: usize,
-    tags: Vec<u16>,
+    unknown: Unknowns,
+    known_from: usize,
     tail_crc: Crc,
 }
 
@@ -338,11 +362,12 @@ fn second_half<S: Source + ?Sized>(
     size: u64,
     split: u64,
     search_span: u64,
+    max_copies: usize,
     out: &mut [u8],
     shared: &Shared,
 ) -> Result<SecondHalf, InflateError> {
     let mut b = Inflater::new(src, size, split * 8);
-    let mut tags = Vec::new();
+    let mut unknown = Unknowns::new(out.len(), max_copies);
     let mut op = 0;
     let mut start = None;
     // Candidates are screened on the raw bits first (cheap), and only plausible ones decoded.
@@ -368,12 +393,13 @@ fn second_half<S: Source + ?Sized>(
                 }
                 let candidate = (at + i as u64) * 8 + bit as u64;
                 b.seek(candidate);
-                tags.clear();
-                if let Ok(end) = verify(&mut b, out, &mut tags) {
+                let mut end = 0;
+                if verify(&mut b, out, &mut end, &mut unknown).is_ok() {
                     op = end;
                     start = Some(candidate);
                     break 'search;
                 }
+                unknown.clear();
             }
         }
         at += usable as u64;
@@ -383,21 +409,14 @@ fn second_half<S: Source + ?Sized>(
         return Err(InflateError::Fallback("no block boundary found in the second half"));
     };
     shared.found.store(start, Ordering::Release);
-    // Tagged decoding until a window's worth of output carries no tag.
-    let mut last_tag = tags.iter().rposition(|&t| t != 0);
-    while !b.last && (op < WINDOW || last_tag.is_some_and(|t| op - t <= WINDOW)) {
+    // Marking copies of the window until a window's worth of output has none.
+    while !b.last && (op < WINDOW || op - unknown.end <= WINDOW) {
         if shared.abort.load(Ordering::Relaxed) {
             return Err(InflateError::Fallback(OTHER_FAILED));
         }
-        if tags.len() > MAX_TAGS {
-            return Err(InflateError::Fallback("the unknown window's bytes propagate too far"));
-        }
-        let block_start = op;
-        op = b.next_block_marked(out, op, &mut tags).map_err(full_is_fallback)?;
-        if let Some(t) = tags[block_start..].iter().rposition(|&t| t != 0) {
-            last_tag = Some(block_start + t);
-        }
+        b.next_block_marked(out, &mut op, &mut unknown).map_err(full_is_fallback)?;
     }
+    let known_from = op;
     let mut tail_crc = Crc::new();
     while !b.last {
         if shared.abort.load(Ordering::Relaxed) {
@@ -410,7 +429,7 @@ fn second_half<S: Source + ?Sized>(
     if b.byte_end() + 8 != size {
         return Err(InflateError::Fallback("data after the first gzip member"));
     }
-    Ok(SecondHalf { len: op, tags, tail_crc })
+    Ok(SecondHalf { len: op, unknown, known_from, tail_crc })
 }
 
 /// Compressed bytes screened per read while searching.
@@ -451,15 +470,19 @@ fn plausible_header(v: u128, bit: u32) -> bool {
 /// Decodes from the decoder's position, tagging window bytes, until [`VERIFY_BYTES`] of output or the
 /// last block (which must then end where the trailer starts): a start offset is believed only when
 /// this succeeds.
-fn verify<S: Source + ?Sized>(b: &mut Inflater<'_, S>, out: &mut [u8], tags: &mut Vec<u16>) -> Result<usize, InflateError> {
-    let mut op = 0;
+fn verify<S: Source + ?Sized>(
+    b: &mut Inflater<'_, S>,
+    out: &mut [u8],
+    op: &mut usize,
+    unknown: &mut Unknowns,
+) -> Result<(), InflateError> {
     loop {
-        op = b.next_block_marked(out, op, tags)?;
+        b.next_block_marked(out, op, unknown)?;
         if b.last {
-            return if b.byte_end() + 8 == b.source_size() { Ok(op) } else { Err(InflateError::Corrupt("ends early")) };
+            return if b.byte_end() + 8 == b.source_size() { Ok(()) } else { Err(InflateError::Corrupt("ends early")) };
         }
-        if op >= VERIFY_BYTES {
-            return Ok(op);
+        if *op >= VERIFY_BYTES {
+            return Ok(());
         }
     }
 }
@@ -728,6 +751,18 @@ mod tests {
         gz.extend(gzip(&data[250_000..], 6));
         for threads in [1, 2] {
             assert!(matches!(ours(&gz, 0, &forced(threads, 0.5)), Err(InflateError::Fallback(_))));
+        }
+    }
+
+    #[test]
+    fn moving_down_on_two_threads_is_a_memmove() {
+        for (from, to, len) in [(5_000_000usize, 4_000_000, 9_000_000), (3_000_000, 2_999_999, 8_000_000), (100, 0, 50)]
+        {
+            let mut buf = random(from + len + 10, from as u64);
+            let mut want = buf.clone();
+            want.copy_within(from..from + len, to);
+            move_down(&mut buf, from, to, len);
+            assert!(buf[..to + len] == want[..to + len], "{from} {to} {len}");
         }
     }
 
