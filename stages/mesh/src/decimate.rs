@@ -13,6 +13,8 @@
 mod queue;
 mod spatial_order;
 
+use std::collections::HashMap;
+
 use serde::{Deserialize, Serialize};
 
 use crate::cleanup::remove_unused_vertices;
@@ -70,22 +72,29 @@ impl Quadric {
         e.max(0.0)
     }
 
-    /// The minimiser of the quadric, if its 3×3 part is well conditioned.
-    fn minimiser(&self) -> Option<[f64; 3]> {
+    /// The minimiser of the quadric and the error there, if its 3×3 part is well conditioned.
+    fn minimiser(&self) -> Option<([f64; 3], f64)> {
         let q = &self.0;
         let (a, b, c, d, e, f) = (q[0], q[1], q[2], q[4], q[5], q[7]);
-        let det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c);
+        // The adjugate (symmetric, six cofactors): x = adj · r / det, one division.
+        let (c00, c01, c02) = (d * f - e * e, c * e - b * f, b * e - c * d);
+        let (c11, c12, c22) = (a * f - c * c, b * c - a * e, a * d - b * b);
+        let det = a * c00 + b * c01 + c * c02;
         // |det| ≤ 1e-9 ‖A‖³ (Frobenius norm), squared: no square root.
         let scale2 = a * a + d * d + f * f + 2.0 * (b * b + c * c + e * e);
         if scale2 <= 0.0 || det * det <= 1e-18 * scale2 * scale2 * scale2 {
             return None;
         }
         let r = [-q[3], -q[6], -q[8]];
-        // Cramer's rule on the symmetric system.
-        let x = (r[0] * (d * f - e * e) - b * (r[1] * f - e * r[2]) + c * (r[1] * e - d * r[2])) / det;
-        let y = (a * (r[1] * f - e * r[2]) - r[0] * (b * f - e * c) + c * (b * r[2] - r[1] * c)) / det;
-        let z = (a * (d * r[2] - r[1] * e) - b * (b * r[2] - r[1] * c) + r[0] * (b * e - d * c)) / det;
-        Some([x, y, z])
+        let inv = 1.0 / det;
+        let x = [
+            (c00 * r[0] + c01 * r[1] + c02 * r[2]) * inv,
+            (c01 * r[0] + c11 * r[1] + c12 * r[2]) * inv,
+            (c02 * r[0] + c12 * r[1] + c22 * r[2]) * inv,
+        ];
+        // At the minimiser A x = -b, so xᵀAx + 2bᵀx + c = c + bᵀx.
+        let err = q[9] + q[3] * x[0] + q[6] * x[1] + q[8] * x[2];
+        Some((x, err.max(0.0)))
     }
 }
 
@@ -121,7 +130,10 @@ impl Incidence {
             span.push(Span([start, 0, cap]));
             start += cap;
         }
-        let mut inc = Incidence { arena: vec![u32::MAX; start as usize] };
+        // Room for runs that move (pages not touched cost nothing): no reallocation midway.
+        let mut arena = Vec::with_capacity(2 * start as usize);
+        arena.resize(start as usize, u32::MAX);
+        let mut inc = Incidence { arena };
         for (ti, t) in triangles.iter().enumerate() {
             for &v in t {
                 inc.push(&mut span[v as usize], ti as u32);
@@ -178,7 +190,7 @@ struct Vertex {
     /// This vertex's triangles in `Decimator::vtris`.
     span: Span,
     alive: bool,
-    /// Whether `Decimator::refused` lists partners for this vertex (rare: read only when set).
+    /// Whether `Decimator::refused` lists partners for this vertex (rare: looked up only when set).
     refused: bool,
     quadric: Quadric,
 }
@@ -193,7 +205,8 @@ struct Decimator {
     queue: Queue,
     /// Per vertex, the partners of its edges whose collapse was refused: retried (queued again)
     /// when the vertex changes, since the refusal depended on its neighbourhood.
-    refused: Vec<Vec<u32>>,
+    /// Few vertices have any, hence a map (a `Vec` per vertex cost megabytes of fresh pages).
+    refused: HashMap<u32, Vec<u32>>,
     /// The current link-condition mark value.
     epoch: u32,
     /// `Vertex::alive` again, packed: a queue refill reads it for every entry, and 128-byte
@@ -211,41 +224,43 @@ const LENGTH_WEIGHT: f64 = 1e-4;
 const MIN_NORMAL_COS: f64 = 0.2;
 
 impl Decimator {
-    /// The initial quadrics in parallel: each vertex's sum of its triangles' planes in triangle
-    /// order (the incidence runs start in that order), so the values are the same for any thread
-    /// count.
-    fn new(vertices: Vec<[f64; 3]>, triangles: Vec<[u32; 3]>) -> Self {
-        use rayon::prelude::*;
+    /// The state for renumbered `triangles` and `vertices`. Each vertex's quadric is the sum of
+    /// its triangles' planes in triangle order: one plane per triangle, added to its three
+    /// corners in one sequential pass (local in the Z-curve order; a parallel pass per vertex
+    /// computed each plane three times and cost more CPU than it saved).
+    fn new(vertices: &[[f64; 3]], triangles: Vec<[u32; 3]>) -> Self {
         let nv = vertices.len();
-        let plane = |t: u32| {
-            let p = triangles[t as usize].map(|v| vertices[v as usize]);
-            let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
-            let l = norm(n);
-            (l > 0.0).then(|| {
-                let n = n.map(|x| x / l);
-                Quadric::plane(n, -dot(n, p[0]))
-            })
-        };
         let (vtris, spans) = Incidence::new(nv, &triangles);
-        // Each triangle's plane is computed at each of its corners: cheaper than a 16 MB table.
-        let vert: Vec<Vertex> = (0..nv as u32)
-            .into_par_iter()
-            .map(|v| {
-                let mut quadric = Quadric::default();
-                let span = spans[v as usize];
-                for p in vtris.of(span).iter().filter_map(|&t| plane(t)) {
-                    quadric.add(&p);
-                }
-                Vertex { pos: vertices[v as usize], mark: 0, stamp: 0, span, alive: true, refused: false, quadric }
+        let mut vert: Vec<Vertex> = (vertices.iter().zip(spans))
+            .map(|(&pos, span)| Vertex {
+                pos,
+                mark: 0,
+                stamp: 0,
+                span,
+                alive: true,
+                refused: false,
+                quadric: Quadric::default(),
             })
             .collect();
+        for t in &triangles {
+            let p = t.map(|v| vertices[v as usize]);
+            let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+            let l = norm(n);
+            if l > 0.0 {
+                let n = n.map(|x| x * (1.0 / l));
+                let q = Quadric::plane(n, -dot(n, p[0]));
+                for &v in t {
+                    vert[v as usize].quadric.add(&q);
+                }
+            }
+        }
         Decimator {
             vert,
             tri_alive: vec![true; triangles.len()],
             tris: triangles,
             vtris,
             queue: Queue::default(),
-            refused: vec![Vec::new(); nv],
+            refused: HashMap::new(),
             epoch: 0,
             alive: vec![true; nv],
             fresh: Vec::new(),
@@ -291,6 +306,25 @@ impl Decimator {
         prefetch(first.wrapping_add(4 * len.saturating_sub(1) as usize));
     }
 
+    /// Asks for v's triangles (v's run should be in cache by now).
+    #[inline]
+    fn prefetch_triangles(&self, v: u32) {
+        for &t in self.tris_of(v) {
+            prefetch(self.tris.as_ptr().wrapping_add(t as usize) as *const u8);
+        }
+    }
+
+    /// Asks for the runs of the top entry's ends, after a long iteration (their blocks, asked for
+    /// at its start, should be in cache by now).
+    #[inline]
+    fn prefetch_top_runs(&self) {
+        if let Some(top) = self.queue.first() {
+            let (a, b, _) = queue::edge(top);
+            self.prefetch_run(a);
+            self.prefetch_run(b);
+        }
+    }
+
     /// Prefetches the ends of the queue's top entry and of the runner-up (the top after the
     /// next pop, unless something cheaper is pushed): the next iterations look at them.
     #[inline]
@@ -311,10 +345,10 @@ impl Decimator {
         let d = sub(pu, pv);
         // The optimum, where it exists and lies near the edge (on staircase surfaces it runs
         // away), is the least error of all points: no other candidate can beat it.
-        if let Some(x) = q.minimiser() {
+        if let Some((x, e)) = q.minimiser() {
             let o = sub(x, mid);
             if dot(o, o) <= dot(d, d) {
-                return (x, q.error(x));
+                return (x, e);
             }
         }
         // Otherwise the best of the midpoint and the two ends (ties: midpoint, then u).
@@ -352,11 +386,18 @@ impl Decimator {
     /// the same order, for any thread count).
     fn queue_all_edges(&mut self) {
         use rayon::prelude::*;
-        // Each edge of a closed mesh is used once in each direction: take it once.
-        let edges: Vec<(u32, u32)> =
-            self.tris.iter().flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3]))).filter(|(a, b)| a < b).collect();
+        // Each edge of a closed mesh is used once in each direction: take it once. Costed in
+        // place (one 16-byte entry per edge, no second list).
+        let mut keys: Vec<u128> = (self.tris.iter())
+            .flat_map(|t| (0..3).map(move |c| (t[c], t[(c + 1) % 3])))
+            .filter(|(a, b)| a < b)
+            .map(|(a, b)| queue::entry(0.0, a, b, 0))
+            .collect();
         let this = &*self;
-        let keys: Vec<u128> = edges.par_iter().map(|&(u, v)| queue::entry(this.cost(u, v), u, v, 0)).collect();
+        keys.par_iter_mut().for_each(|k| {
+            let (u, v, _) = queue::edge(*k);
+            *k = queue::entry(this.cost(u, v), u, v, 0);
+        });
         self.queue = Queue::new(keys);
     }
 
@@ -474,7 +515,7 @@ impl Decimator {
         }
         for a in [u, v] {
             if std::mem::take(&mut self.vert[a as usize].refused) {
-                let r = std::mem::take(&mut self.refused[a as usize]);
+                let r = self.refused.remove(&a).unwrap_or_default();
                 fresh.extend(r.into_iter().filter(|&w| w != u && w != v && self.alive(w)));
             }
         }
@@ -548,7 +589,9 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
     };
     let max_err2 = max_error_mm.map(|e| e * e).unwrap_or(f64::INFINITY);
     let order = spatial_order(&mesh.vertices, &mesh.triangles);
-    let mut d = Decimator::new(order.vertices, order.triangles);
+    // Positions in the new order too: the quadrics' set-up reads each one six times.
+    let positions: Vec<[f64; 3]> = order.old_vertex.iter().map(|&o| mesh.vertices[o as usize]).collect();
+    let mut d = Decimator::new(&positions, order.triangles);
     d.queue_all_edges();
     let mut live = before;
     let mut collapses = 0;
@@ -585,17 +628,21 @@ pub fn decimate(mesh: &mut Mesh, target_ratio: f64, max_error_mm: Option<f64>) -
         d.prefetch_run(v);
         d.queue.pop();
         d.prefetch_top();
+        d.prefetch_triangles(u);
+        d.prefetch_triangles(v);
         if e > max_err2 {
             break;
         }
         if !d.can_collapse(u, v, x) {
             for (a, b) in [(u, v), (v, u)] {
-                d.refused[a as usize].push(b);
+                d.refused.entry(a).or_default().push(b);
                 d.vert[a as usize].refused = true;
             }
+            d.prefetch_top_runs();
             continue;
         }
         d.collapse(u, v, x);
+        d.prefetch_top_runs();
         worst = worst.max(e);
         collapses += 1;
         live -= 2;

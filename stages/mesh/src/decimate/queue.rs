@@ -120,25 +120,24 @@ impl Queue {
     /// Heaps the cheapest [`REFILL`] live entries of the list (about: the bound is a sampled
     /// quantile; ties by the whole entry, so the split is a pure function of the list).
     fn refill(&mut self, live: impl Fn(u128) -> bool) {
-        self.rest.retain(|&e| live(e));
-        if self.rest.len() <= REFILL {
-            self.bound = u128::MAX;
-            self.heap.append(&mut self.rest);
-        } else {
-            let step = (self.rest.len() / 4096).max(1);
-            let mut sample: Vec<u128> = self.rest.iter().step_by(step).copied().collect();
-            let k = (REFILL * sample.len() / self.rest.len()).min(sample.len() - 1);
-            self.bound = *sample.select_nth_unstable(k).1;
-            let bound = self.bound;
-            let (heap, rest) = (&mut self.heap, &mut self.rest);
-            rest.retain(|&e| {
-                let low = e < bound;
-                if low {
-                    heap.push(e);
-                }
-                !low
-            });
-        }
+        // The bound from every step-th entry's live ones (each stands for `step` live entries),
+        // then one pass that drops the dead and moves the cheap.
+        let step = (self.rest.len() / 4096).max(1);
+        let mut sample: Vec<u128> = self.rest.iter().step_by(step).copied().filter(|&e| live(e)).collect();
+        let k = REFILL / step;
+        self.bound = if k >= sample.len() { u128::MAX } else { *sample.select_nth_unstable(k).1 };
+        let bound = self.bound;
+        let (heap, rest) = (&mut self.heap, &mut self.rest);
+        rest.retain(|&e| {
+            if !live(e) {
+                return false;
+            }
+            let low = e < bound;
+            if low {
+                heap.push(e);
+            }
+            !low
+        });
         for i in (0..self.heap.len().div_ceil(ARITY)).rev() {
             self.sift_down(i);
         }

@@ -6,10 +6,8 @@
 //! function of the input (keys are unique: ties broken by the old index), so decimation stays
 //! deterministic.
 
-/// A mesh renumbered, with the way back.
+/// A mesh renumbered, with the way back (vertex `i`'s position is the old `old_vertex[i]`'s).
 pub(crate) struct SpatialOrder {
-    /// Positions in the new order.
-    pub vertices: Vec<[f64; 3]>,
     /// Triangles in the new order, corners in new vertex numbers (winding kept).
     pub triangles: Vec<[u32; 3]>,
     /// New vertex number → old.
@@ -31,7 +29,7 @@ fn spread3(x: u32) -> u32 {
 }
 
 /// The Morton code of each position on a cubic grid of 2^10 cells over the bounding box.
-fn morton_codes(vertices: &[[f64; 3]]) -> Vec<u32> {
+fn morton_codes(vertices: &[[f64; 3]]) -> impl Iterator<Item = u32> + '_ {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     for p in vertices {
@@ -43,45 +41,41 @@ fn morton_codes(vertices: &[[f64; 3]]) -> Vec<u32> {
     let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f64, f64::max);
     let cells = ((1u32 << BITS) - 1) as f64;
     let scale = if extent > 0.0 && extent.is_finite() { cells / extent } else { 0.0 };
-    vertices
-        .iter()
-        .map(|p| {
-            // `as` saturates (NaN → 0), so any input gives some cell.
-            let q = |a: usize| spread3(((p[a] - lo[a]) * scale).clamp(0.0, cells) as u32);
-            q(0) | q(1) << 1 | q(2) << 2
-        })
-        .collect()
+    vertices.iter().map(move |p| {
+        // `as` saturates (NaN → 0), so any input gives some cell.
+        let q = |a: usize| spread3(((p[a] - lo[a]) * scale).clamp(0.0, cells) as u32);
+        q(0) | q(1) << 1 | q(2) << 2
+    })
 }
 
 /// Renumbers `vertices` and `triangles` (indices into `vertices`) spatially.
 pub(crate) fn spatial_order(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> SpatialOrder {
     let nv = vertices.len();
-    let codes = morton_codes(vertices);
-    let mut keys: Vec<u64> = codes.iter().enumerate().map(|(i, &c)| (c as u64) << 32 | i as u64).collect();
+    let mut keys: Vec<u64> = morton_codes(vertices).enumerate().map(|(i, c)| (c as u64) << 32 | i as u64).collect();
     keys.sort_unstable();
     let old_vertex: Vec<u32> = keys.iter().map(|&k| k as u32).collect();
-    let mut new_vertex = vec![0u32; nv];
+    let mut new_vertex = keys; // reused: same length, no fresh pages
     for (new, &old) in old_vertex.iter().enumerate() {
-        new_vertex[old as usize] = new as u32;
+        new_vertex[old as usize] = new as u64;
     }
-    let vertices_new: Vec<[f64; 3]> = old_vertex.iter().map(|&o| vertices[o as usize]).collect();
+    let lowest = |t: &[u32; 3]| t.iter().map(|&v| new_vertex[v as usize]).min().unwrap_or(0) as usize;
     // Triangles by lowest new corner: a stable counting sort, so equal keys keep the old order.
-    let renamed: Vec<[u32; 3]> = triangles.iter().map(|t| t.map(|v| new_vertex[v as usize])).collect();
     let mut start = vec![0u32; nv + 1];
-    for t in &renamed {
-        start[t.iter().copied().min().unwrap_or(0) as usize + 1] += 1;
+    for t in triangles {
+        start[lowest(t) + 1] += 1;
     }
     for i in 0..nv {
         start[i + 1] += start[i];
     }
     let mut old_triangle = vec![0u32; triangles.len()];
-    for (old, t) in renamed.iter().enumerate() {
-        let slot = &mut start[t.iter().copied().min().unwrap_or(0) as usize];
+    for (old, t) in triangles.iter().enumerate() {
+        let slot = &mut start[lowest(t)];
         old_triangle[*slot as usize] = old as u32;
         *slot += 1;
     }
-    let triangles_new = old_triangle.iter().map(|&o| renamed[o as usize]).collect();
-    SpatialOrder { vertices: vertices_new, triangles: triangles_new, old_vertex, old_triangle }
+    let triangles_new =
+        old_triangle.iter().map(|&o| triangles[o as usize].map(|v| new_vertex[v as usize] as u32)).collect();
+    SpatialOrder { triangles: triangles_new, old_vertex, old_triangle }
 }
 
 #[cfg(test)]
@@ -103,7 +97,7 @@ mod tests {
         assert_eq!(spread3(0x3ff), 0x0924_9249);
         // The curve visits the eight octants of a cube in Z order.
         let corners: Vec<[f64; 3]> = (0..8).map(|i| [(i & 1) as f64, (i >> 1 & 1) as f64, (i >> 2) as f64]).collect();
-        let codes = morton_codes(&corners);
+        let codes: Vec<u32> = morton_codes(&corners).collect();
         assert!(codes.windows(2).all(|w| w[0] < w[1]), "{codes:?}");
     }
 
@@ -112,16 +106,13 @@ mod tests {
         let cube = unit_cube();
         let o = spatial_order(&cube.vertices, &cube.triangles);
         assert!(is_permutation(&o.old_vertex) && is_permutation(&o.old_triangle));
-        let mut back =
-            Mesh { vertices: vec![[0.0; 3]; cube.vertices.len()], triangles: vec![[0; 3]; cube.triangles.len()] };
-        for (new, &old) in o.old_vertex.iter().enumerate() {
-            back.vertices[old as usize] = o.vertices[new];
-        }
+        let mut back = vec![[0; 3]; cube.triangles.len()];
         for (new, &old) in o.old_triangle.iter().enumerate() {
-            back.triangles[old as usize] = o.triangles[new].map(|v| o.old_vertex[v as usize]);
+            back[old as usize] = o.triangles[new].map(|v| o.old_vertex[v as usize]);
         }
-        assert_eq!(back, cube);
-        let renamed = Mesh { vertices: o.vertices, triangles: o.triangles };
+        assert_eq!(back, cube.triangles);
+        let vertices = o.old_vertex.iter().map(|&old| cube.vertices[old as usize]).collect();
+        let renamed = Mesh { vertices, triangles: o.triangles };
         assert!(topology(&renamed).is_closed_manifold());
         assert_eq!(renamed.signed_volume_mm3(), cube.signed_volume_mm3());
     }
@@ -129,7 +120,7 @@ mod tests {
     #[test]
     fn degenerate_inputs() {
         let o = spatial_order(&[], &[]);
-        assert!(o.vertices.is_empty() && o.old_triangle.is_empty());
+        assert!(o.old_vertex.is_empty() && o.old_triangle.is_empty());
         let same = [[1.0, 2.0, 3.0]; 5];
         let o = spatial_order(&same, &[[0, 1, 2], [4, 3, 2]]);
         assert_eq!(o.old_vertex, vec![0, 1, 2, 3, 4]);
@@ -150,9 +141,6 @@ mod tests {
             let o = spatial_order(&vertices, &triangles);
             prop_assert!(is_permutation(&o.old_vertex));
             prop_assert!(is_permutation(&o.old_triangle));
-            for (new, &old) in o.old_vertex.iter().enumerate() {
-                prop_assert_eq!(o.vertices[new], vertices[old as usize]);
-            }
             for (new, &old) in o.old_triangle.iter().enumerate() {
                 let back = o.triangles[new].map(|v| o.old_vertex[v as usize]);
                 prop_assert_eq!(back, triangles[old as usize]);
