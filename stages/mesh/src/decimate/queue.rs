@@ -226,7 +226,7 @@ mod tests {
     fn refill_drops_dead_entries() {
         let entries: Vec<u128> = (0..3 * REFILL as u32).map(|i| entry(i as f64, i, i + 1, 0)).collect();
         let mut q = Queue::new(entries);
-        let live = |e: u128| edge(e).0 % 3 != 0;
+        let live = |e: u128| !edge(e).0.is_multiple_of(3);
         let mut n = 0;
         let mut last = 0;
         while let Some(top) = q.peek(live) {
