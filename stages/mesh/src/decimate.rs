@@ -510,6 +510,8 @@ impl Decimator {
                 if w != v && *m != ring_u && *m != seen {
                     *m = seen;
                     fresh.push(w);
+                    // Its quadric's second line, for the push below (the first is in cache).
+                    prefetch((self.vert.as_ptr().wrapping_add(w as usize) as *const u8).wrapping_add(64));
                 }
             }
         }
