@@ -16,6 +16,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
+use crate::bag::SharedBytes;
 use crate::error::{DemoError, Result};
 use crate::messages::{ImageMessageView, MsgKind, decode_image_view};
 use crate::pixels::{self, DepthImage, RgbImage};
@@ -53,8 +54,8 @@ pub(crate) struct FrameJob {
     pub seq: u64,
     pub kind: MsgKind,
     pub format: WireFormat,
-    /// The serialized message.
-    pub bytes: Vec<u8>,
+    /// The serialized message (a range of its decompressed chunk, where it has one).
+    pub bytes: SharedBytes,
     pub depth_mm_per_unit: f64,
     pub topic: String,
     pub msg_type: String,

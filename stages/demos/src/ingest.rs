@@ -4,7 +4,7 @@ use std::borrow::Cow;
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
-use crate::bag::{Channel, read_bag};
+use crate::bag::{Channel, MessageBytes, read_bag_messages};
 use crate::episode::{Episode, EpisodeContent, Frame, actions_from_states, write_episode_content};
 use crate::error::{DecodeError, DemoError, Result};
 use crate::frames::{Camera, FrameJob, FrameJobs, FrameOutput, FramePayload, FrameStore};
@@ -162,10 +162,11 @@ impl<'a> Reader<'a> {
         }
     }
 
-    fn visit<'s>(&mut self, ch: &Channel, log: i64, data: &[u8], scope: &rayon::Scope<'s>) -> Result<()>
+    fn visit<'s>(&mut self, ch: &Channel, log: i64, bytes: MessageBytes<'_>, scope: &rayon::Scope<'s>) -> Result<()>
     where
         'a: 's,
     {
+        let data = bytes.as_slice();
         self.seq += 1;
         self.present.entry(ch.topic.clone()).or_insert_with(|| ch.msg_type.clone());
         let Some(roles) = self.roles.get(&ch.topic).cloned() else {
@@ -224,7 +225,7 @@ impl<'a> Reader<'a> {
                     seq: self.seq,
                     kind,
                     format,
-                    bytes: data.to_vec(),
+                    bytes: bytes.to_shared(),
                     depth_mm_per_unit: self.m.depth_mm_per_unit,
                     topic: ch.topic.clone(),
                     msg_type: ch.msg_type.clone(),
@@ -395,7 +396,7 @@ fn read_bag_indexed(
         scene_tf: RecordedTransform::default(),
         tf_pairs: BTreeSet::new(),
     };
-    let read = rayon::scope(|s| read_bag(path, &mut |ch, t, data| r.visit(ch, t, data, s)));
+    let read = rayon::scope(|s| read_bag_messages(path, &mut |ch, t, data| r.visit(ch, t, data, s)));
     let Reader { mut rec, present, scene_tf, tf_pairs, .. } = r;
     let n_depth = rec.depth.as_ref().map_or(0, |d| d.samples.len());
     // A frame that failed to decode came before whatever stopped the reader.

@@ -123,3 +123,23 @@ fn a_transform_to_the_scene_is_applied() {
     let (a, b) = (&moved[0].states[3], &plain[0].states[3]);
     assert!((a[0] - b[0] - 100.0).abs() < 1e-3 && (a[2] - b[2] + 5.0).abs() < 1e-3);
 }
+
+#[test]
+fn damaged_bytes_anywhere_are_errors_or_episodes_never_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    for c in [ChunkCompression::Zstd, ChunkCompression::Lz4, ChunkCompression::None] {
+        let path = dir.path().join("full.mcap");
+        synthetic::write_synthetic_bag(&path, &small(c)).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        for k in 0..40 {
+            let mut bad = bytes.clone();
+            let at = (k * 7919 + 13) % bad.len();
+            bad[at..(at + 8).min(bytes.len())].iter_mut().for_each(|b| *b = !*b);
+            let p = dir.path().join("bad.mcap");
+            std::fs::write(&p, &bad).unwrap();
+            if let Err(e) = ingest_path(&p, &DemoParams::default()) {
+                assert!(e.to_string().contains("bad.mcap"), "{e}");
+            }
+        }
+    }
+}

@@ -1,17 +1,18 @@
-//! The thin I/O layer over the mcap crate's sans-io [`LinearReader`] (chunks: zstd, lz4 or none).
+//! The thin I/O layer over the mcap crate's sans-io [`LinearReader`].
 //!
-//! Messages are handed to the visitor as slices of the reader's (decompressed) buffer, so a
-//! message's bytes are not copied on their way to the decoder; the visitor copies what it keeps.
+//! The reader hands over whole chunks; this layer decompresses each one (zstd, lz4 or none) into
+//! a buffer of its own, whose records it walks in place. A message reaches the visitor as a slice
+//! of that buffer which the visitor may keep without a copy ([`MessageBytes::to_shared`]).
 
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
 use std::sync::Arc;
 
-use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader};
+use mcap::records::{ChunkHeader, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-use super::{Channel, Visitor};
+use super::{Channel, MessageBytes, MessageVisitor};
 use crate::error::{DemoError, Result, io_err};
 
 fn container_err(path: &Path, e: mcap::McapError) -> DemoError {
@@ -24,19 +25,125 @@ fn container_err(path: &Path, e: mcap::McapError) -> DemoError {
     }
 }
 
-pub(super) fn read(path: &Path, visit: &mut Visitor<'_>) -> Result<()> {
+/// The records of a chunk: `opcode u8, length u64 LE, body`, one after another.
+fn chunk_records(buf: &[u8]) -> std::result::Result<Vec<(u8, &[u8])>, String> {
+    let mut out = Vec::new();
+    let mut rest = buf;
+    while !rest.is_empty() {
+        if rest.len() < 9 {
+            return Err(format!("{} bytes left in a chunk, a record header needs 9", rest.len()));
+        }
+        let op = rest[0];
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&rest[1..9]);
+        let len = usize::try_from(u64::from_le_bytes(len)).unwrap_or(usize::MAX);
+        if rest.len() - 9 < len {
+            return Err(format!("a record of {len} bytes with {} left in its chunk", rest.len() - 9));
+        }
+        out.push((op, &rest[9..9 + len]));
+        rest = &rest[9 + len..];
+    }
+    Ok(out)
+}
+
+/// Decompresses a chunk's records into a buffer of exactly `uncompressed_size` bytes.
+fn decompress(
+    header: &ChunkHeader,
+    data: &[u8],
+    zstd: &mut Option<zstd::bulk::Decompressor<'static>>,
+) -> std::result::Result<Vec<u8>, String> {
+    let size = usize::try_from(header.uncompressed_size).map_err(|_| "chunk too large".to_string())?;
+    let mut out = Vec::new();
+    // A corrupt size is an error, not an abort.
+    out.try_reserve_exact(size).map_err(|e| format!("chunk of {size} bytes: {e}"))?;
+    match header.compression.as_str() {
+        "" => out.extend_from_slice(data),
+        "zstd" => {
+            let d = match zstd {
+                Some(d) => d,
+                None => zstd.insert(zstd::bulk::Decompressor::new().map_err(|e| format!("zstd: {e}"))?),
+            };
+            d.decompress_to_buffer(data, &mut out).map_err(|e| format!("zstd chunk: {e}"))?;
+        }
+        "lz4" => {
+            lz4::Decoder::new(data)
+                .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut out))
+                .map_err(|e| format!("lz4 chunk: {e}"))?;
+        }
+        other => return Err(format!("chunk compression {other:?} is not supported (zstd, lz4, none)")),
+    }
+    if out.len() != size {
+        return Err(format!("{} chunk decompressed to {} bytes, header says {size}", header.compression, out.len()));
+    }
+    Ok(out)
+}
+
+/// Schemas and channels seen so far, and the visitor.
+struct Walker<'p, 'v, 'w> {
+    path: &'p Path,
+    visit: &'v mut MessageVisitor<'w>,
+    /// Schema id → (name, encoding). The summary section repeats schemas and channels (same
+    /// ids, same contents); the first definition wins.
+    schemas: HashMap<u16, (String, String)>,
+    channels: HashMap<u16, Arc<Channel>>,
+}
+
+impl Walker<'_, '_, '_> {
+    fn record(&mut self, record: Record<'_>, chunk: Option<&Arc<Vec<u8>>>) -> Result<()> {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.entry(header.id).or_insert((header.name, header.encoding));
+            }
+            Record::Channel(c) => {
+                if self.channels.contains_key(&c.id) {
+                    return Ok(());
+                }
+                let (msg_type, schema_encoding) = match c.schema_id {
+                    0 => (String::new(), String::new()),
+                    id => self.schemas.get(&id).cloned().ok_or_else(|| DemoError::Container {
+                        path: self.path.to_path_buf(),
+                        reason: format!("corrupt MCAP: channel {} names unknown schema {id}", c.topic),
+                    })?,
+                };
+                let ch = Channel { topic: c.topic, msg_type, message_encoding: c.message_encoding, schema_encoding };
+                self.channels.insert(c.id, Arc::new(ch));
+            }
+            Record::Message { header, data } => {
+                let ch = self.channels.get(&header.channel_id).ok_or_else(|| DemoError::Container {
+                    path: self.path.to_path_buf(),
+                    reason: format!(
+                        "corrupt MCAP: message {} on unknown channel {}",
+                        header.sequence, header.channel_id
+                    ),
+                })?;
+                let t = i64::try_from(header.log_time).unwrap_or(i64::MAX);
+                let bytes = match chunk {
+                    Some(buf) => MessageBytes::within(buf, &data),
+                    None => MessageBytes::borrowed(&data),
+                };
+                (self.visit)(ch, t, bytes)?;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
     let mut file = std::fs::File::open(path).map_err(io_err(path))?;
-    let mut reader = LinearReader::new();
-    // Schema id → (name, encoding); channel id → channel. The summary section repeats both
-    // (same ids, same contents); the first definition wins.
-    let mut schemas: HashMap<u16, (String, String)> = HashMap::new();
-    let mut channels: HashMap<u16, Arc<Channel>> = HashMap::new();
+    // No record is longer than the file: a corrupt length is an error, not a huge allocation.
+    let file_len = file.metadata().map_err(io_err(path))?.len();
+    let options = LinearReaderOptions::default()
+        .with_emit_chunks(true)
+        .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
+    let mut reader = LinearReader::new_with_options(options);
+    let mut w = Walker { path, visit, schemas: HashMap::new(), channels: HashMap::new() };
+    // One zstd context for all chunks.
+    let mut zstd = None;
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| container_err(path, e))? {
             LinearReadEvent::ReadRequest(need) => {
-                // Read in large pieces: the reader asks for what the next record needs, which is
-                // small for headers.
-                let buf = reader.insert(need.max(1 << 20));
+                let buf = reader.insert(need);
                 let n = loop {
                     match file.read(buf) {
                         Ok(n) => break n,
@@ -48,39 +155,93 @@ pub(super) fn read(path: &Path, visit: &mut Visitor<'_>) -> Result<()> {
             }
             LinearReadEvent::Record { data, opcode } => {
                 match mcap::parse_record(opcode, data).map_err(|e| container_err(path, e))? {
-                    Record::Schema { header, .. } => {
-                        schemas.entry(header.id).or_insert((header.name, header.encoding));
-                    }
-                    Record::Channel(c) => {
-                        if channels.contains_key(&c.id) {
-                            continue;
-                        }
-                        let (msg_type, schema_encoding) = match c.schema_id {
-                            0 => (String::new(), String::new()),
-                            id => schemas.get(&id).cloned().ok_or_else(|| DemoError::Container {
-                                path: path.to_path_buf(),
-                                reason: format!("corrupt MCAP: channel {} names unknown schema {id}", c.topic),
-                            })?,
-                        };
-                        let ch =
-                            Channel { topic: c.topic, msg_type, message_encoding: c.message_encoding, schema_encoding };
-                        channels.insert(c.id, Arc::new(ch));
-                    }
-                    Record::Message { header, data } => {
-                        let ch = channels.get(&header.channel_id).ok_or_else(|| DemoError::Container {
+                    Record::Chunk { header, data } => {
+                        let corrupt = |e: String| DemoError::Container {
                             path: path.to_path_buf(),
                             reason: format!(
-                                "corrupt MCAP: message {} on unknown channel {}",
-                                header.sequence, header.channel_id
+                                "corrupt MCAP chunk (messages {}..{} ns): {e}",
+                                header.message_start_time, header.message_end_time
                             ),
-                        })?;
-                        let t = i64::try_from(header.log_time).unwrap_or(i64::MAX);
-                        visit(ch, t, &data)?;
+                        };
+                        let buf = Arc::new(decompress(&header, &data, &mut zstd).map_err(corrupt)?);
+                        for (op, body) in chunk_records(&buf).map_err(corrupt)? {
+                            let record = mcap::parse_record(op, body).map_err(|e| container_err(path, e))?;
+                            w.record(record, Some(&buf))?;
+                        }
                     }
-                    _ => {}
+                    record => w.record(record, None)?,
                 }
             }
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+
+    /// An MCAP with `n` messages of 1000 bytes each on one channel.
+    fn mcap_bytes(chunked: bool, compression: Option<mcap::Compression>) -> Vec<u8> {
+        let mut out = std::io::Cursor::new(Vec::new());
+        let mut w = mcap::WriteOptions::new().use_chunks(chunked).compression(compression).create(&mut out).unwrap();
+        let s = w.add_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data").unwrap();
+        let c = w.add_channel(s, "/x", "cdr", &BTreeMap::new()).unwrap();
+        for i in 0..5u32 {
+            let header =
+                mcap::records::MessageHeader { channel_id: c, sequence: i, log_time: u64::from(i), publish_time: 0 };
+            w.write_to_known_channel(&header, &vec![i as u8; 1000]).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        out.into_inner()
+    }
+
+    fn read_all(bytes: &[u8]) -> Result<Vec<(String, i64, Vec<u8>, bool)>> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.mcap");
+        std::fs::write(&path, bytes).unwrap();
+        let mut got = Vec::new();
+        read(&path, &mut |ch, t, b| {
+            let shared = b.to_shared();
+            got.push((ch.topic.clone(), t, shared.to_vec(), shared.buf.len() > b.as_slice().len()));
+            Ok(())
+        })?;
+        Ok(got)
+    }
+
+    #[test]
+    fn chunked_and_unchunked_files_give_the_same_messages() {
+        let plain = read_all(&mcap_bytes(false, None)).unwrap();
+        assert_eq!(plain.len(), 5);
+        assert_eq!(plain[3], ("/x".to_string(), 3, vec![3u8; 1000], false));
+        for c in [None, Some(mcap::Compression::Zstd), Some(mcap::Compression::Lz4)] {
+            let got = read_all(&mcap_bytes(true, c)).unwrap();
+            let strip = |v: &[(String, i64, Vec<u8>, bool)]| v.iter().map(|m| (m.1, m.2.clone())).collect::<Vec<_>>();
+            assert_eq!(strip(&got), strip(&plain), "{c:?}");
+            // Kept as ranges of the chunk, not copies.
+            assert!(got.iter().all(|m| m.3), "{c:?}");
+        }
+    }
+
+    #[test]
+    fn a_damaged_chunk_is_an_error() {
+        let good = mcap_bytes(true, Some(mcap::Compression::Zstd));
+        // Damage the middle of the file (inside the compressed chunk).
+        let mut bad = good.clone();
+        let mid = bad.len() / 3;
+        for b in &mut bad[mid..mid + 16] {
+            *b ^= 0x5a;
+        }
+        match read_all(&bad) {
+            Err(DemoError::Container { reason, .. }) => {
+                assert!(reason.contains("corrupt") || reason.contains("MCAP"), "{reason}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(chunk_records(&[6, 1, 0]).is_err());
+        assert!(chunk_records(&[6, 9, 0, 0, 0, 0, 0, 0, 0, 1]).is_err());
+    }
 }

@@ -10,6 +10,7 @@ mod ros1;
 mod rosbag2;
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 pub use mcap_write::{ChunkCompression, Ros2BagWriter};
 pub use ros1::{Ros1Record, parse_header_fields};
@@ -20,6 +21,63 @@ use crate::wire::WireFormat;
 
 /// Called with each message: its channel, log time (ns) and serialized bytes.
 pub type Visitor<'a> = dyn FnMut(&Channel, i64, &[u8]) -> Result<()> + 'a;
+
+/// Like [`Visitor`], with bytes that can be kept without a copy ([`MessageBytes::to_shared`]).
+pub type MessageVisitor<'a> = dyn FnMut(&Channel, i64, MessageBytes<'_>) -> Result<()> + 'a;
+
+/// A message's serialized bytes, borrowed for the call; where the container holds them in a
+/// buffer of its own that it gives away (a decompressed MCAP or ROS 1 chunk), also that buffer.
+#[derive(Debug, Clone, Copy)]
+pub struct MessageBytes<'a> {
+    data: &'a [u8],
+    /// The buffer `data` lies in, and where.
+    shared: Option<(&'a Arc<Vec<u8>>, usize)>,
+}
+
+impl<'a> MessageBytes<'a> {
+    /// Bytes that are not in a shareable buffer.
+    pub fn borrowed(data: &'a [u8]) -> Self {
+        Self { data, shared: None }
+    }
+
+    /// `data`, a slice of `buf`, shareable (borrowed only if it is not inside `buf`).
+    pub(crate) fn within(buf: &'a Arc<Vec<u8>>, data: &'a [u8]) -> Self {
+        let start = (data.as_ptr() as usize).wrapping_sub(buf.as_ptr() as usize);
+        if start <= buf.len() && data.len() <= buf.len() - start {
+            Self { data, shared: Some((buf, start)) }
+        } else {
+            Self::borrowed(data)
+        }
+    }
+
+    pub fn as_slice(&self) -> &'a [u8] {
+        self.data
+    }
+
+    /// The bytes, owned: the buffer they lie in is shared (no copy) where there is one.
+    pub fn to_shared(&self) -> SharedBytes {
+        match self.shared {
+            Some((buf, start)) => SharedBytes { buf: Arc::clone(buf), start, end: start + self.data.len() },
+            None => SharedBytes { buf: Arc::new(self.data.to_vec()), start: 0, end: self.data.len() },
+        }
+    }
+}
+
+/// Owned message bytes, possibly a range of a shared chunk buffer.
+#[derive(Debug, Clone)]
+pub struct SharedBytes {
+    buf: Arc<Vec<u8>>,
+    start: usize,
+    end: usize,
+}
+
+impl std::ops::Deref for SharedBytes {
+    type Target = [u8];
+
+    fn deref(&self) -> &[u8] {
+        &self.buf[self.start..self.end]
+    }
+}
 
 /// What kind of recording a bag is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -71,6 +129,11 @@ impl Channel {
 /// `metadata.yaml`) or a ROS 1 `.bag` — in file order. `visit` gets the channel, the log time
 /// (ns) and the serialized bytes; an error it returns stops the walk and is returned.
 pub fn read_bag(path: &Path, visit: &mut Visitor<'_>) -> Result<BagProfile> {
+    read_bag_messages(path, &mut |ch, t, bytes| visit(ch, t, bytes.as_slice()))
+}
+
+/// [`read_bag`] with [`MessageBytes`], which a visitor can keep without copying them.
+pub fn read_bag_messages(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<BagProfile> {
     let kind = detect(path)?;
     match kind {
         Detected::Mcap => {

@@ -8,8 +8,9 @@
 use std::collections::HashMap;
 use std::io::{BufReader, Read};
 use std::path::Path;
+use std::sync::Arc;
 
-use super::{Channel, Visitor};
+use super::{Channel, MessageBytes, MessageVisitor};
 use crate::error::{DemoError, Result, io_err};
 
 pub(super) const MAGIC: &[u8] = b"#ROSBAG V2.0\n";
@@ -130,7 +131,7 @@ fn decompress(compression: &str, data: &[u8], size: usize) -> std::result::Resul
     Ok(out)
 }
 
-pub(super) fn read(path: &Path, visit: &mut Visitor<'_>) -> Result<()> {
+pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
     let file = std::fs::File::open(path).map_err(io_err(path))?;
     let mut r = BufReader::with_capacity(1 << 20, file);
     let mut offset = 0u64;
@@ -145,7 +146,12 @@ pub(super) fn read(path: &Path, visit: &mut Visitor<'_>) -> Result<()> {
     offset += MAGIC.len() as u64;
 
     let mut connections: HashMap<u32, Channel> = HashMap::new();
-    let mut handle = |rec: Ros1Record<'_>, connections: &mut HashMap<u32, Channel>, at: u64| -> Result<()> {
+    // `chunk`: the decompressed chunk the record lies in, so that messages can be kept uncopied.
+    let mut handle = |rec: Ros1Record<'_>,
+                      chunk: Option<&Arc<Vec<u8>>>,
+                      connections: &mut HashMap<u32, Channel>,
+                      at: u64|
+     -> Result<()> {
         match rec {
             Ros1Record::Connection { conn, topic, msg_type } => {
                 connections.entry(conn).or_insert(Channel {
@@ -158,7 +164,11 @@ pub(super) fn read(path: &Path, visit: &mut Visitor<'_>) -> Result<()> {
             Ros1Record::Message { conn, time_ns, data } => {
                 let ch =
                     connections.get(&conn).ok_or_else(|| err(at, format!("message on unknown connection {conn}")))?;
-                visit(ch, time_ns, data)?;
+                let bytes = match chunk {
+                    Some(buf) => MessageBytes::within(buf, data),
+                    None => MessageBytes::borrowed(data),
+                };
+                visit(ch, time_ns, bytes)?;
             }
             Ros1Record::Other { .. } => {}
         }
@@ -193,15 +203,15 @@ pub(super) fn read(path: &Path, visit: &mut Visitor<'_>) -> Result<()> {
             Some(OP_CHUNK) => {
                 let compression = field_str(&fields, "compression").map_err(|e| err(at, e))?;
                 let size = field_u32(&fields, "size").map_err(|e| err(at, e))? as usize;
-                let raw = decompress(&compression, &data, size).map_err(|e| err(at, e))?;
+                let raw = Arc::new(decompress(&compression, &data, size).map_err(|e| err(at, e))?);
                 let records = Ros1Record::parse_all(&raw).map_err(|e| err(at, format!("in chunk: {e}")))?;
                 for rec in records {
-                    handle(rec, &mut connections, at)?;
+                    handle(rec, Some(&raw), &mut connections, at)?;
                 }
             }
             Some(OP_CONNECTION | OP_MSG_DATA) => {
                 let rec = Ros1Record::from_parts(&header, &data).map_err(|e| err(at, e))?;
-                handle(rec, &mut connections, at)?;
+                handle(rec, None, &mut connections, at)?;
             }
             Some(OP_BAG_HEADER | OP_INDEX_DATA | OP_CHUNK_INFO) => {}
             Some(other) => return Err(err(at, format!("unknown record op {other:#04x}"))),
