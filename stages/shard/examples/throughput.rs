@@ -4,16 +4,19 @@
 //!
 //! ```text
 //! throughput [--frames 2000] [--runs 5] [--patients 1] [--only parquet|parquet+mcap] [--out DIR]
+//!            [--mcap-zstd-level 3] [--threads N]
 //! ```
 //! Prints one line per configuration and a JSON summary on stdout. Needs the peer's frame cache
-//! (`$PEERS_DIR/data/frames`, default /tmp/peers).
+//! (`$PEERS_DIR/data/frames`, default /tmp/peers). Before each timed run it waits for the machine
+//! to be quiet by the peer's rule (`BENCH_QUIET_CORES`, `BENCH_QUIET_WAIT_S`), and it reports the
+//! cores other processes used during each run.
 
 #[path = "../benches/support/peer_frames.rs"]
 mod peer_frames;
 
 use std::time::Instant;
 
-use peer_frames::{cpu_seconds, inputs, peer_frames, walk_size};
+use peer_frames::{cpu_seconds, inputs, machine_busy_seconds, peer_frames, wait_quiet, walk_size};
 use surgforge_shard::{ShardParams, write_dataset};
 
 fn arg(args: &[String], name: &str) -> Option<String> {
@@ -32,6 +35,12 @@ fn main() {
     let runs: usize = arg(&args, "--runs").and_then(|v| v.parse().ok()).unwrap_or(5).max(1);
     let patients: usize = arg(&args, "--patients").and_then(|v| v.parse().ok()).unwrap_or(1);
     let only = arg(&args, "--only");
+    let defaults = ShardParams::default();
+    let mcap_zstd_level: u32 =
+        arg(&args, "--mcap-zstd-level").and_then(|v| v.parse().ok()).unwrap_or(defaults.mcap_zstd_level);
+    if let Some(t) = arg(&args, "--threads").and_then(|v| v.parse::<usize>().ok()) {
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().expect("rayon pool");
+    }
     let tmp = tempfile::tempdir().expect("temp dir");
     let out_root = arg(&args, "--out").map(std::path::PathBuf::from).unwrap_or_else(|| tmp.path().to_path_buf());
     let Some(eps) = peer_frames(n, patients) else {
@@ -45,28 +54,33 @@ fn main() {
         if only.as_deref().is_some_and(|o| o != label) {
             continue;
         }
-        let params = ShardParams { row_group_rows: 100, write_mcap: mcap, ..Default::default() };
+        let params = ShardParams { row_group_rows: 100, write_mcap: mcap, mcap_zstd_level, ..defaults.clone() };
         let out = out_root.join(format!("{label}-{patients}"));
         write_dataset(&data, &params, None, &out).expect("write_dataset (warm-up)");
-        let (mut walls, mut cpus) = (vec![], vec![]);
+        let (mut walls, mut cpus, mut foreign) = (vec![], vec![], vec![]);
         for _ in 0..runs {
-            let (c0, t0) = (cpu_seconds(), Instant::now());
+            wait_quiet();
+            let (b0, c0, t0) = (machine_busy_seconds(), cpu_seconds(), Instant::now());
             write_dataset(&data, &params, None, &out).expect("write_dataset");
-            walls.push(t0.elapsed().as_secs_f64());
-            cpus.push(cpu_seconds() - c0);
+            let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
+            walls.push(wall);
+            cpus.push(cpu);
+            foreign.push(((machine_busy_seconds() - b0 - cpu) / wall).max(0.0));
         }
         let (wall, cpu) = (median(walls.clone()), median(cpus));
         eprintln!(
-            "{label}/{patients}-patients: wall median {:.3} s (min {:.3}), cpu median {:.3} s, {:.0} frames/s, {:.1} MB",
+            "{label}/{patients}-patients: wall median {:.3} s (min {:.3}), cpu median {:.3} s, {:.0} frames/s, {:.1} MB, other processes {:.2} cores (median)",
             wall,
             walls.iter().copied().fold(f64::INFINITY, f64::min),
             cpu,
             n as f64 / wall,
-            walk_size(&out) as f64 / 1e6
+            walk_size(&out) as f64 / 1e6,
+            median(foreign.clone())
         );
         results.insert(
             label.into(),
-            serde_json::json!({"wall_median_s": wall, "cpu_median_s": cpu, "walls_s": walls, "frames_per_s": n as f64 / wall}),
+            serde_json::json!({"wall_median_s": wall, "cpu_median_s": cpu, "walls_s": walls,
+                               "frames_per_s": n as f64 / wall, "foreign_cores": foreign}),
         );
     }
     results.insert("loadavg_before".into(), load.trim().into());

@@ -221,8 +221,9 @@ fn shard_patient(
                     if let Some(sum) = reuse(prev, &path, &key, &dest) {
                         return Ok(Some((path, key, sum, true)));
                     }
-                    let file = crate::mcap_episode::write_episode_mcap(e, im, split, params, ChecksummedFile::create(&dest)?)
-                        .map_err(|reason| ShardError::Mcap { path: dest.clone(), reason })?;
+                    let file =
+                        crate::mcap_episode::write_episode_mcap(e, im, split, params, ChecksummedFile::create(&dest)?)
+                            .map_err(|reason| ShardError::Mcap { path: dest.clone(), reason })?;
                     Ok(Some((path, key, file.finish()?, false)))
                 })
                 .collect()

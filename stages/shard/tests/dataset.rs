@@ -61,6 +61,15 @@ fn deterministic_incremental_verified_and_diffed() {
     let s = write_dataset(&data, &params(), Some(&b), &b).unwrap();
     assert!(s.written.is_empty() && s.reused.len() == 9);
     assert_eq!(tree(&a), tree(&b));
+    // A damaged previous file is not reused: it is encoded again, and the bytes are the same.
+    let shard = tree(&b).into_keys().find(|p| p.ends_with(".parquet")).unwrap();
+    let mut damaged = std::fs::read(b.join(&shard)).unwrap();
+    let mid = damaged.len() / 2;
+    damaged[mid] ^= 1;
+    std::fs::write(b.join(&shard), &damaged).unwrap();
+    let s = write_dataset(&data, &params(), Some(&b), &b).unwrap();
+    assert_eq!(s.written, vec![shard], "{s:?}");
+    assert_eq!(tree(&a), tree(&b));
 
     // Patient 1 gets longer episodes: only its shard and MCAPs are rewritten.
     let mut changed = data.clone();

@@ -1,6 +1,9 @@
 //! Shared by `benches/shard.rs` and `examples/throughput.rs`: the peers' benchmark frames
 //! (../shared/bench/peers/bench_07_parquet_mcap.py's cache under `$PEERS_DIR/data/frames`) as
-//! [`EpisodeInput`]s, and a process CPU-time reader.
+//! [`EpisodeInput`]s, and CPU-time readers.
+
+// Each includer uses a different part.
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -92,4 +95,33 @@ pub fn cpu_seconds() -> f64 {
     // fields 14 and 15 (utime, stime) are the 12th and 13th after the ')'; clock ticks of 1/100 s
     let tick = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
     (tick(11) + tick(12)) / 100.0
+}
+
+/// Busy seconds of the whole machine (all but idle and iowait, /proc/stat's first line).
+pub fn machine_busy_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let v: Vec<f64> =
+        stat.lines().next().unwrap_or("").split_whitespace().skip(1).take(8).filter_map(|x| x.parse().ok()).collect();
+    if v.len() < 8 {
+        return 0.0;
+    }
+    (v.iter().sum::<f64>() - v[3] - v[4]) / 100.0
+}
+
+/// The peer's rule (bench/peers/common.py `wait_quiet`), so both sides run under the same
+/// conditions: before a timed run, wait until other processes use less than
+/// `$BENCH_QUIET_CORES` (0.3) cores over 0.5 s, for at most `$BENCH_QUIET_WAIT_S` (20) s.
+/// Returns the cores other processes were using when it stopped waiting.
+pub fn wait_quiet() -> f64 {
+    let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
+    let (quiet, max_wait) = (env("BENCH_QUIET_CORES", 0.3), env("BENCH_QUIET_WAIT_S", 20.0));
+    let start = std::time::Instant::now();
+    loop {
+        let (b0, c0, t0) = (machine_busy_seconds(), cpu_seconds(), std::time::Instant::now());
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let foreign = ((machine_busy_seconds() - b0) - (cpu_seconds() - c0)).max(0.0) / t0.elapsed().as_secs_f64();
+        if max_wait <= 0.0 || foreign <= quiet || start.elapsed().as_secs_f64() > max_wait {
+            return foreign;
+        }
+    }
 }
