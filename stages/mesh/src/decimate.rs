@@ -733,6 +733,35 @@ mod tests {
         assert_eq!((inc.of(span[1]), span[2].0[1]), (&[0u32][..], 0));
     }
 
+    /// The triangles as corner positions, in order.
+    fn geometry(m: &Mesh) -> Vec<[[f64; 3]; 3]> {
+        m.triangles.iter().map(|t| m.corners(t)).collect()
+    }
+
+    #[test]
+    fn numbering_of_the_input_does_not_matter() {
+        // The run happens in Z-curve order, so renumbering the input's vertices (triangles kept in
+        // place) gives the same surface, mapped back to each input's own numbering.
+        let m = blob();
+        let n = m.vertices.len();
+        let perm: Vec<u32> = (0..n as u32).map(|i| (i * 7919 + 13) % n as u32).collect();
+        assert!(!n.is_multiple_of(7919)); // 7919 is prime: a bijection
+        let mut renumbered = Mesh { vertices: vec![[0.0; 3]; n], triangles: Vec::new() };
+        for (old, &new) in perm.iter().enumerate() {
+            renumbered.vertices[new as usize] = m.vertices[old];
+        }
+        renumbered.triangles = m.triangles.iter().map(|t| t.map(|v| perm[v as usize])).collect();
+        let (mut a, mut b) = (m.clone(), renumbered);
+        let (ra, rb) = (decimate(&mut a, 0.15, None), decimate(&mut b, 0.15, None));
+        assert_eq!(ra, rb);
+        assert_eq!(geometry(&a), geometry(&b));
+        assert!(topology(&a).is_closed_manifold());
+        // Without collapses the round trip through the renumbering gives the input back.
+        let mut same = m.clone();
+        decimate(&mut same, 0.999_999, None);
+        assert_eq!(same, m);
+    }
+
     #[test]
     fn cube_stops_before_folding() {
         let mut m = unit_cube();
