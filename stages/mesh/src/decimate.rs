@@ -453,6 +453,10 @@ impl Decimator {
         if common != 2 || (self.degree(u) == 3 && self.degree(v) == 3) {
             return false;
         }
+        // A collapse drops the two wings from the opposite vertices' runs: ask for those now
+        // (their blocks were just read for the marks).
+        self.prefetch_run(opposite[0]);
+        self.prefetch_run(opposite[1]);
         // Edge-link: the opposite vertices must not form a triangle with u and with v both.
         let has_tri = |s: &Self, a: u32| {
             s.tris_of(a).iter().any(|&t| {
