@@ -199,7 +199,10 @@ mod tests {
         out.into_inner()
     }
 
-    fn read_all(bytes: &[u8]) -> Result<Vec<(String, i64, Vec<u8>, bool)>> {
+    /// (topic, log time, bytes, whether they were kept as a range of a larger buffer).
+    type Read = (String, i64, Vec<u8>, bool);
+
+    fn read_all(bytes: &[u8]) -> Result<Vec<Read>> {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.mcap");
         std::fs::write(&path, bytes).unwrap();
@@ -219,7 +222,7 @@ mod tests {
         assert_eq!(plain[3], ("/x".to_string(), 3, vec![3u8; 1000], false));
         for c in [None, Some(mcap::Compression::Zstd), Some(mcap::Compression::Lz4)] {
             let got = read_all(&mcap_bytes(true, c)).unwrap();
-            let strip = |v: &[(String, i64, Vec<u8>, bool)]| v.iter().map(|m| (m.1, m.2.clone())).collect::<Vec<_>>();
+            let strip = |v: &[Read]| v.iter().map(|m| (m.1, m.2.clone())).collect::<Vec<_>>();
             assert_eq!(strip(&got), strip(&plain), "{c:?}");
             // Kept as ranges of the chunk, not copies.
             assert!(got.iter().all(|m| m.3), "{c:?}");
