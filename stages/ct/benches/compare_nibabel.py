@@ -22,9 +22,33 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.abspath(os.path.join(HERE, "..", "..", ".."))
 
 
+def busy_cores(interval=0.5):
+    """Cores busy (all processes) over `interval` seconds, from /proc/stat; we sleep meanwhile."""
+    def sample():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+        return sum(v) - v[3] - v[4], time.perf_counter()
+    (b0, t0), _ = sample(), time.sleep(interval)
+    b1, t1 = sample()
+    return (b1 - b0) / os.sysconf("SC_CLK_TCK") / (t1 - t0)
+
+
+def wait_quiet(limit_s, cores):
+    """Waits until other processes use under `cores` cores, for at most `limit_s`; returns the last reading."""
+    t0 = time.perf_counter()
+    busy = busy_cores()
+    while busy > cores and time.perf_counter() - t0 < limit_s:
+        busy = busy_cores()
+    return busy
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--quiet-wait", type=float, default=0.0,
+                    help="before each round, wait up to this many seconds for the other processes to use "
+                         "under --quiet-cores cores (the peers' bench does the same)")
+    ap.add_argument("--quiet-cores", type=float, default=0.5)
     args = ap.parse_args()
     peers = os.environ.get("PEERS_DIR", "/tmp/peers")
     gz = os.path.join(peers, "data", "gz", "ct.nii.gz")
@@ -55,7 +79,9 @@ def main():
     loadavg_start = open("/proc/loadavg").read().split()[:3]
     nibabel_load(gz)
     ours(gz)  # warm the page cache
+    foreign = []
     for _ in range(args.rounds):
+        foreign.append(wait_quiet(args.quiet_wait, args.quiet_cores) if args.quiet_wait > 0 else busy_cores())
         times["nibabel_gz"].append(nibabel_load(gz))
         r = ours(gz)
         times["ours_gz"].append(r["median_s"])
@@ -100,6 +126,8 @@ def main():
         "cpu_s_median": {k: statistics.median(v) for k, v in cpu.items()},
         "peak_rss_over_decoded": {**peaks, "nibabel_gz (includes the interpreter)": nib_peak / (512 * 512 * 256 * 2)},
         "loadavg_start": loadavg_start,
+        # Cores other processes kept busy just before each round (2 cores on the shared VM).
+        "busy_cores_before_rounds": foreign,
         "loadavg": open("/proc/loadavg").read().split()[:3],
     }
     print(json.dumps(out, indent=2))

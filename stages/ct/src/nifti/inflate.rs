@@ -179,9 +179,11 @@ fn build_table(lengths: &[u8], alphabet: Alphabet, table: &mut Vec<u32>) -> Resu
         next[len] = code;
     }
     // Subtables: one per primary prefix of the codes longer than `primary`, sized by the longest.
-    let mut sub_bits = vec![0u8; if max as u32 > primary { 1 << primary } else { 0 }];
-    let mut codes: Vec<(u32, u32, usize)> = Vec::with_capacity(lengths.len()); // (reversed code, len, symbol)
-    for (sym, &len) in lengths.iter().enumerate() {
+    // Fixed-size scratch on the stack: this runs once per block.
+    let mut sub_bits = [0u8; 1 << LITLEN_BITS];
+    let mut codes = [(0u32, 0u32, 0usize); 288]; // (reversed code, len, symbol)
+    let mut n_codes = 0;
+    for (sym, &len) in lengths.iter().enumerate().take(288) {
         let len = len as u32;
         if len == 0 {
             continue;
@@ -193,18 +195,22 @@ fn build_table(lengths: &[u8], alphabet: Alphabet, table: &mut Vec<u32>) -> Resu
             let prefix = (rev & ((1 << primary) - 1)) as usize;
             sub_bits[prefix] = sub_bits[prefix].max((len - primary) as u8);
         }
-        codes.push((rev, len, sym));
+        codes[n_codes] = (rev, len, sym);
+        n_codes += 1;
     }
-    let mut sub_start = vec![0u32; sub_bits.len()];
-    for (prefix, &bits) in sub_bits.iter().enumerate() {
-        if bits > 0 {
-            let start = table.len() as u32;
-            sub_start[prefix] = start;
-            table.resize(table.len() + (1 << bits), entry(KIND_INVALID, primary + bits as u32, 0, 0));
-            table[prefix] = entry(KIND_SUBTABLE, primary, bits as u32, start);
+    let mut sub_start = [0u32; 1 << LITLEN_BITS];
+    if max as u32 > primary {
+        for prefix in 0..1usize << primary {
+            let bits = sub_bits[prefix];
+            if bits > 0 {
+                let start = table.len() as u32;
+                sub_start[prefix] = start;
+                table.resize(table.len() + (1 << bits), entry(KIND_INVALID, primary + bits as u32, 0, 0));
+                table[prefix] = entry(KIND_SUBTABLE, primary, bits as u32, start);
+            }
         }
     }
-    for &(rev, len, sym) in &codes {
+    for &(rev, len, sym) in &codes[..n_codes] {
         let e = symbol_entry(alphabet, sym, len)?;
         if len <= primary {
             let mut i = rev as usize;
@@ -734,6 +740,32 @@ impl Unknowns {
     fn copy(&mut self, out: &mut [u8], o: usize, distance: usize, len: usize) -> Result<()> {
         if o + len > self.bits.len() * 64 {
             return Err(InflateError::OutputFull);
+        }
+        if distance <= o && distance >= len {
+            // Source and destination apart and inside our output: copy the bytes (placeholders too),
+            // then mark the destination of each marked source byte, in order.
+            copy_match(out, o, distance, len)?;
+            let src = o - distance;
+            for k in src / 64..=(src + len - 1) / 64 {
+                let mut w = self.bits[k];
+                while w != 0 {
+                    let q = k * 64 + w.trailing_zeros() as usize;
+                    w &= w - 1;
+                    if q < src || q >= src + len {
+                        continue;
+                    }
+                    if self.marks.len() >= self.max_marks {
+                        return Err(InflateError::Fallback("the unknown window's bytes propagate too far"));
+                    }
+                    let p = q + distance;
+                    let mark = self.recent[q % WINDOW];
+                    self.bits[p / 64] |= 1 << (p % 64);
+                    self.recent[p % WINDOW] = mark;
+                    self.marks.push(mark);
+                    self.end = p + 1;
+                }
+            }
+            return Ok(());
         }
         for p in o..o + len {
             let mark = if distance > p {

@@ -39,7 +39,7 @@ pub struct Options {
 impl Default for Options {
     fn default() -> Self {
         // B also searches, tags, and its output is moved at the end: it gets a little less than half.
-        Options { threads: 2, split: 0.52, min_parallel: 2 << 20, search_span: 4 << 20 }
+        Options { threads: 2, split: 0.53, min_parallel: 2 << 20, search_span: 4 << 20 }
     }
 }
 
