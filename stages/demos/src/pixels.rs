@@ -184,73 +184,80 @@ pub fn compressed_view_to_depth_mm(msg: &CompressedImageView<'_>, mm_per_unit: f
     Ok(DepthImage { width, height, data })
 }
 
-fn png_encoder(out: &mut Vec<u8>) -> image::codecs::png::PngEncoder<&mut Vec<u8>> {
-    // Fixed settings so that the same pixels give the same bytes.
-    image::codecs::png::PngEncoder::new_with_quality(
-        out,
-        image::codecs::png::CompressionType::Fast,
-        image::codecs::png::FilterType::Adaptive,
-    )
+/// PNG bytes of `data` (8-bit samples, or 16-bit ones big endian as PNG stores them) with fixed
+/// settings, so that the same pixels give the same bytes: fast compression, adaptive filter —
+/// what `image`'s `PngEncoder::new_with_quality(Fast, Adaptive)` writes, without its byte-order
+/// copy of 16-bit samples (see the test against it).
+fn encode_png(
+    data: &[u8],
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+) -> Result<Vec<u8>, image::ImageError> {
+    let io = |e: png::EncodingError| image::ImageError::IoError(e.into());
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, width, height);
+    encoder.set_color(color);
+    encoder.set_depth(depth);
+    encoder.set_compression(png::Compression::Fast);
+    encoder.set_filter(png::Filter::Adaptive);
+    let mut writer = encoder.write_header().map_err(io)?;
+    writer.write_image_data(data).map_err(io)?;
+    writer.finish().map_err(io)?;
+    Ok(out)
+}
+
+/// Big-endian bytes of little-endian 16-bit samples.
+fn le16_to_be(le: &[u8]) -> Vec<u8> {
+    let mut be = vec![0u8; le.len()];
+    for (b, l) in be.chunks_exact_mut(2).zip(le.chunks_exact(2)) {
+        b[0] = l[1];
+        b[1] = l[0];
+    }
+    be
 }
 
 /// PNG bytes of an RGB image (fast compression, deterministic).
 pub fn encode_png_rgb(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
-    use image::ImageEncoder;
-    let mut out = Vec::new();
-    png_encoder(&mut out).write_image(&img.data, img.width, img.height, image::ExtendedColorType::Rgb8)?;
-    Ok(out)
+    encode_png(&img.data, img.width, img.height, png::ColorType::Rgb, png::BitDepth::Eight)
 }
 
 /// 16-bit grey PNG bytes of a depth image.
 pub fn encode_png_depth(img: &DepthImage) -> Result<Vec<u8>, image::ImageError> {
-    use image::ImageEncoder;
-    let mut out = Vec::new();
-    // `write_image` takes native-endian 16-bit samples.
-    let mut native = vec![0u8; img.data.len() * 2];
-    for (b, v) in native.chunks_exact_mut(2).zip(&img.data) {
-        b.copy_from_slice(&v.to_ne_bytes());
+    let mut be = vec![0u8; img.data.len() * 2];
+    for (b, v) in be.chunks_exact_mut(2).zip(&img.data) {
+        b.copy_from_slice(&v.to_be_bytes());
     }
-    png_encoder(&mut out).write_image(&native, img.width, img.height, image::ExtendedColorType::L16)?;
-    Ok(out)
+    encode_png(&be, img.width, img.height, png::ColorType::Grayscale, png::BitDepth::Sixteen)
 }
 
 /// The bytes of [`encode_png_rgb`]`(`[`view_to_rgb`]`(img))`, encoded straight from the message
 /// when its pixels need no conversion (`rgb8`, rows not padded); `None` otherwise.
 pub fn encode_png_rgb_view(img: &ImageView<'_>) -> Option<Result<Vec<u8>, image::ImageError>> {
-    use image::ImageEncoder;
     let n = img.width as usize * img.height as usize * 3;
     if img.encoding != "rgb8" || img.step as usize != img.width as usize * 3 || img.data.len() < n {
         return None;
     }
-    let mut out = Vec::new();
-    Some(
-        png_encoder(&mut out)
-            .write_image(&img.data[..n], img.width, img.height, image::ExtendedColorType::Rgb8)
-            .map(|()| out),
-    )
+    Some(encode_png(&img.data[..n], img.width, img.height, png::ColorType::Rgb, png::BitDepth::Eight))
 }
 
 /// The bytes of [`encode_png_depth`]`(`[`view_to_depth_mm`]`(img, mm_per_unit))`, encoded
-/// straight from the message when its samples are millimetres in this machine's byte order
-/// (`16UC1`/`mono16`, `mm_per_unit` 1, rows not padded); `None` otherwise.
+/// straight from the message when its samples are millimetres as they are (`16UC1`/`mono16`,
+/// `mm_per_unit` 1, rows not padded); `None` otherwise.
 pub fn encode_png_depth_view(img: &ImageView<'_>, mm_per_unit: f64) -> Option<Result<Vec<u8>, image::ImageError>> {
-    use image::ImageEncoder;
     let n = img.width as usize * img.height as usize * 2;
-    let native = img.is_bigendian == cfg!(target_endian = "big");
     if !matches!(img.encoding, "16UC1" | "mono16")
         || mm_per_unit != 1.0
-        || !native
         || img.step as usize != img.width as usize * 2
         || img.data.len() < n
     {
         return None;
     }
-    let mut out = Vec::new();
-    Some(
-        png_encoder(&mut out)
-            .write_image(&img.data[..n], img.width, img.height, image::ExtendedColorType::L16)
-            .map(|()| out),
-    )
+    let data = &img.data[..n];
+    let be =
+        if img.is_bigendian { std::borrow::Cow::Borrowed(data) } else { std::borrow::Cow::Owned(le16_to_be(data)) };
+    Some(encode_png(&be, img.width, img.height, png::ColorType::Grayscale, png::BitDepth::Sixteen))
 }
 
 /// Reads a colour image file's bytes (PNG or JPEG) as RGB.
@@ -372,6 +379,66 @@ mod tests {
         assert_eq!(compressed_to_depth_mm(&msg, 1.0).unwrap(), depth);
         // A colour PNG is not depth.
         assert!(decode_depth_file(&a, 1.0).is_err());
+    }
+
+    /// Our PNG bytes are those of `image`'s encoder with the settings the crate always used.
+    #[test]
+    fn png_bytes_equal_the_image_crates_encoder() {
+        use image::ImageEncoder;
+        let reference = |data: &[u8], w: u32, h: u32, c: image::ExtendedColorType| {
+            let mut out = Vec::new();
+            image::codecs::png::PngEncoder::new_with_quality(
+                &mut out,
+                image::codecs::png::CompressionType::Fast,
+                image::codecs::png::FilterType::Adaptive,
+            )
+            .write_image(data, w, h, c)
+            .unwrap();
+            out
+        };
+        let mut seed = 12345u32;
+        let mut noise = || {
+            seed = seed.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (seed >> 16) as u16
+        };
+        for (w, h) in [(1, 1), (3, 2), (64, 48), (640, 8)] {
+            let n = (w * h) as usize;
+            // Half noise, half smooth, as camera frames are.
+            let rgb: Vec<u8> = (0..n * 3).map(|i| if i % 2 == 0 { noise() as u8 } else { (i / 7) as u8 }).collect();
+            let depth: Vec<u16> = (0..n).map(|i| if i % 3 == 0 { noise() } else { 500 + (i % 40) as u16 }).collect();
+            let img = RgbImage { width: w, height: h, data: rgb.clone() };
+            assert_eq!(encode_png_rgb(&img).unwrap(), reference(&rgb, w, h, image::ExtendedColorType::Rgb8));
+            let native: Vec<u8> = depth.iter().flat_map(|v| v.to_ne_bytes()).collect();
+            let want = reference(&native, w, h, image::ExtendedColorType::L16);
+            let d = DepthImage { width: w, height: h, data: depth.clone() };
+            assert_eq!(encode_png_depth(&d).unwrap(), want);
+            // Straight from message bytes, either byte order.
+            for be in [false, true] {
+                let bytes: Vec<u8> =
+                    depth.iter().flat_map(|v| if be { v.to_be_bytes() } else { v.to_le_bytes() }).collect();
+                let v = ImageView {
+                    stamp_ns: 0,
+                    height: h,
+                    width: w,
+                    encoding: "16UC1",
+                    is_bigendian: be,
+                    step: w * 2,
+                    data: &bytes,
+                };
+                assert_eq!(encode_png_depth_view(&v, 1.0).unwrap().unwrap(), want);
+                assert!(encode_png_depth_view(&v, 2.0).is_none());
+            }
+            let v = ImageView {
+                stamp_ns: 0,
+                height: h,
+                width: w,
+                encoding: "rgb8",
+                is_bigendian: false,
+                step: w * 3,
+                data: &rgb,
+            };
+            assert_eq!(encode_png_rgb_view(&v).unwrap().unwrap(), encode_png_rgb(&img).unwrap());
+        }
     }
 
     #[test]
