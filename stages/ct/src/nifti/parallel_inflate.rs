@@ -4,12 +4,13 @@
 //! Thread A decodes from the start. Thread B starts near the middle of the compressed stream, tries bit
 //! offsets one by one until a block header parses into valid, complete Huffman codes and 64 KiB of
 //! output decode from it without error, publishes that offset, and decodes on with an unknown 32 KiB
-//! window: bytes copied from that window are tagged (window index) instead of known, until 32 KiB of
-//! output pass without a tag, after which it decodes at full speed. A stops when it reaches B's offset
-//! exactly at a block boundary; then the tags are filled from A's last 32 KiB, B's output is moved to
-//! follow A's, and the CRC32 and ISIZE of the gzip trailer are checked over the whole output. A false
-//! start (A passes B's offset between blocks), a guess of B's output position that does not fit, tags
-//! that do not die out, more than one member, or anything else unexpected returns
+//! window: bytes copied from that window (directly or through such bytes) are marked with the window
+//! index they stand for ([`super::inflate::Unknowns`]), until 32 KiB of output pass without a mark,
+//! after which it decodes at full speed. A stops when it reaches B's offset exactly at a block
+//! boundary; then B's output is moved to follow A's, the marked bytes are filled from A's last 32 KiB,
+//! and the CRC32 and ISIZE of the gzip trailer are checked over the whole output. A false start (A
+//! passes B's offset between blocks), a guess of B's output position that does not fit, marks that
+//! propagate too far, more than one member, or anything else unexpected returns
 //! [`InflateError::Fallback`]: the caller then decodes sequentially (`source`'s flate2 path). A wrong
 //! guess can cost time, never correctness: the trailer's CRC is always checked over the whole output.
 //!
@@ -38,7 +39,7 @@ pub struct Options {
 
 impl Default for Options {
     fn default() -> Self {
-        // B also searches, tags, and its output is moved at the end: it gets a little less than half.
+        // B also searches for its start and marks window copies: it gets a little less than half.
         Options { threads: 2, split: 0.53, min_parallel: 2 << 20, search_span: 4 << 20 }
     }
 }
@@ -467,7 +468,7 @@ fn plausible_header(v: u128, bit: u32) -> bool {
     }
 }
 
-/// Decodes from the decoder's position, tagging window bytes, until [`VERIFY_BYTES`] of output or the
+/// Decodes from the decoder's position, marking window copies, until [`VERIFY_BYTES`] of output or the
 /// last block (which must then end where the trailer starts): a start offset is believed only when
 /// this succeeds.
 fn verify<S: Source + ?Sized>(
@@ -617,7 +618,7 @@ mod tests {
     }
 
     /// The split lands in a long run of copies of the unknown window: every byte B writes there is a
-    /// tag until A's window arrives.
+    /// mark until A's window arrives.
     #[test]
     fn split_inside_long_back_references_resolves() {
         let unit = random(30_000, 11);
