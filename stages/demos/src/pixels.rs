@@ -208,12 +208,20 @@ fn encode_png(
     Ok(out)
 }
 
-/// Big-endian bytes of little-endian 16-bit samples.
+/// Big-endian bytes of little-endian 16-bit samples (an odd last byte is dropped).
 fn le16_to_be(le: &[u8]) -> Vec<u8> {
-    let mut be = vec![0u8; le.len()];
-    for (b, l) in be.chunks_exact_mut(2).zip(le.chunks_exact(2)) {
-        b[0] = l[1];
-        b[1] = l[0];
+    // Four samples at a time as one u64 (shifts and masks vectorise with plain SSE2, where a
+    // byte shuffle per sample does not).
+    const LOW: u64 = 0x00ff_00ff_00ff_00ff;
+    let (words, rest) = le.as_chunks::<8>();
+    let mut be = vec![[0u8; 8]; words.len()];
+    for (b, w) in be.iter_mut().zip(words) {
+        let x = u64::from_le_bytes(*w);
+        *b = (((x & LOW) << 8) | ((x >> 8) & LOW)).to_le_bytes();
+    }
+    let mut be = be.into_flattened();
+    for pair in rest.as_chunks::<2>().0 {
+        be.extend([pair[1], pair[0]]);
     }
     be
 }
@@ -225,10 +233,7 @@ pub fn encode_png_rgb(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
 
 /// 16-bit grey PNG bytes of a depth image.
 pub fn encode_png_depth(img: &DepthImage) -> Result<Vec<u8>, image::ImageError> {
-    let mut be = vec![0u8; img.data.len() * 2];
-    for (b, v) in be.chunks_exact_mut(2).zip(&img.data) {
-        b.copy_from_slice(&v.to_be_bytes());
-    }
+    let be: Vec<u8> = img.data.iter().map(|v| v.to_be_bytes()).collect::<Vec<[u8; 2]>>().into_flattened();
     encode_png(&be, img.width, img.height, png::ColorType::Grayscale, png::BitDepth::Sixteen)
 }
 
