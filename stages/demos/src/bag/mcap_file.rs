@@ -143,7 +143,9 @@ pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| container_err(path, e))? {
             LinearReadEvent::ReadRequest(need) => {
-                let buf = reader.insert(need);
+                // In pieces of at least 256 KiB: the reader asks for just the next record, which
+                // for the small ones (message indexes, headers) would be a system call each.
+                let buf = reader.insert(need.max(256 << 10));
                 let n = loop {
                     match file.read(buf) {
                         Ok(n) => break n,
