@@ -4,8 +4,14 @@
 //!
 //! ```text
 //! throughput [--frames 2000] [--runs 5] [--patients 1] [--only parquet|parquet+mcap] [--out DIR]
-//!            [--mcap-zstd-level 3] [--threads N]
+//!            [--mcap-zstd-level 1] [--threads N] [--remove-first]
 //! ```
+//! `--remove-first` deletes the previous run's output at the start of each timed run (timed), as
+//! the peer's writers truncate their previous file: on this VM, memory freed more than ~2 s ago
+//! has been handed back to the host (virtio-balloon free page reporting) and costs a host fault
+//! per page when touched again, so page-cache pages freed just before the write are much cheaper
+//! than pages freed a run ago. Without it, `write_dataset` writes beside the previous output and
+//! deletes that afterwards, as it does in the pipeline.
 //! Prints one line per configuration and a JSON summary on stdout. Needs the peer's frame cache
 //! (`$PEERS_DIR/data/frames`, default /tmp/peers). Before each timed run it waits for the machine
 //! to be quiet by the peer's rule (`BENCH_QUIET_CORES`, `BENCH_QUIET_WAIT_S`), and it reports the
@@ -35,6 +41,7 @@ fn main() {
     let runs: usize = arg(&args, "--runs").and_then(|v| v.parse().ok()).unwrap_or(5).max(1);
     let patients: usize = arg(&args, "--patients").and_then(|v| v.parse().ok()).unwrap_or(1);
     let only = arg(&args, "--only");
+    let remove_first = args.iter().any(|a| a == "--remove-first");
     let defaults = ShardParams::default();
     let mcap_zstd_level: u32 =
         arg(&args, "--mcap-zstd-level").and_then(|v| v.parse().ok()).unwrap_or(defaults.mcap_zstd_level);
@@ -61,6 +68,9 @@ fn main() {
         for _ in 0..runs {
             wait_quiet();
             let (b0, c0, t0) = (machine_busy_seconds(), cpu_seconds(), Instant::now());
+            if remove_first {
+                std::fs::remove_dir_all(&out).expect("remove the previous output");
+            }
             write_dataset(&data, &params, None, &out).expect("write_dataset");
             let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
             walls.push(wall);
@@ -83,6 +93,7 @@ fn main() {
                                "frames_per_s": n as f64 / wall, "foreign_cores": foreign}),
         );
     }
+    results.insert("remove_first".into(), remove_first.into());
     results.insert("loadavg_before".into(), load.trim().into());
     results.insert("loadavg_after".into(), std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim().into());
     println!("{}", serde_json::Value::Object(results));

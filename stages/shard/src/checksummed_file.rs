@@ -3,8 +3,9 @@
 //! The writer (parquet, MCAP) fills 1 MiB buffers; a helper thread hashes each buffer and writes it
 //! to the file, then hands it back. So encoding and hashing + the kernel's page-cache copy run on
 //! two cores, every byte is hashed while it is still in cache, and no file is ever held whole in
-//! memory or read back for its checksum. (One `write` of a 200 MB buffer costs ~10× the CPU of
-//! 1 MiB writes on this class of VM: the source is cold and the page cache is touched in one go.)
+//! memory or read back for its checksum. (A whole-file buffer means touching ~200 MB of fresh
+//! pages on every run, expensive on a VM, then reading them again, cold, to hash and to write; these
+//! three buffers are reused and stay in cache.)
 
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};

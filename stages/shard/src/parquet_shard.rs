@@ -7,9 +7,9 @@
 use std::io::Write;
 use std::sync::Arc;
 
+use arrow_array::builder::BinaryBuilder;
 use arrow_array::{
-    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray,
-    StructArray,
+    ArrayRef, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray, StructArray,
 };
 use arrow_buffer::NullBuffer;
 use arrow_schema::{DataType, Field, Fields, Schema, SchemaRef};
@@ -115,7 +115,12 @@ fn image_struct(
     paths: Vec<Option<String>>,
     valid: Option<Vec<bool>>,
 ) -> Result<ArrayRef, String> {
-    let arrays: Vec<ArrayRef> = vec![Arc::new(BinaryArray::from(bytes)), Arc::new(StringArray::from(paths))];
+    // Sized up front: growing the values buffer by doubling would copy the PNG bytes again.
+    let mut blobs = BinaryBuilder::with_capacity(bytes.len(), bytes.iter().flatten().map(|b| b.len()).sum());
+    for b in bytes {
+        blobs.append_option(b);
+    }
+    let arrays: Vec<ArrayRef> = vec![Arc::new(blobs.finish()), Arc::new(StringArray::from(paths))];
     let nulls = valid.map(NullBuffer::from);
     Ok(Arc::new(StructArray::try_new(image_fields(), arrays, nulls).map_err(|e| e.to_string())?))
 }
