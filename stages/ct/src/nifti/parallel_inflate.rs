@@ -48,7 +48,7 @@ impl Default for Options {
 const VERIFY_BYTES: usize = 64 * 1024;
 /// Output bytes A decodes into a scratch buffer before writing into the caller's (holds the dropped
 /// `skip` bytes and the first window).
-const SCRATCH_MAX: usize = 8 << 20;
+const SCRATCH_MAX: usize = 4 << 20;
 /// Bytes B may mark as copies of the unknown window (2 bytes each) before giving up: at most an
 /// eighth of the output's size in memory. The bitmap of marked bytes adds at most a 16th of B's part,
 /// and only as far as marked bytes reach.
@@ -185,7 +185,7 @@ pub(crate) fn inflate_gzip<S: Source + ?Sized>(
     // compressed stream, moved up by half the slack so that an error either way fits.
     let expected = (total as f64 * (split - member.deflate_start) as f64 / deflate_len.max(1) as f64) as usize;
     let margin = (out.len() - data_len) / 2;
-    let b_at = (expected.saturating_sub(skip) + margin).clamp(op + WINDOW, out.len());
+    let b_at = (expected.saturating_sub(skip) + margin).max(op + WINDOW).min(out.len());
     let shared = Shared { found: AtomicU64::new(PENDING), abort: AtomicBool::new(false) };
     let (a_out, b_out) = out.split_at_mut(b_at);
     let (a_result, b_result) = std::thread::scope(|s| {
@@ -492,6 +492,9 @@ fn verify<S: Source + ?Sized>(
 pub fn inflate_gzip_bytes(data: &[u8], threads: usize) -> Result<Vec<u8>, InflateError> {
     let member = gzip_member(data)?;
     let len = member.isize as usize;
+    if len > data.len().saturating_mul(1032) {
+        return Err(InflateError::Corrupt("ISIZE beyond what deflate can produce"));
+    }
     let mut out = vec![0u8; len + slack_for(len)];
     let opts = Options { threads, ..Options::default() };
     let (n, _) = inflate_gzip(data, 0, &mut out, &opts)?;
@@ -530,8 +533,11 @@ mod tests {
     /// Inflates `gz` (dropping `skip` bytes) with `opts`; the output, or the error.
     fn ours(gz: &[u8], skip: usize, opts: &Options) -> Result<(Vec<u8>, Path), InflateError> {
         let member = gzip_member(gz)?;
+        if member.isize as usize > gz.len() * 1032 {
+            return Err(InflateError::Corrupt("ISIZE beyond what deflate can produce"));
+        }
         let len = (member.isize as usize).saturating_sub(skip);
-        let mut out = vec![0xAAu8; len + slack_for(len)];
+        let mut out = vec![0u8; len + slack_for(len)];
         let (n, path) = inflate_gzip(gz, skip, &mut out, opts)?;
         out.truncate(n);
         Ok((out, path))
@@ -764,6 +770,47 @@ mod tests {
             want.copy_within(from..from + len, to);
             move_down(&mut buf, from, to, len);
             assert!(buf[..to + len] == want[..to + len], "{from} {to} {len}");
+        }
+    }
+
+    #[test]
+    fn a_buffer_without_slack_is_declined_not_a_panic() {
+        let data = ct_like(400_000, 51);
+        let gz = gzip(&data, 6);
+        let mut out = vec![0u8; data.len()];
+        match inflate_gzip(&gz[..], 0, &mut out, &forced(2, 0.5)) {
+            Ok((n, _)) => assert_eq!(out[..n], data[..]),
+            Err(e) => assert!(matches!(e, InflateError::Fallback(_)), "{e}"),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
+        /// Garbage after a gzip header, and damaged real streams: an error or flate2's bytes, never a
+        /// panic and never other bytes.
+        #[test]
+        fn damaged_input_never_panics(
+            garbage in proptest::collection::vec(any::<u8>(), 0..20_000),
+            flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..6),
+            cut in any::<usize>(),
+            split in 0.1f64..0.9,
+        ) {
+            let mut g = vec![0x1f, 0x8b, 8, 0, 0, 0, 0, 0, 0, 255];
+            g.extend(&garbage);
+            let mut real = gzip(&ct_like(60_000, garbage.len() as u32), 6);
+            for (at, x) in flips {
+                let n = real.len();
+                real[at % n] ^= x;
+            }
+            let keep = real.len() - cut % 16;
+            real.truncate(keep);
+            for input in [g, real] {
+                for threads in [1, 2] {
+                    if let Ok((out, _)) = ours(&input, 0, &forced(threads, split)) {
+                        prop_assert_eq!(Some(out), flate2_inflate(&input).ok());
+                    }
+                }
+            }
         }
     }
 
