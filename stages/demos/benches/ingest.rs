@@ -3,7 +3,8 @@
 //! PNG16 depth of decoded frames over rayon's threads: `write_episode_dir`, the peer that
 //! end-to-end ingestion should approach), `end_to_end` (zstd bag → episode directory with
 //! `ingest_to_dir`, PNG encoding overlapping the reading) and `end_to_end_two_pass`
-//! (`ingest_path` then `write_episode_dir`). Throughput is reported in frames.
+//! (`ingest_path` then `write_episode_dir`); the last two also on frames with sensor-like noise
+//! (`textured`). Throughput is reported in frames.
 
 use std::time::Duration;
 
@@ -40,6 +41,18 @@ fn bench(c: &mut Criterion) {
             });
         }
     }
+    // Frames with sensor-like noise: PNG encoding costs what it costs on camera frames.
+    let bag = dir.path().join("bench-textured.mcap");
+    let spec =
+        SyntheticSpec { frames: FRAMES, compression: ChunkCompression::Zstd, texture: true, ..Default::default() };
+    write_synthetic_bag(&bag, &spec).expect("write bag");
+    let params = DemoParams::default();
+    let eps = ingest_path(&bag, &params).expect("ingest");
+    let out = dir.path().join("out-textured");
+    std::fs::create_dir_all(&out).expect("out");
+    group.bench_function("write_png/textured", |b| b.iter(|| write_episode_dir(&eps[0], &out).expect("write")));
+    group
+        .bench_function("end_to_end/Zstd/textured", |b| b.iter(|| ingest_to_dir(&bag, &params, &out).expect("ingest")));
     group.finish();
 }
 

@@ -2,7 +2,10 @@
 //! RGB-D ROS 2 bag (zstd chunks, 60 frames, tools at 125 Hz), in wall time and in CPU time
 //! (user + system of this process, which a loaded machine distorts less):
 //!
-//!     throughput [ROUNDS]
+//!     throughput [ROUNDS] [--texture]
+//!
+//! `--texture`: frames with sensor-like noise (PNG encoding then costs what it costs on camera
+//! frames; the default frames are smooth gradients, cheap to encode).
 //!
 //! Each round runs, in turn: `write_png` (write_episode_dir of frames decoded beforehand: the
 //! peer), `end_to_end` (ingest_to_dir), `two_pass` (ingest_path then write_episode_dir) and
@@ -35,10 +38,12 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let rounds: usize = std::env::args().nth(1).map(|a| a.parse()).transpose()?.unwrap_or(15);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let texture = args.iter().any(|a| a == "--texture");
+    let rounds: usize = args.iter().find(|a| !a.starts_with("--")).map(|a| a.parse()).transpose()?.unwrap_or(15);
     let dir = tempfile::tempdir()?;
     let bag = dir.path().join("bench.mcap");
-    let spec = SyntheticSpec { frames: FRAMES, compression: ChunkCompression::Zstd, ..Default::default() };
+    let spec = SyntheticSpec { frames: FRAMES, compression: ChunkCompression::Zstd, texture, ..Default::default() };
     write_synthetic_bag(&bag, &spec)?;
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out)?;
@@ -70,7 +75,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
-        "{rounds} rounds of {FRAMES} frames, {} threads; load average {}",
+        "{rounds} rounds of {FRAMES} {} frames, bag {:.1} MB, {} threads; load average {}",
+        if texture { "textured" } else { "smooth" },
+        std::fs::metadata(&bag)?.len() as f64 / 1e6,
         rayon::current_num_threads(),
         load.trim()
     );

@@ -17,11 +17,22 @@ pub struct SyntheticSpec {
     /// Tool pose, jaw and cutting rate.
     pub tool_hz: f64,
     pub compression: ChunkCompression,
+    /// Sensor-like noise on colour (±16) and depth (±8 mm), so that PNG encoding costs what it
+    /// costs on camera frames rather than on smooth gradients ([`textured_color_pixels`]).
+    pub texture: bool,
 }
 
 impl Default for SyntheticSpec {
     fn default() -> Self {
-        Self { frames: 30, width: 640, height: 480, fps: 30.0, tool_hz: 125.0, compression: ChunkCompression::Zstd }
+        Self {
+            frames: 30,
+            width: 640,
+            height: 480,
+            fps: 30.0,
+            tool_hz: 125.0,
+            compression: ChunkCompression::Zstd,
+            texture: false,
+        }
     }
 }
 
@@ -66,6 +77,41 @@ pub fn color_pixels(i: usize, w: u32, h: u32) -> Vec<u8> {
 /// Depth of frame `i`, millimetres: 500 + i + x mod 10.
 pub fn depth_pixels(i: usize, w: u32, h: u32) -> Vec<u16> {
     (0..h).flat_map(|_| (0..w).map(move |x| (500 + i + (x % 10) as usize) as u16)).collect()
+}
+
+/// A deterministic hash of a pixel, for the noise of textured frames.
+fn noise(i: usize, x: u32, y: u32) -> u32 {
+    let mut v = (i as u32).wrapping_mul(0x9e37_79b9) ^ x.wrapping_mul(0x85eb_ca6b) ^ y.wrapping_mul(0xc2b2_ae35);
+    v ^= v >> 15;
+    v = v.wrapping_mul(0x2c1b_3c6d);
+    v ^ (v >> 12)
+}
+
+/// [`color_pixels`] with ±16 of noise per channel (saturating).
+pub fn textured_color_pixels(i: usize, w: u32, h: u32) -> Vec<u8> {
+    let mut v = color_pixels(i, w, h);
+    for y in 0..h {
+        for x in 0..w {
+            let n = noise(i, x, y);
+            for c in 0..3 {
+                let k = ((y * w + x) * 3 + c) as usize;
+                let d = ((n >> (8 * c)) & 31) as i32 - 16;
+                v[k] = (i32::from(v[k]) + d).clamp(0, 255) as u8;
+            }
+        }
+    }
+    v
+}
+
+/// [`depth_pixels`] plus 0–15 mm of noise.
+pub fn textured_depth_pixels(i: usize, w: u32, h: u32) -> Vec<u16> {
+    let mut v = depth_pixels(i, w, h);
+    for y in 0..h {
+        for x in 0..w {
+            v[(y * w + x) as usize] += (noise(i, x, y) >> 24) as u16 & 15;
+        }
+    }
+    v
 }
 
 pub fn camera_info(w: u32, h: u32) -> CameraInfo {
@@ -127,7 +173,7 @@ pub fn write_synthetic_bag(path: &Path, spec: &SyntheticSpec) -> Result<()> {
             encoding: "rgb8".into(),
             is_bigendian: false,
             step: cw * 3,
-            data: color_pixels(i, cw, ch),
+            data: if spec.texture { textured_color_pixels(i, cw, ch) } else { color_pixels(i, cw, ch) },
         };
         w.write("/camera/color/image_raw", &RosMessage::Image(color), t)?;
         let depth = Image {
@@ -137,7 +183,10 @@ pub fn write_synthetic_bag(path: &Path, spec: &SyntheticSpec) -> Result<()> {
             encoding: "16UC1".into(),
             is_bigendian: false,
             step: cw * 2,
-            data: depth_pixels(i, cw, ch).iter().flat_map(|v| v.to_le_bytes()).collect(),
+            data: if spec.texture { textured_depth_pixels(i, cw, ch) } else { depth_pixels(i, cw, ch) }
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
         };
         w.write("/camera/depth/image_raw", &RosMessage::Image(depth), t)?;
     }

@@ -143,3 +143,17 @@ fn damaged_bytes_anywhere_are_errors_or_episodes_never_panics() {
         }
     }
 }
+
+#[test]
+fn textured_frames_ingest_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("textured.mcap");
+    let spec = SyntheticSpec { texture: true, ..small(ChunkCompression::Zstd) };
+    synthetic::write_synthetic_bag(&path, &spec).unwrap();
+    let eps = ingest_path(&path, &DemoParams::default()).unwrap();
+    for (i, f) in eps[0].frames.iter().enumerate() {
+        assert_eq!(f.color.data, synthetic::textured_color_pixels(i, 16, 8));
+        assert_eq!(f.depth.as_ref().unwrap().data, synthetic::textured_depth_pixels(i, 16, 8));
+    }
+    assert_ne!(synthetic::textured_color_pixels(3, 16, 8), synthetic::color_pixels(3, 16, 8));
+}
