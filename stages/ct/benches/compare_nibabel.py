@@ -74,7 +74,7 @@ def main():
         r = subprocess.run([ct_load, path, "1"] + extra, capture_output=True, text=True, check=True)
         return json.loads(r.stdout)
 
-    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_streaming", "ours_gz_raw", "zlib_rs_inflate_only", "own_inflate_1t", "own_inflate_2t", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
+    times = {k: [] for k in ["nibabel_gz", "ours_gz", "ours_gz_two_threads", "ours_gz_streaming", "ours_gz_raw", "zlib_rs_inflate_only", "own_inflate_1t", "own_inflate_2t", "nibabel_nii_nommap", "nibabel_nii_mmap_touch", "ours_nii"]}
     peaks = {}
     loadavg_start = open("/proc/loadavg").read().split()[:3]
     nibabel_load(gz)
@@ -87,6 +87,10 @@ def main():
         times["ours_gz"].append(r["median_s"])
         cpu["ours_gz"].append(r["cpu_s_per_run"])
         peaks["ours_gz"] = r["peak_over_decoded"]
+        r = ours(gz, flag="--two-threads")
+        times["ours_gz_two_threads"].append(r["median_s"])
+        cpu.setdefault("ours_gz_two_threads", []).append(r["cpu_s_per_run"])
+        peaks["ours_gz_two_threads"] = r["peak_over_decoded"]
         r = ours(gz, flag="--streaming")
         times["ours_gz_streaming"].append(r["median_s"])
         cpu.setdefault("ours_gz_streaming", []).append(r["cpu_s_per_run"])
@@ -110,10 +114,13 @@ def main():
         "rounds": args.rounds,
         # Per round, nibabel's .nii.gz time over ours (read_hu), in the same round.
         "per_round_ratio_read_hu": [n / o for n, o in zip(times["nibabel_gz"], times["ours_gz"])],
+        "per_round_ratio_two_threads": [n / o for n, o in zip(times["nibabel_gz"], times["ours_gz_two_threads"])],
+        "per_round_ratio_streaming": [n / o for n, o in zip(times["nibabel_gz"], times["ours_gz_streaming"])],
         "median_s": med,
         "min_s": {k: min(v) for k, v in times.items()},
         "speedup_vs_nibabel": {
-            "nii.gz read_hu": med["nibabel_gz"] / med["ours_gz"],
+            "nii.gz read_hu (auto: streaming unless a core is free)": med["nibabel_gz"] / med["ours_gz"],
+            "nii.gz read_hu, two-thread inflate forced": med["nibabel_gz"] / med["ours_gz_two_threads"],
             "nii.gz read_hu, old streaming path": med["nibabel_gz"] / med["ours_gz_streaming"],
             "own inflate, 1 thread, in memory": med["nibabel_gz"] / med["own_inflate_1t"],
             "own inflate, 2 threads, in memory": med["nibabel_gz"] / med["own_inflate_2t"],

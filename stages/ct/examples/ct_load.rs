@@ -1,10 +1,10 @@
-//! Loads a NIfTI file with `nifti::read_hu` (or `nifti::read` with `--raw`, the old streaming
-//! `read_hu` with `--streaming`) N times and prints the median wall time and the process's peak
+//! Loads a NIfTI file with `nifti::read_hu` (or `nifti::read` with `--raw`; `read_hu` forced to the
+//! streaming path with `--streaming`, to the two-thread inflate with `--two-threads`) N times and prints the median wall time and the process's peak
 //! resident memory, as JSON: the memory half of the load benchmark. The inflate-only modes hold the
 //! whole compressed file in memory and only inflate it: `--inflate-only` with flate2/zlib-rs on one
 //! thread, `--own-inflate-1t` / `--own-inflate-2t` with our decoder on one or two threads.
 //!
-//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --streaming |
+//!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --streaming | --two-threads |
 //!         --inflate-only | --own-inflate-1t | --own-inflate-2t]
 
 use std::path::Path;
@@ -37,6 +37,7 @@ fn main() {
     // The floor: the whole compressed file already in memory, inflated on one thread, nothing else.
     let inflate_only = args.iter().any(|a| a == "--inflate-only");
     let streaming = args.iter().any(|a| a == "--streaming");
+    let two_threads = args.iter().any(|a| a == "--two-threads");
     let own_threads = if args.iter().any(|a| a == "--own-inflate-1t") {
         Some(1)
     } else if args.iter().any(|a| a == "--own-inflate-2t") {
@@ -62,8 +63,10 @@ fn main() {
                 .read_to_end(&mut out)
                 .map(|_| out.len())
                 .map_err(|e| e.to_string())
-        } else if streaming {
-            surgforge_ct::nifti::read_hu_streaming(Path::new(path)).map(|v| v.data.len() * 2).map_err(|e| e.to_string())
+        } else if streaming || two_threads {
+            use surgforge_ct::nifti::Inflate;
+            let how = if streaming { Inflate::Streaming } else { Inflate::TwoThreads };
+            surgforge_ct::nifti::read_hu_with(Path::new(path), how).map(|v| v.data.len() * 2).map_err(|e| e.to_string())
         } else if raw {
             surgforge_ct::nifti::read(Path::new(path)).map(|i| i.data.len()).map_err(|e| e.to_string())
         } else {
@@ -81,7 +84,7 @@ fn main() {
     println!(
         "{}",
         serde_json::json!({
-            "file": path, "raw": raw, "streaming": streaming, "runs": runs,
+            "file": path, "raw": raw, "streaming": streaming, "two_threads": two_threads, "runs": runs,
             "median_s": times[times.len() / 2], "min_s": times[0], "max_s": times[times.len() - 1],
             "decoded_bytes": bytes, "peak_rss_bytes": peak, "rss_before_bytes": baseline,
             "peak_over_decoded": peak.map(|p| p as f64 / bytes as f64),

@@ -49,7 +49,10 @@ fn is_gzip(path: &Path) -> bool {
 /// `.img.gz` too).
 pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
     let opened = source::open_image(path)?;
-    if let Some(mut data) = inflate_parallel_with(&opened, 0, |len| vec![0u8; len], |b| b.as_mut_slice()) {
+    let two = Inflate::Auto.two_threads();
+    if let Some(mut data) =
+        two.then(|| inflate_parallel_with(&opened, 0, |len| vec![0u8; len], |b| b.as_mut_slice())).flatten()
+    {
         data.truncate(opened.header.data_len());
         data.shrink_to_fit();
         return Ok(NiftiImage { header: opened.header, extensions: opened.extensions, data });
@@ -102,23 +105,55 @@ const CHUNK: usize = 512 * 1024;
 /// holding the stored bytes: one thread reads and inflates while this one converts, so peak memory is
 /// the volume plus a few chunks.
 pub fn read_hu(path: &Path) -> Result<Volume<i16>, NiftiError> {
-    read_hu_with(path, true)
+    read_hu_with(path, Inflate::Auto)
 }
 
 /// [`read_hu`] without the two-thread inflate: always the streaming path (one thread inflates with
 /// flate2/zlib-rs, this one converts). For comparisons.
 pub fn read_hu_streaming(path: &Path) -> Result<Volume<i16>, NiftiError> {
-    read_hu_with(path, false)
+    read_hu_with(path, Inflate::Streaming)
 }
 
-fn read_hu_with(path: &Path, parallel: bool) -> Result<Volume<i16>, NiftiError> {
+/// How a single-file `.nii.gz` is inflated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Inflate {
+    /// Two threads when a second core is free (the 1-minute load average, from `/proc/loadavg`, is
+    /// below the core count minus one; unknown counts as free), else streaming. With every core busy,
+    /// the kernel's per-session CPU share gives a second thread no time, and the streaming path costs
+    /// less CPU (see the README).
+    #[default]
+    Auto,
+    /// [`parallel_inflate`], falling back to streaming when it does not apply.
+    TwoThreads,
+    /// One thread inflates with flate2/zlib-rs, another converts.
+    Streaming,
+}
+
+impl Inflate {
+    fn two_threads(self) -> bool {
+        match self {
+            Inflate::TwoThreads => true,
+            Inflate::Streaming => false,
+            Inflate::Auto => {
+                let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+                let load = std::fs::read_to_string("/proc/loadavg")
+                    .ok()
+                    .and_then(|s| s.split_whitespace().next().and_then(|l| l.parse::<f64>().ok()));
+                cores >= 2.0 && load.is_none_or(|l| l < cores - 1.0)
+            }
+        }
+    }
+}
+
+/// [`read_hu`] with the inflate chosen by `inflate`.
+pub fn read_hu_with(path: &Path, inflate: Inflate) -> Result<Volume<i16>, NiftiError> {
     let opened = source::open_image(path)?;
     opened.check_plain_len()?;
     let h = opened.header.clone();
     let dims = dims3_of(&h).map_err(|p| NiftiError::new(&opened.stream.path, p))?;
     let need = h.data_len();
     let voxels = h.voxel_count();
-    if parallel {
+    if inflate.two_threads() {
         // The stored bytes land in the volume's own buffer and are converted in place.
         let buf = inflate_parallel_with(
             &opened,
@@ -604,7 +639,9 @@ mod tests {
             e.write_all(&bytes).unwrap();
             let p = dir.path().join(format!("{dt:?}-{big}.nii.gz"));
             std::fs::write(&p, e.finish().unwrap()).unwrap();
-            let fast = read_hu(&p).unwrap();
+            let auto = read_hu(&p).unwrap();
+            let fast = read_hu_with(&p, Inflate::TwoThreads).unwrap();
+            assert_eq!(fast, auto, "{dt:?} big={big}");
             assert_eq!(fast, read_hu_streaming(&p).unwrap(), "{dt:?} big={big}");
             let img = read(&p).unwrap();
             assert_eq!(img.data, bytes[h.vox_offset as usize..], "{dt:?} big={big}");
@@ -678,6 +715,9 @@ mod tests {
         std::fs::write(&p, bytes).unwrap();
         let msg = read(&p).unwrap_err().to_string();
         assert_eq!(read_hu(&p).unwrap_err().to_string(), msg);
+        for how in [Inflate::TwoThreads, Inflate::Streaming] {
+            assert_eq!(read_hu_with(&p, how).unwrap_err().to_string(), msg, "{how:?}");
+        }
         assert!(msg.starts_with(&p.display().to_string()), "{msg}");
         assert!(!msg.contains('\n'), "{msg}");
         msg
