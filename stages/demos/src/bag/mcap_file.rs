@@ -1,13 +1,14 @@
 //! The thin I/O layer over the mcap crate's sans-io [`LinearReader`].
 //!
 //! The reader hands over whole chunks; this layer decompresses each one (zstd, lz4 or none) into
-//! a buffer of its own, whose records it walks in place. A message reaches the visitor as a slice
+//! a buffer of its own — the next few on rayon's pool while the current one is walked — and walks
+//! its records in place, in file order. A message reaches the visitor as a slice
 //! of that buffer which the visitor may keep without a copy ([`MessageBytes::to_shared`]).
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::io::Read;
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use mcap::records::{ChunkHeader, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
@@ -129,6 +130,24 @@ impl Walker<'_, '_, '_> {
     }
 }
 
+/// A chunk's records' bytes, or why they could not be had; `None` until decompressed.
+type ChunkSlot = Arc<Mutex<Option<std::result::Result<Vec<u8>, String>>>>;
+
+/// A chunk being decompressed on rayon's pool.
+struct PendingChunk {
+    header: ChunkHeader,
+    done: ChunkSlot,
+}
+
+/// Chunks decompressed ahead of the one being walked: the next ones' zstd runs on the pool while
+/// this thread parses and hands out messages, in file order.
+const CHUNKS_AHEAD: usize = 2;
+
+thread_local! {
+    /// One zstd context per thread, for all the chunks it decompresses.
+    static ZSTD: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> = const { std::cell::RefCell::new(None) };
+}
+
 pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
     let mut file = std::fs::File::open(path).map_err(io_err(path))?;
     // No record is longer than the file: a corrupt length is an error, not a huge allocation.
@@ -138,45 +157,110 @@ pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
         .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
     let mut reader = LinearReader::new_with_options(options);
     let mut w = Walker { path, visit, schemas: HashMap::new(), channels: HashMap::new() };
-    // One zstd context for all chunks.
-    let mut zstd = None;
-    while let Some(event) = reader.next_event() {
-        match event.map_err(|e| container_err(path, e))? {
-            LinearReadEvent::ReadRequest(need) => {
-                // In pieces of at least 256 KiB: the reader asks for just the next record, which
-                // for the small ones (message indexes, headers) would be a system call each.
-                let buf = reader.insert(need.max(256 << 10));
-                let n = loop {
-                    match file.read(buf) {
-                        Ok(n) => break n,
-                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                        Err(e) => return Err(io_err(path)(e)),
+    let mut ahead: VecDeque<PendingChunk> = VecDeque::new();
+    rayon::in_place_scope(|scope| {
+        let result = (|| -> Result<()> {
+            while let Some(event) = reader.next_event() {
+                let event = match event {
+                    Ok(e) => e,
+                    Err(e) => {
+                        // What came before the damage is visited first, as a sequential reader would.
+                        while let Some(c) = ahead.pop_front() {
+                            w.chunk(c)?;
+                        }
+                        return Err(container_err(path, e));
                     }
                 };
-                reader.notify_read(n);
-            }
-            LinearReadEvent::Record { data, opcode } => {
-                match mcap::parse_record(opcode, data).map_err(|e| container_err(path, e))? {
-                    Record::Chunk { header, data } => {
-                        let corrupt = |e: String| DemoError::Container {
-                            path: path.to_path_buf(),
-                            reason: format!(
-                                "corrupt MCAP chunk (messages {}..{} ns): {e}",
-                                header.message_start_time, header.message_end_time
-                            ),
+                match event {
+                    LinearReadEvent::ReadRequest(need) => {
+                        // In pieces of at least 256 KiB: the reader asks for just the next record,
+                        // which for the small ones (message indexes, headers) would be a system call each.
+                        let buf = reader.insert(need.max(256 << 10));
+                        let n = loop {
+                            match file.read(buf) {
+                                Ok(n) => break n,
+                                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                                Err(e) => return Err(io_err(path)(e)),
+                            }
                         };
-                        let buf = Arc::new(decompress(&header, &data, &mut zstd).map_err(corrupt)?);
-                        for (op, body) in chunk_records(&buf).map_err(corrupt)? {
-                            let record = mcap::parse_record(op, body).map_err(|e| container_err(path, e))?;
-                            w.record(record, Some(&buf))?;
+                        reader.notify_read(n);
+                    }
+                    LinearReadEvent::Record { data, opcode } => {
+                        match mcap::parse_record(opcode, data).map_err(|e| container_err(path, e))? {
+                            Record::Chunk { header, data } => {
+                                let done: ChunkSlot = Arc::new(Mutex::new(None));
+                                let (slot, h, bytes) = (Arc::clone(&done), header.clone(), data.into_owned());
+                                if h.compression.is_empty() {
+                                    // Uncompressed: the copy out of the reader is the chunk's buffer.
+                                    let size = usize::try_from(h.uncompressed_size).unwrap_or(usize::MAX);
+                                    *lock(&slot) = Some(if bytes.len() == size {
+                                        Ok(bytes)
+                                    } else {
+                                        Err(format!("chunk of {} bytes, header says {size}", bytes.len()))
+                                    });
+                                } else {
+                                    scope.spawn(move |_| {
+                                        let out = ZSTD.with(|z| decompress(&h, &bytes, &mut z.borrow_mut()));
+                                        *lock(&slot) = Some(out);
+                                    });
+                                }
+                                ahead.push_back(PendingChunk { header, done });
+                                if ahead.len() > CHUNKS_AHEAD
+                                    && let Some(c) = ahead.pop_front()
+                                {
+                                    w.chunk(c)?;
+                                }
+                            }
+                            record => {
+                                while let Some(c) = ahead.pop_front() {
+                                    w.chunk(c)?;
+                                }
+                                w.record(record, None)?;
+                            }
                         }
                     }
-                    record => w.record(record, None)?,
                 }
             }
+            while let Some(c) = ahead.pop_front() {
+                w.chunk(c)?;
+            }
+            Ok(())
+        })();
+        // On an error the chunks still being decompressed finish before the scope ends; their
+        // results are dropped.
+        result
+    })
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl Walker<'_, '_, '_> {
+    /// Waits for `c` to be decompressed (running queued pool work meanwhile) and walks it.
+    fn chunk(&mut self, c: PendingChunk) -> Result<()> {
+        let out = loop {
+            if let Some(out) = lock(&c.done).take() {
+                break out;
+            }
+            if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                std::thread::sleep(std::time::Duration::from_micros(20));
+            }
+        };
+        let corrupt = |e: String| DemoError::Container {
+            path: self.path.to_path_buf(),
+            reason: format!(
+                "corrupt MCAP chunk (messages {}..{} ns): {e}",
+                c.header.message_start_time, c.header.message_end_time
+            ),
+        };
+        let buf = Arc::new(out.map_err(corrupt)?);
+        for (op, body) in chunk_records(&buf).map_err(corrupt)? {
+            let record = mcap::parse_record(op, body).map_err(|e| container_err(self.path, e))?;
+            self.record(record, Some(&buf))?;
         }
+        Ok(())
     }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -187,8 +271,17 @@ mod tests {
 
     /// An MCAP with `n` messages of 1000 bytes each on one channel.
     fn mcap_bytes(chunked: bool, compression: Option<mcap::Compression>) -> Vec<u8> {
+        mcap_bytes_sized(chunked, compression, None)
+    }
+
+    fn mcap_bytes_sized(chunked: bool, compression: Option<mcap::Compression>, chunk_size: Option<u64>) -> Vec<u8> {
         let mut out = std::io::Cursor::new(Vec::new());
-        let mut w = mcap::WriteOptions::new().use_chunks(chunked).compression(compression).create(&mut out).unwrap();
+        let mut w = mcap::WriteOptions::new()
+            .use_chunks(chunked)
+            .compression(compression)
+            .chunk_size(chunk_size)
+            .create(&mut out)
+            .unwrap();
         let s = w.add_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data").unwrap();
         let c = w.add_channel(s, "/x", "cdr", &BTreeMap::new()).unwrap();
         for i in 0..5u32 {
@@ -228,6 +321,20 @@ mod tests {
             assert_eq!(strip(&got), strip(&plain), "{c:?}");
             // Kept as ranges of the chunk, not copies.
             assert!(got.iter().all(|m| m.3), "{c:?}");
+        }
+    }
+
+    #[test]
+    fn many_chunks_decompressed_ahead_keep_the_file_order() {
+        let plain = read_all(&mcap_bytes(false, None)).unwrap();
+        for c in [None, Some(mcap::Compression::Zstd), Some(mcap::Compression::Lz4)] {
+            // About one message per chunk: five chunks, more than are decompressed ahead.
+            let got = read_all(&mcap_bytes_sized(true, c, Some(900))).unwrap();
+            assert_eq!(
+                got.iter().map(|m| (m.1, m.2.clone())).collect::<Vec<_>>(),
+                plain.iter().map(|m| (m.1, m.2.clone())).collect::<Vec<_>>(),
+                "{c:?}"
+            );
         }
     }
 
