@@ -7,6 +7,7 @@ pub mod manifest;
 pub mod plan;
 pub mod progress;
 pub mod runner;
+pub mod segmenter;
 pub mod stages;
 pub mod status;
 pub mod store;

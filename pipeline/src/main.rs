@@ -8,6 +8,7 @@ use pipeline::runner::{RunOptions, run};
 use pipeline::stages::{self, Stage};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use surgforge_segment::{SegmentParams, TrainConfig};
 
 /// surgforge: imitation-learning datasets for surgical robots from patients' CT scans.
 #[derive(Parser)]
@@ -127,6 +128,29 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Segment one CT (NIfTI file or DICOM folder) with a U-Net model into a label map on the CT's grid.
+    Segment {
+        #[arg(long)]
+        ct: PathBuf,
+        /// A model directory (model.json + weights) or its model.json.
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Sliding-window overlap in [0, 1).
+        #[arg(long, default_value_t = 0.5)]
+        overlap: f64,
+        /// Mirroring test-time augmentation (8 passes in 3D).
+        #[arg(long)]
+        mirroring: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Train the U-Net on the manifest's labelled patients, or evaluate a model against their labels.
+    Segmenter {
+        #[command(subcommand)]
+        command: SegmenterCommand,
+    },
     /// Write phantom abdominal CTs with labels in the KiTS23 case layout.
     SynthCt {
         /// Directory that receives case_NNNNN/ folders.
@@ -151,6 +175,49 @@ enum Command {
         /// Noise standard deviation in HU.
         #[arg(long, default_value_t = 20.0)]
         noise: f64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum SegmenterCommand {
+    /// Train on every patient with `labels` (the last `validation_cases` validate each epoch); a rerun
+    /// with the same configuration resumes from OUT/checkpoint. The model is written to OUT/model.
+    Train {
+        #[arg(long)]
+        manifest: PathBuf,
+        /// Output directory (default: <dataset out>/segmenter/<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// A TOML file with training settings (architecture, patch_size, spacing_mm, epochs,
+        /// iterations_per_epoch, batch_size, learning_rate, augmentation, …); labels come from the manifest.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(long)]
+        epochs: Option<usize>,
+        #[arg(long)]
+        iterations_per_epoch: Option<usize>,
+        /// Stop after the epoch during which this many seconds have passed.
+        #[arg(long)]
+        time_limit_s: Option<f64>,
+        /// Print the training events as JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Segment every patient with `labels` and print Dice and HD95 per label, per patient and on average.
+    Eval {
+        #[arg(long)]
+        manifest: PathBuf,
+        /// The model (default: [stages.segment] model).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long, default_value_t = 0.5)]
+        overlap: f64,
+        #[arg(long)]
+        mirroring: bool,
         #[arg(long)]
         json: bool,
     },
@@ -325,6 +392,75 @@ fn select<'m>(manifest: &'m Manifest, ids: &[String]) -> anyhow::Result<Vec<&'m 
                 .ok_or_else(|| anyhow::anyhow!("{}: no patient {id:?} in the manifest", manifest.path.display()))
         })
         .collect()
+}
+
+fn segmenter(command: SegmenterCommand) -> anyhow::Result<ExitCode> {
+    match command {
+        SegmenterCommand::Train { manifest, out, config, name, epochs, iterations_per_epoch, time_limit_s, json } => {
+            let manifest = load(&manifest)?;
+            let mut cfg: TrainConfig = match &config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                    toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+                }
+                None => TrainConfig::default(),
+            };
+            if let Some(n) = name {
+                cfg.name = n;
+            }
+            if let Some(e) = epochs {
+                cfg.epochs = e;
+            }
+            if let Some(i) = iterations_per_epoch {
+                cfg.iterations_per_epoch = i;
+            }
+            cfg.time_limit_s = time_limit_s.or(cfg.time_limit_s);
+            let out = out.unwrap_or_else(|| manifest.out.join("segmenter").join(&cfg.name));
+            match pipeline::segmenter::train(&manifest, cfg, &out, json) {
+                Ok(summary) => {
+                    if json {
+                        println!("{}", serde_json::json!({ "event": "finished", "summary": summary }));
+                    } else {
+                        println!("{}", serde_json::to_string_pretty(&summary)?);
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    Ok(ExitCode::from(1))
+                }
+            }
+        }
+        SegmenterCommand::Eval { manifest, model, overlap, mirroring, json } => {
+            let manifest = load(&manifest)?;
+            let model = pipeline::segmenter::eval_model(&manifest, model.as_deref())?;
+            let opts = SegmentParams { overlap, mirroring, ..SegmentParams::default() }.inference_options()?;
+            let table = match pipeline::segmenter::evaluate(&manifest, &model, &opts) {
+                Ok(t) => t,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    return Ok(ExitCode::from(1));
+                }
+            };
+            if json {
+                println!("{}", serde_json::to_string_pretty(&table)?);
+                return Ok(ExitCode::SUCCESS);
+            }
+            let names: Vec<&String> = manifest.labels.keys().collect();
+            let head: Vec<String> = names.iter().map(|n| format!("{n} Dice  HD95 mm")).collect();
+            println!("model {} ({})", table.model, table.model_path.display());
+            println!("{:<16} {}", "patient", head.join("  "));
+            let cell =
+                |d: f64, h: Option<f64>| format!("{d:>6.4} {:>8}", h.map_or("-".to_string(), |h| format!("{h:.2}")));
+            for r in &table.rows {
+                let cells: Vec<String> = names.iter().map(|n| cell(r.labels[*n].dice, r.labels[*n].hd95_mm)).collect();
+                println!("{:<16} {}", r.patient, cells.join("  "));
+            }
+            let means: Vec<String> = names.iter().map(|n| cell(table.mean_dice[*n], table.mean_hd95_mm[*n])).collect();
+            println!("{:<16} {}", "mean", means.join("  "));
+            Ok(ExitCode::SUCCESS)
+        }
+    }
 }
 
 fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
@@ -534,6 +670,24 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             }
             Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
+        Command::Segment { ct, model, out, overlap, mirroring, json } => {
+            let opts = SegmentParams { overlap, mirroring, ..SegmentParams::default() }.inference_options()?;
+            match pipeline::segmenter::segment_file(&ct, &model, &out, &opts) {
+                Ok(report) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&report)?);
+                    } else {
+                        print_plain(&report, "");
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    Ok(ExitCode::from(1))
+                }
+            }
+        }
+        Command::Segmenter { command } => segmenter(command),
         Command::Mesh { labels, label, out, set, json } => mesh_one(&labels, label, &out, &set, json),
         Command::SynthCt { out, cases, first, seed, shape, spacing, cyst, noise, json } => {
             let shape: [usize; 3] = shape.try_into().map_err(|_| anyhow::anyhow!("--shape needs three numbers"))?;

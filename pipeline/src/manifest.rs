@@ -51,6 +51,8 @@ struct RawStages {
     #[allow(dead_code)]
     ct: Option<CtParams>,
     #[allow(dead_code)]
+    segment: Option<surgforge_segment::SegmentParams>,
+    #[allow(dead_code)]
     mesh: Option<surgforge_mesh::MeshParams>,
     #[allow(dead_code)]
     scene: Option<surgforge_scene::SceneParams>,
@@ -284,6 +286,12 @@ impl Manifest {
             patients,
             out,
         })
+    }
+
+    /// The directory relative paths in the manifest are resolved against (absolute).
+    pub fn base_dir(&self) -> PathBuf {
+        let base = self.path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        std::path::absolute(&base).unwrap_or(base)
     }
 
     /// The parameters of `stage` for `patient`: `[stages.<stage>]` with the patient's overrides on top.

@@ -27,7 +27,7 @@ pub fn plan_patient(
             .params(&manifest.stage_table(stage.name(), patient), patient)
             .map_err(|e| (stage.name().to_string(), format!("parameters [stages.{}]: {e}", stage.name())))?;
         let mut inputs = BTreeMap::new();
-        for (name, path) in stage.input_files(patient) {
+        for (name, path) in stage.input_files(manifest, patient, &params) {
             let hash = cache.hash(&path).map_err(|e| {
                 (stage.name().to_string(), format!("{}: input `{name}` cannot be read: {e}", path.display()))
             })?;

@@ -59,6 +59,8 @@ pub enum Reporter {
     Json,
     Bar(ProgressBar),
     Lines,
+    /// Plain lines on stderr: for a run inside a command whose stdout is its own result.
+    StderrLines,
 }
 
 impl Reporter {
@@ -73,6 +75,14 @@ impl Reporter {
             Reporter::Bar(bar)
         } else {
             Reporter::Lines
+        }
+    }
+
+    /// A reporter that leaves stdout alone: a bar where stderr is a terminal, lines on stderr otherwise.
+    pub fn on_stderr(total: u64) -> Self {
+        match Reporter::new(false, total) {
+            Reporter::Lines => Reporter::StderrLines,
+            other => other,
         }
     }
 
@@ -104,6 +114,10 @@ impl Reporter {
             Reporter::Lines => match event {
                 Event::Cached { .. } | Event::Start { .. } => {}
                 _ => println!("{}", plain(event)),
+            },
+            Reporter::StderrLines => match event {
+                Event::Cached { .. } | Event::Start { .. } => {}
+                _ => eprintln!("{}", plain(event)),
             },
         }
     }

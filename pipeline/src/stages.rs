@@ -31,8 +31,9 @@ pub trait Stage: Sync {
     fn deps(&self) -> &'static [&'static str];
     /// Parses and checks the parameters, giving their canonical JSON with every default filled in.
     fn params(&self, table: &toml::Table, patient: &Patient) -> Result<serde_json::Value, String>;
-    /// External files this stage reads for `patient` (name → path).
-    fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)>;
+    /// External files this stage reads for `patient` with the resolved `params` (name → path).
+    fn input_files(&self, manifest: &Manifest, patient: &Patient, params: &serde_json::Value)
+    -> Vec<(String, PathBuf)>;
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value>;
 }
 
@@ -57,7 +58,12 @@ impl Stage for CtStage {
         let p: surgforge_ct::stage::CtParams = typed(table)?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)> {
+    fn input_files(
+        &self,
+        _manifest: &Manifest,
+        patient: &Patient,
+        _params: &serde_json::Value,
+    ) -> Vec<(String, PathBuf)> {
         let mut v = vec![("ct".to_string(), patient.ct.clone())];
         if let Some(l) = &patient.labels {
             v.push(("labels".to_string(), l.clone()));
@@ -75,7 +81,64 @@ impl Stage for CtStage {
     }
 }
 
-/// `mesh`: one closed surface per organ of the manifest's `[labels]`, from the ct stage's labels.
+/// `segment`: the label map every later stage meshes — the patient's provided labels, or the U-Net's
+/// (with Dice and HD95 against the provided ones when both exist).
+pub struct SegmentStage;
+
+impl SegmentStage {
+    fn model(manifest: &Manifest, params: &serde_json::Value) -> Option<PathBuf> {
+        let p: surgforge_segment::SegmentParams = serde_json::from_value(params.clone()).ok()?;
+        surgforge_segment::stage::model_path(&p, &manifest.base_dir()).ok().flatten()
+    }
+}
+
+impl Stage for SegmentStage {
+    fn name(&self) -> &'static str {
+        surgforge_segment::stage::NAME
+    }
+    fn version(&self) -> u32 {
+        surgforge_segment::VERSION
+    }
+    fn deps(&self) -> &'static [&'static str] {
+        &["ct"]
+    }
+    fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
+        let p: surgforge_segment::SegmentParams = typed(table)?;
+        p.inference_options().map_err(|e| e.to_string())?;
+        surgforge_segment::stage::model_path(&p, Path::new("")).map_err(|e| e.to_string())?;
+        serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn input_files(
+        &self,
+        manifest: &Manifest,
+        _patient: &Patient,
+        params: &serde_json::Value,
+    ) -> Vec<(String, PathBuf)> {
+        let Some(model) = Self::model(manifest, params) else { return Vec::new() };
+        surgforge_segment::stage::model_files(&model)
+            .into_iter()
+            .enumerate()
+            .map(|(n, p)| (if n == 0 { "model".to_string() } else { "model weights".to_string() }, p))
+            .collect()
+    }
+    fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
+        let params: surgforge_segment::SegmentParams = serde_json::from_value(ctx.params.clone())?;
+        let model = Self::model(ctx.manifest, ctx.params);
+        let inputs = surgforge_segment::stage::SegmentInputs {
+            ct_dir: &ctx.upstream["ct"],
+            model: model.as_deref(),
+            label_names: &ctx.manifest.labels,
+        };
+        Ok(surgforge_segment::stage::run(&inputs, &params, ctx.out_dir)?)
+    }
+}
+
+/// Reads a label map written by an upstream stage.
+fn read_label_map(path: &Path) -> anyhow::Result<surgforge_ct::LabelMap> {
+    surgforge_ct::nifti::read(path)?.to_labels().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+/// `mesh`: one closed surface per organ of the manifest's `[labels]`, from the segment stage's labels.
 pub struct MeshStage;
 
 impl Stage for MeshStage {
@@ -86,30 +149,25 @@ impl Stage for MeshStage {
         surgforge_mesh::VERSION
     }
     fn deps(&self) -> &'static [&'static str] {
-        &["ct"]
+        &["segment"]
     }
     fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
         let p: surgforge_mesh::MeshParams = typed(table)?;
         p.validate().map_err(|e| e.to_string())?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, _patient: &Patient) -> Vec<(String, PathBuf)> {
+    fn input_files(
+        &self,
+        _manifest: &Manifest,
+        _patient: &Patient,
+        _params: &serde_json::Value,
+    ) -> Vec<(String, PathBuf)> {
         Vec::new()
     }
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
         let params: surgforge_mesh::MeshParams = serde_json::from_value(ctx.params.clone())?;
-        let ct_dir = &ctx.upstream["ct"];
-        let labels_path = ct_dir.join(surgforge_ct::stage::LABELS_FILE);
-        if !labels_path.exists() {
-            anyhow::bail!(
-                "{}: no label map: patient {} has no `labels` in the manifest, and the segment stage is not built yet",
-                labels_path.display(),
-                ctx.patient.id
-            );
-        }
-        let labels = surgforge_ct::nifti::read(&labels_path)?
-            .to_labels()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", labels_path.display()))?;
+        let labels_path = ctx.upstream["segment"].join(surgforge_segment::stage::LABELS_FILE);
+        let labels = read_label_map(&labels_path)?;
         mesh_labels(&labels, &ctx.manifest.labels, &params, ctx.out_dir)
             .map_err(|e| anyhow::anyhow!("{}: {e}", labels_path.display()))
     }
@@ -167,21 +225,23 @@ impl Stage for SceneStage {
         surgforge_scene::VERSION
     }
     fn deps(&self) -> &'static [&'static str] {
-        &["ct", "mesh"]
+        &["segment", "mesh"]
     }
     fn params(&self, table: &toml::Table, _patient: &Patient) -> Result<serde_json::Value, String> {
         let p: surgforge_scene::SceneParams = typed(table)?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, _patient: &Patient) -> Vec<(String, PathBuf)> {
+    fn input_files(
+        &self,
+        _manifest: &Manifest,
+        _patient: &Patient,
+        _params: &serde_json::Value,
+    ) -> Vec<(String, PathBuf)> {
         Vec::new()
     }
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
         let params: surgforge_scene::SceneParams = serde_json::from_value(ctx.params.clone())?;
-        let labels_path = ctx.upstream["ct"].join(surgforge_ct::stage::LABELS_FILE);
-        let labels = surgforge_ct::nifti::read(&labels_path)?
-            .to_labels()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", labels_path.display()))?;
+        let labels = read_label_map(&ctx.upstream["segment"].join(surgforge_segment::stage::LABELS_FILE))?;
         let mut meshes = BTreeMap::new();
         for organ in ctx.manifest.labels.keys() {
             let path = ctx.upstream["mesh"].join(format!("{organ}.ply"));
@@ -214,7 +274,12 @@ impl Stage for DemosStage {
         p.resolved_mapping()?;
         serde_json::to_value(p).map_err(|e| e.to_string())
     }
-    fn input_files(&self, patient: &Patient) -> Vec<(String, PathBuf)> {
+    fn input_files(
+        &self,
+        _manifest: &Manifest,
+        patient: &Patient,
+        _params: &serde_json::Value,
+    ) -> Vec<(String, PathBuf)> {
         patient.demos.iter().enumerate().map(|(n, p)| (format!("demo:{n:04}"), p.clone())).collect()
     }
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
@@ -286,7 +351,12 @@ impl Stage for ExpertStage {
         p.validate().map_err(|e| e.to_string())?;
         Ok(serde_json::json!({ "expert": p, "synthetic": patient.synthetic }))
     }
-    fn input_files(&self, _patient: &Patient) -> Vec<(String, PathBuf)> {
+    fn input_files(
+        &self,
+        _manifest: &Manifest,
+        _patient: &Patient,
+        _params: &serde_json::Value,
+    ) -> Vec<(String, PathBuf)> {
         Vec::new()
     }
     fn run(&self, ctx: &StageContext) -> anyhow::Result<serde_json::Value> {
@@ -307,7 +377,7 @@ impl Stage for ExpertStage {
 
 /// Every stage, in an order where each comes after its dependencies.
 pub fn all() -> Vec<&'static dyn Stage> {
-    vec![&CtStage, &MeshStage, &SceneStage, &ExpertStage, &DemosStage]
+    vec![&CtStage, &SegmentStage, &MeshStage, &SceneStage, &ExpertStage, &DemosStage]
 }
 
 /// `name` and everything it depends on, in run order.

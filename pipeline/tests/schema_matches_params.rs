@@ -51,3 +51,16 @@ fn every_stage_has_a_schema_entry() {
     stages.insert(surgforge_shard::STAGE.to_string());
     assert_eq!(listed, stages);
 }
+
+#[test]
+fn segment_parameters_match() {
+    let params = surgforge_segment::SegmentParams { model: Some("m".into()), ..Default::default() };
+    assert_eq!(schema_keys("segment"), struct_keys(params));
+    let post = schema()["$defs"]["stages"]["properties"]["segment"]["properties"]["postprocess"]["properties"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect::<BTreeSet<String>>();
+    assert_eq!(post, struct_keys(surgforge_segment::PostProcess::default()));
+}

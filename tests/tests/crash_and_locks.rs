@@ -105,6 +105,6 @@ fn wait_blocks_until_the_holder_is_done() {
     let ev = events(&o);
     assert!(ev.iter().any(|e| e["event"] == "waiting"), "{ev:?}");
     // The holder committed while we waited, so we found the result up to date.
-    assert_eq!(of_kind(&ev, "cached").len(), 5, "{ev:?}");
+    assert_eq!(of_kind(&ev, "cached").len(), 6, "{ev:?}");
     assert!(holder.wait().unwrap().success());
 }

@@ -8,12 +8,12 @@ fn second_run_does_nothing_and_says_so() {
     let first = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     assert!(first.status.success(), "{}", text(&first));
     let done = of_kind(&events(&first), "done");
-    assert_eq!(done.len(), 20, "{done:?}");
+    assert_eq!(done.len(), 24, "{done:?}");
     let second = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     assert!(second.status.success());
     let ev = events(&second);
     assert!(of_kind(&ev, "done").is_empty());
-    assert_eq!(of_kind(&ev, "cached").len(), 20);
+    assert_eq!(of_kind(&ev, "cached").len(), 24);
     let plain = pipeline(&["run", "--manifest", &sb.m()]);
     assert!(text(&plain).contains("nothing to do"), "{}", text(&plain));
 }
@@ -33,7 +33,8 @@ fn changing_one_ct_reruns_only_that_patient() {
             ("case_00000".into(), "demos".into()),
             ("case_00000".into(), "expert".into()),
             ("case_00000".into(), "mesh".into()),
-            ("case_00000".into(), "scene".into())
+            ("case_00000".into(), "scene".into()),
+            ("case_00000".into(), "segment".into())
         ]
     );
     // Touching a file without changing it rehashes it but reruns nothing.
@@ -56,13 +57,13 @@ fn changing_stage_parameters_reruns_every_patient_and_status_says_why() {
         assert!(r["reasons"][0].as_str().unwrap().contains(why), "{r}");
     }
     let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
-    assert_eq!(of_kind(&events(&o), "done").len(), 20);
+    assert_eq!(of_kind(&events(&o), "done").len(), 24);
     let rec: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sb.work("case_00000", "ct").join("record.json")).unwrap()).unwrap();
     assert_eq!(rec["metrics"]["shape"], serde_json::json!([64, 48, 40]));
     assert_eq!(rec["metrics"]["orientation"], "RAS");
     let st = pipeline(&["status", "--manifest", &sb.m()]);
-    assert_eq!(text(&st).matches("fresh").count(), 20, "{}", text(&st));
+    assert_eq!(text(&st).matches("fresh").count(), 24, "{}", text(&st));
 }
 
 #[test]
@@ -71,7 +72,7 @@ fn patient_flag_runs_only_those_patients() {
     let o = pipeline(&["run", "--manifest", &sb.m(), "--patient", "case_00002", "--patient", "case_00003", "--json"]);
     assert!(o.status.success());
     let done: Vec<_> = of_kind(&events(&o), "done").into_iter().map(|(p, _)| p).collect();
-    assert_eq!(done.len(), 10);
+    assert_eq!(done.len(), 12);
     assert!(done.iter().all(|p| p == "case_00002" || p == "case_00003"));
     assert!(!sb.work("case_00000", "ct").exists());
     let o = pipeline(&["run", "--manifest", &sb.m(), "--patient", "nobody"]);
@@ -159,12 +160,12 @@ fn stage_flag_stops_there_and_mesh_parameters_rerun_only_mesh() {
     assert!(!sb.work("case_00000", "mesh").exists());
     let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     let ev = events(&o);
-    assert!(of_kind(&ev, "done").iter().all(|(_, s)| s != "ct") && of_kind(&ev, "done").len() == 16);
+    assert!(of_kind(&ev, "done").iter().all(|(_, s)| s != "ct") && of_kind(&ev, "done").len() == 20);
     sb.write_manifest_with("", "decimate_ratio = 0.5");
     let o = pipeline(&["run", "--manifest", &sb.m(), "--json"]);
     let ev = events(&o);
-    assert_eq!(of_kind(&ev, "cached").len(), 4, "ct is reused");
-    assert!(of_kind(&ev, "done").iter().all(|(_, s)| s != "ct"));
+    assert_eq!(of_kind(&ev, "cached").len(), 8, "ct and segment are reused");
+    assert!(of_kind(&ev, "done").iter().all(|(_, s)| s != "ct" && s != "segment"));
     let rec: serde_json::Value =
         serde_json::from_slice(&std::fs::read(sb.work("case_00001", "mesh").join("record.json")).unwrap()).unwrap();
     assert_eq!(rec["metrics"]["meshes"]["kidney"]["qa"]["watertight"], true);

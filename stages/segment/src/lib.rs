@@ -30,6 +30,7 @@ pub mod network;
 pub mod postprocess;
 pub mod preprocess;
 pub mod segment;
+pub mod stage;
 pub mod train;
 pub mod weights;
 

@@ -40,10 +40,10 @@ impl Default for InferenceOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum SegmentMethod {
-    /// Run the U-Net.
-    #[default]
+    /// Run the U-Net (`model` names it).
     Unet,
-    /// Use the patient's provided label map.
+    /// Use the patient's provided label map: the default, because a model is a deliberate choice.
+    #[default]
     Provided,
 }
 
@@ -52,8 +52,8 @@ pub enum SegmentMethod {
 #[serde(deny_unknown_fields, default)]
 pub struct SegmentParams {
     pub method: SegmentMethod,
-    /// The model directory (or its model.json), relative to the manifest. `None`: the pipeline's
-    /// default model.
+    /// The model directory (or its model.json), relative to the manifest. Needed by `unet`; with
+    /// `provided`, optional: the model then runs too, and the record compares it with the labels.
     pub model: Option<PathBuf>,
     /// Sliding-window overlap, 0 ≤ overlap < 1.
     pub overlap: f64,
@@ -66,7 +66,7 @@ impl Default for SegmentParams {
     fn default() -> Self {
         let o = InferenceOptions::default();
         SegmentParams {
-            method: SegmentMethod::Unet,
+            method: SegmentMethod::Provided,
             model: None,
             overlap: o.overlap,
             mirroring: o.mirroring,
