@@ -5,8 +5,9 @@
 //! the fly, so the compressed file is never held whole in memory); this module decodes stored voxels
 //! (any datatype, either byte order, with scl_slope/scl_inter) to the canonical types: i16 Hounsfield
 //! units for CTs and u8 labels. A single-member `.nii.gz` is inflated on two threads straight into the
-//! final buffer ([`parallel_inflate`]); anything else, or anything that goes wrong there, takes the
-//! streaming path, where [`read_hu`] inflates on one thread while it converts on another.
+//! final buffer ([`parallel_inflate`]) when a second core is free ([`Inflate`]); otherwise, or when
+//! anything goes wrong there, it takes the streaming path, where [`read_hu`] inflates on one thread
+//! while it converts on another.
 
 pub mod header;
 pub(crate) mod inflate;
