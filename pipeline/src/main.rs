@@ -375,7 +375,7 @@ fn run_dataset(manifest: &Manifest, wait: bool, force: bool, json: bool) -> Exit
     }
 }
 
-fn load(path: &PathBuf) -> anyhow::Result<Manifest> {
+fn load(path: &std::path::Path) -> anyhow::Result<Manifest> {
     Ok(Manifest::load(path)?)
 }
 
@@ -522,7 +522,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
                     if json {
                         println!("{}", serde_json::to_string_pretty(&summary)?);
                     } else {
-                        println!("{}", serde_json::to_string_pretty(&summary)?);
+                        print_plain(&serde_json::to_value(&summary)?, "");
                     }
                     Ok(ExitCode::SUCCESS)
                 }
