@@ -54,6 +54,14 @@ def peer(runs):
     return w, c, out
 
 
+def closed(vd, fd):
+    """trimesh's watertightness and the number of edges shared by more than two faces."""
+    m = trimesh.Trimesh(np.asarray(vd, dtype=np.float64), np.asarray(fd, dtype=np.int64), process=True)
+    edges = np.sort(m.edges, axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return f"watertight {m.is_watertight}, non-manifold edges {int((counts > 2).sum())}"
+
+
 rows = []
 for r in range(ROUNDS):
     load = os.getloadavg()[0]
@@ -81,6 +89,9 @@ for r in range(ROUNDS):
 summary = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
 print("medians over rounds:", json.dumps({k: round(x, 3) for k, x in summary.items()}))
 print("ours:", {k: ours[k] for k in ("triangles", "closed_manifold", "genus")})
+if os.environ.get("QUALITY", "1") == "1":
+    dec = trimesh.load(DIR / "raw_dec.ply", process=False)
+    print("ours (trimesh):", closed(dec.vertices, dec.faces))
 
 if os.environ.get("QUALITY", "1") == "1":
     dec = trimesh.load(DIR / "raw_dec.ply", process=False)
@@ -92,7 +103,18 @@ if os.environ.get("QUALITY", "1") == "1":
         print(f"base quality: MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, dV {q['volume_change_pct']:+.3f} %")
     vd, fd = fs_out
     q = quality(v, f, np.asarray(vd, dtype=np.float64), np.asarray(fd, dtype=np.int64))
-    print(f"fast-simplification quality: MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, {len(fd)} faces")
+    print(f"fast-simplification quality: MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, {len(fd)} faces, {closed(vd, fd)}")
+    if os.environ.get("PYMESHLAB", "1") == "1":
+        import pymeshlab
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(v, f.astype(np.int32)))
+        a, b = time.perf_counter(), time.process_time()
+        ms.meshing_decimation_quadric_edge_collapse(targetperc=0.1)
+        t, tc = time.perf_counter() - a, time.process_time() - b
+        m = ms.current_mesh()
+        vd, fd = m.vertex_matrix(), m.face_matrix().astype(np.int64)
+        q = quality(v, f, vd, fd)
+        print(f"pymeshlab (bench_05's defaults, one run): {1e3 * t:.0f} ms wall / {1e3 * tc:.0f} ms CPU, MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, {len(fd)} faces, {closed(vd, fd)}")
     if os.environ.get("VTK", "1") == "1":
         import vtk
         from vtk.util.numpy_support import numpy_to_vtk, vtk_to_numpy
@@ -113,4 +135,4 @@ if os.environ.get("QUALITY", "1") == "1":
         vd = vtk_to_numpy(o.GetPoints().GetData()).astype(np.float64)
         fd = vtk_to_numpy(o.GetPolys().GetConnectivityArray()).reshape(-1, 3).astype(np.int64)
         q = quality(v, f, vd, fd)
-        print(f"vtkQuadricDecimation: {1e3 * t:.0f} ms, MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, {len(fd)} faces")
+        print(f"vtkQuadricDecimation: {1e3 * t:.0f} ms, MSD {q['mean_surface_distance_mm']:.4f} mm, HD {q['hausdorff_mm']:.3f} mm, {len(fd)} faces, {closed(vd, fd)}")

@@ -10,6 +10,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+#[path = "support/cpu_time.rs"]
+mod cpu_time;
+use cpu_time::process_cpu_ns;
+
 use surgforge_mesh::cleanup::topology;
 use surgforge_mesh::{MeshFormat, crop_label, decimate, marching_cubes, phantom, read_mesh, write_mesh};
 
@@ -54,14 +58,4 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         _ => return Err("usage: decimate_kidney prepare DIR | time FILE RUNS".into()),
     }
     Ok(())
-}
-
-/// CPU time of all this process's threads (rayon's included), ns, from Linux's schedstat (0
-/// elsewhere): comparable with Python's `time.process_time` on the peers' side.
-fn process_cpu_ns() -> u64 {
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return 0 };
-    tasks
-        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok())
-        .filter_map(|s| s.split_whitespace().next()?.parse::<u64>().ok())
-        .sum()
 }
