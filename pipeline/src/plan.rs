@@ -40,7 +40,7 @@ pub fn plan_patient(
                 .ok_or_else(|| (stage.name().to_string(), format!("depends on stage `{dep}`, which is not planned")))?;
             inputs.insert(format!("stage:{dep}"), up.key.clone());
         }
-        let key = stage_key(stage.name(), stage.version(), &params, &inputs);
+        let key = stage_key(stage.name(), stage.version(), &stage.key_params(&params), &inputs);
         planned.push(Planned { stage, params, inputs, key });
     }
     Ok(planned)

@@ -31,6 +31,12 @@ pub trait Stage: Sync {
     fn deps(&self) -> &'static [&'static str];
     /// Parses and checks the parameters, giving their canonical JSON with every default filled in.
     fn params(&self, table: &toml::Table, patient: &Patient) -> Result<serde_json::Value, String>;
+    /// What of the resolved parameters goes into the key: all of them by default. A stage whose
+    /// parameters name files that [`Stage::input_files`] lists leaves those paths out, so that moving
+    /// the files does not rebuild it; their content is in the key.
+    fn key_params(&self, params: &serde_json::Value) -> serde_json::Value {
+        params.clone()
+    }
     /// External files this stage reads for `patient` with the resolved `params` (name → path).
     fn input_files(&self, manifest: &Manifest, patient: &Patient, params: &serde_json::Value)
     -> Vec<(String, PathBuf)>;
@@ -107,6 +113,16 @@ impl Stage for SegmentStage {
         p.inference_options().map_err(|e| e.to_string())?;
         surgforge_segment::stage::model_path(&p, Path::new("")).map_err(|e| e.to_string())?;
         serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn key_params(&self, params: &serde_json::Value) -> serde_json::Value {
+        let mut p = params.clone();
+        if let Some(model) = p.get_mut("model")
+            && !model.is_null()
+        {
+            // The model's files are inputs; where they live is not part of what is built.
+            *model = serde_json::Value::Bool(true);
+        }
+        p
     }
     fn input_files(
         &self,

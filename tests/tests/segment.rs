@@ -39,7 +39,15 @@ fn unet_labels_feed_the_meshes_and_the_record_holds_dice_against_the_provided_la
     assert_ne!(std::fs::read(&labels).unwrap(), std::fs::read(&provided).unwrap(), "the U-Net's own labels");
     assert_eq!(record(&sb, "case_00001", "mesh")["metrics"]["meshes"]["kidney"]["qa"]["watertight"], true);
 
-    // The model is an input: changing its weights reruns segment and what follows, nothing upstream.
+    // The model is an input by content, not by path: a moved copy reruns nothing ...
+    let moved = sb.dir.path().join("moved-model");
+    std::fs::rename(&copy, &moved).unwrap();
+    let m = std::fs::read_to_string(sb.manifest()).unwrap().replace("model = \"model\"", "model = \"moved-model\"");
+    std::fs::write(sb.manifest(), m).unwrap();
+    let o = pipeline(&["run", "--manifest", &sb.m(), "--patient", "case_00001", "--stage", "mesh", "--json"]);
+    assert!(o.status.success() && of_kind(&events(&o), "done").is_empty(), "{}", text(&o));
+    let copy = moved;
+    // ... and changing its weights reruns segment and what follows, nothing upstream.
     let mut w = std::fs::read(copy.join("weights.safetensors")).unwrap();
     let last = w.len() - 1;
     w[last] ^= 0x01;
