@@ -1,4 +1,4 @@
-//! Shared by `benches/shard.rs` and `examples/throughput.rs`: the peers' benchmark frames
+//! Shared by `benches/shard.rs` and `examples/shard_throughput.rs`: the peers' benchmark frames
 //! (../shared/bench/peers/bench_07_parquet_mcap.py's cache under `$PEERS_DIR/data/frames`) as
 //! [`EpisodeInput`]s, and CPU-time readers.
 

@@ -2,7 +2,7 @@
 //! RGB-D ROS 2 bag (zstd chunks, 60 frames, tools at 125 Hz), in wall time and in CPU time
 //! (user + system of this process, which a loaded machine distorts less):
 //!
-//!     throughput [ROUNDS] [--texture]
+//!     ingest_throughput [ROUNDS] [--texture]
 //!
 //! `--texture`: frames with sensor-like noise (PNG encoding then costs what it costs on camera
 //! frames; the default frames are smooth gradients, cheap to encode).
