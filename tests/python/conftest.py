@@ -16,13 +16,24 @@ def pipeline_bin() -> pathlib.Path:
     return cargo_built("pipeline", "pipeline")
 
 
+_BUILT = False
+
+
 def cargo_built(package: str, binary: str, example: bool = False) -> pathlib.Path:
-    """Builds a binary (or example) of `package` in the dev profile and returns its path."""
-    cargo = os.environ.get("CARGO", "cargo")
-    kind = "--example" if example else "--bin"
-    subprocess.run([cargo, "build", "-q", "-p", package, kind, binary], cwd=REPO, check=True)
+    """The path of a binary (or example) of `package` in the dev profile, after making sure the
+    workspace's test build is up to date. That build is `cargo test --workspace --no-run`: exactly
+    what `cargo test --workspace` compiles (every binary and example included, with the features it
+    unifies), so after `scripts/test`'s cargo step it is a no-op instead of a second build of the
+    dependencies under other features. `package` only documents where the binary comes from."""
+    global _BUILT
+    if not _BUILT:
+        cargo = os.environ.get("CARGO", "cargo")
+        subprocess.run([cargo, "test", "--workspace", "--no-run", "-q"], cwd=REPO, check=True)
+        _BUILT = True
     target = pathlib.Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "debug"
-    return target / "examples" / binary if example else target / binary
+    path = target / "examples" / binary if example else target / binary
+    assert path.exists(), f"{path} (from {package}) was not built by cargo test --workspace --no-run"
+    return path
 
 
 @pytest.fixture(scope="session")

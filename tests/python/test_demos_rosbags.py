@@ -3,7 +3,7 @@ counts and values through surgforge-demos' `ingest` example; broken bags give cl
 recorded scene transforms (`/tf`, `/tf_static`) are applied; recording folders with TIFF depth
 written by SimpleITK ingest.
 
-Run: .venv/bin/pytest tests/python/test_demos_rosbags.py   (CARGO overrides the cargo binary)
+Run: .venv/bin/pytest tests/python/test_demos_rosbags.py   (the `ingest` example, dev profile; CARGO overrides the cargo binary)
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import struct
 import subprocess
 import zlib
@@ -27,8 +26,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer  # noqa: E402
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
+from conftest import cargo_built  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
-CARGO = os.environ.get("CARGO", "cargo")
 
 T0 = 1_700_000_000 * 10**9
 N = 10
@@ -173,7 +173,7 @@ def write_ros1(path: Path, fmt, extra=lambda ts, ros1: ()) -> Path:
 
 
 def ingest(bag: Path, out: Path, params: dict | None = None) -> subprocess.CompletedProcess:
-    cmd = [CARGO, "run", "-q", "--release", "-p", "surgforge-demos", "--example", "ingest", "--", str(bag), str(out)]
+    cmd = [str(cargo_built("surgforge-demos", "ingest", example=True)), str(bag), str(out)]
     if params is not None:
         pfile = out.parent / "params.json"
         pfile.write_text(json.dumps(params))

@@ -9,7 +9,10 @@ pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ sits in the repository").to_path_buf()
 }
 
-/// The `pipeline` binary of this build profile, built once per test process.
+/// The `pipeline` binary of this build profile, made sure of once per test process with
+/// `cargo test --workspace --no-run`: the same build `cargo test --workspace` makes (it builds the
+/// binary for pipeline's own integration tests), so under it this is a no-op, where a
+/// `cargo build -p pipeline` would rebuild dependencies under other unified features.
 pub fn pipeline_bin() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
@@ -19,13 +22,15 @@ pub fn pipeline_bin() -> &'static Path {
         let release = profile_dir.file_name().is_some_and(|n| n == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-q", "-p", "pipeline", "--bin", "pipeline"]).current_dir(repo());
+        cmd.args(["test", "-q", "--workspace", "--no-run"]).current_dir(repo());
         if release {
             cmd.arg("--release");
         }
-        let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "cargo build -p pipeline failed");
-        profile_dir.join("pipeline")
+        let status = cmd.status().expect("run cargo test --no-run");
+        assert!(status.success(), "cargo test --workspace --no-run failed");
+        let bin = profile_dir.join("pipeline");
+        assert!(bin.exists(), "{} was not built", bin.display());
+        bin
     })
 }
 
