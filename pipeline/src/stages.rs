@@ -308,20 +308,24 @@ impl Stage for DemosStage {
         let mut warnings = Vec::new();
         let mut sources = ctx.patient.demos.clone();
         sources.extend(synthetic_bags(&ctx.upstream["expert"])?);
-        for (source, result) in surgforge_demos::ingest::ingest_all(&sources, &params) {
-            match result {
-                Ok(eps) => {
-                    for mut ep in eps {
-                        ep.id = format!("{}_{}", ctx.patient.id, ep.id);
-                        surgforge_demos::write_episode_dir(&ep, &episodes_dir)?;
+        for source in &sources {
+            // Straight into episodes/ (PNG encoding overlaps the reading), all or nothing per recording.
+            let id = format!("{}_{}", ctx.patient.id, surgforge_demos::recording_id(source));
+            match surgforge_demos::ingest_to_dir_as(source, &params, &episodes_dir, &id) {
+                Ok(written) => {
+                    for ep in written {
                         episodes.push(serde_json::json!({
                             "id": ep.id,
                             "source": source,
                             "scene_id": scene_id,
-                            "frames": ep.frames.len(),
+                            "frames": ep.timestamps_ns.len(),
                             "report": ep.report,
                         }));
                     }
+                }
+                // Writing our own output failed (disk full, ...): that is the stage failing, not the recording.
+                Err(surgforge_demos::DemoError::Io { path, source: err }) if path.starts_with(&episodes_dir) => {
+                    return Err(anyhow::Error::new(err).context(format!("writing {}", path.display())));
                 }
                 Err(e) => {
                     warnings.push(format!("recording not ingested: {e}"));

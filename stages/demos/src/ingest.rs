@@ -596,13 +596,12 @@ fn plan_episodes(
             max_depth_offset_ns: max_off,
             findings: findings.clone(),
         };
-        plans.push(EpisodePlan {
-            id: if n_segments == 1 { id.to_string() } else { format!("{id}-{}", seg + 1) },
-            frames,
-            states,
-            camera_info: rec.camera_info.clone(),
-            report,
-        });
+        plans.push(EpisodePlan { id: String::new(), frames, states, camera_info: rec.camera_info.clone(), report });
+    }
+    // Numbered among the episodes kept (a gap seen on several streams leaves empty segments).
+    let n = plans.len();
+    for (k, p) in plans.iter_mut().enumerate() {
+        p.id = if n == 1 { id.to_string() } else { format!("{id}-{}", k + 1) };
     }
     Ok(plans)
 }
@@ -707,10 +706,35 @@ pub struct WrittenEpisode {
 
 /// Ingests one recording straight into episode directories (`out_dir/<id>/`, as
 /// [`crate::write_episode_dir`] writes them, byte for byte): the PNG encoding of a bag's frames runs
-/// while the bag is being read, and no episode's pixels are held in memory at once.
+/// while the bag is being read, and no episode's pixels are held in memory at once. Episode ids
+/// start with [`recording_id`]; see [`ingest_to_dir_as`].
 pub fn ingest_to_dir(path: &Path, params: &DemoParams, out_dir: &Path) -> Result<Vec<WrittenEpisode>> {
+    ingest_to_dir_as(path, params, out_dir, &recording_id(path))
+}
+
+/// [`ingest_to_dir`] with the recording's id given (the pipeline prefixes the patient: episode ids
+/// are `id`, or `id_NN` after a split at a gap). All or nothing: when any episode of the recording
+/// fails, the episodes of it already written are removed again before the error is returned.
+pub fn ingest_to_dir_as(path: &Path, params: &DemoParams, out_dir: &Path, id: &str) -> Result<Vec<WrittenEpisode>> {
+    let mut written = Vec::new();
+    let result = write_recording_episodes(path, params, out_dir, id, &mut written);
+    if result.is_err() {
+        for w in &written {
+            let _ = std::fs::remove_dir_all(&w.dir);
+        }
+    }
+    result.map(|()| written)
+}
+
+fn write_recording_episodes(
+    path: &Path,
+    params: &DemoParams,
+    out_dir: &Path,
+    id: &str,
+    written: &mut Vec<WrittenEpisode>,
+) -> Result<()> {
     let (rec, store, findings) = read_any(path, params, FrameOutput::Png)?;
-    let plans = plan_episodes(rec, findings, &recording_id(path), params)?;
+    let plans = plan_episodes(rec, findings, id, params)?;
     fn png(p: Option<&FramePayload>) -> Option<std::result::Result<Cow<'_, [u8]>, image::ImageError>> {
         Some(match p? {
             FramePayload::Png(bytes) => Ok(Cow::Borrowed(bytes.as_slice())),
@@ -718,7 +742,6 @@ pub fn ingest_to_dir(path: &Path, params: &DemoParams, out_dir: &Path) -> Result
             FramePayload::Depth(img) => pixels::encode_png_depth(img).map(Cow::Owned),
         })
     }
-    let mut written = Vec::with_capacity(plans.len());
     for p in plans {
         let actions = actions_from_states(&p.states);
         let timestamps: Vec<i64> = p.frames.iter().map(|f| f.0).collect();
@@ -738,11 +761,5 @@ pub fn ingest_to_dir(path: &Path, params: &DemoParams, out_dir: &Path) -> Result
         let dir = write_episode_content(&content, &color, &depth, out_dir)?;
         written.push(WrittenEpisode { id: p.id, dir, timestamps_ns: timestamps, states: p.states, report: p.report });
     }
-    Ok(written)
-}
-
-/// For callers that hold several recordings: each one's result, in order; one failing does not
-/// stop the others.
-pub fn ingest_all(paths: &[PathBuf], params: &DemoParams) -> Vec<(PathBuf, Result<Vec<Episode>>)> {
-    paths.iter().map(|p| (p.clone(), ingest_path(p, params))).collect()
+    Ok(())
 }

@@ -35,11 +35,11 @@ pub mod wire_write;
 
 pub use episode::{Episode, Frame, STATE_NAMES, write_episode_dir};
 pub use error::{DecodeError, DemoError, Result};
-pub use ingest::{DemoParams, WrittenEpisode, ingest_path, ingest_to_dir};
+pub use ingest::{DemoParams, WrittenEpisode, ingest_path, ingest_to_dir, ingest_to_dir_as, recording_id};
 pub use inspect::{BagSummary, TopicSummary, inspect_bag};
 pub use mapping::DemoMapping;
 pub use pixels::{DepthImage, RgbImage};
 pub use sync::{SyncReport, sync_to_camera_clock};
 
 /// Bumped whenever the same inputs and parameters would give different episode bytes.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;

@@ -11,7 +11,7 @@ use surgforge_demos::messages::{
 };
 use surgforge_demos::scene_tf::SceneTfSource;
 use surgforge_demos::synthetic::{self, SyntheticSpec};
-use surgforge_demos::{DemoError, DemoParams, ingest_path, ingest_to_dir, write_episode_dir};
+use surgforge_demos::{DemoError, DemoParams, ingest_path, ingest_to_dir, ingest_to_dir_as, write_episode_dir};
 
 /// Every file under `dir`, by relative path.
 fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
@@ -123,6 +123,46 @@ fn of_several_bad_frames_the_first_in_the_bag_is_reported() {
         }
     }
     assert!(!dir.path().join("out").join("bad").exists());
+}
+
+#[test]
+fn a_recording_whose_second_episode_cannot_be_written_leaves_no_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    // 24 frame times with the camera and the tools silent for 10 of them (367 ms > the 250 ms default)
+    // after frame 8: the recording splits into two episodes, `p7_gap-1` and `p7_gap-2`.
+    let kept = (0..24i64).filter(|i| !(9..19).contains(i));
+    let filtered = dir.path().join("split.mcap");
+    {
+        let mut w = Ros2BagWriter::create(&filtered, ChunkCompression::Zstd).unwrap();
+        let ci = RosMessage::CameraInfo(Box::new(synthetic::camera_info(4, 3)));
+        w.write("/camera/color/camera_info", &ci, T0).unwrap();
+        for i in kept {
+            let t = T0 + i * DT;
+            let s = (t - T0) as f64 / 1e9;
+            let ps = |pose| RosMessage::PoseStamped(PoseStamped { header: header(t, "base"), pose });
+            w.write("/tools/cauter/pose", &ps(synthetic::cauter_at(s)), t).unwrap();
+            w.write("/tools/grasper/pose", &ps(synthetic::grasper_at(s)), t).unwrap();
+            let js = JointState { header: header(t, ""), position: vec![0.5], ..Default::default() };
+            w.write("/tools/grasper/jaw", &RosMessage::JointState(js), t).unwrap();
+            w.write("/tools/cauter/cutting", &RosMessage::Bool(false), t).unwrap();
+            w.write("/camera/color/image_raw", &image(t, "rgb8", 4, 3, 3), t).unwrap();
+            w.write("/camera/depth/image_raw", &image(t, "16UC1", 4, 3, 2), t).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let out = dir.path().join("episodes");
+    let written = ingest_to_dir_as(&filtered, &DemoParams::default(), &out, "p7_gap").unwrap();
+    let ids: Vec<&str> = written.iter().map(|w| w.id.as_str()).collect();
+    assert_eq!(ids, ["p7_gap-1", "p7_gap-2"]);
+    assert_eq!(written.iter().map(|w| w.timestamps_ns.len()).collect::<Vec<_>>(), [9, 5]);
+    std::fs::remove_dir_all(&out).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    // Block the second episode's temporary directory with a file: writing it fails.
+    std::fs::write(out.join(format!(".p7_gap-2.tmp-{}", std::process::id())), b"in the way").unwrap();
+    let e = ingest_to_dir_as(&filtered, &DemoParams::default(), &out, "p7_gap").unwrap_err();
+    assert!(matches!(&e, DemoError::Io { path, .. } if path.starts_with(&out)), "{e}");
+    assert!(!out.join("p7_gap-1").exists(), "the first episode was left behind");
+    assert!(!out.join("p7_gap-2").exists());
 }
 
 fn about_z(a: f64) -> [f64; 4] {
