@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
-MODELS = [REPO / "sample-data/models/phantom-v1", REPO / "stages/segment/fixtures/parity"]
+MODELS = [REPO / "sample-data/models/phantom-v2", REPO / "stages/segment/fixtures/parity"]
 
 
 def read_safetensors(path):

@@ -3,7 +3,7 @@
 use surgforge_tests::*;
 
 fn model() -> String {
-    repo().join("sample-data/models/phantom-v1").to_string_lossy().into_owned()
+    repo().join("sample-data/models/phantom-v2").to_string_lossy().into_owned()
 }
 
 /// Appends `[stages.segment]` with `body` to the sandbox's manifest.
@@ -84,7 +84,7 @@ fn provided_labels_pass_through_unchanged_and_are_required() {
     );
     let rec = record(&evaluated, "case_00002", "segment");
     assert!(rec["metrics"]["evaluation"]["kidney"]["dice"].as_f64().unwrap() > 0.9, "{rec}");
-    assert_eq!(rec["metrics"]["unet"]["model"], "phantom-v1");
+    assert_eq!(rec["metrics"]["unet"]["model"], "phantom-v2");
 
     // A patient without labels cannot use "provided": its error names the patient, the stage and why.
     let m = std::fs::read_to_string(sb.manifest()).unwrap();
@@ -173,11 +173,10 @@ fn single_file_segment_writes_labels_on_the_ct_grid() {
     assert!(!out2.exists());
 }
 
-/// The CI bar is mean Dice ≥ 0.90 (kidney) and ≥ 0.75 (tumour) on three unseen phantoms. The
-/// shipped phantom-v1 meets the kidney bar and finds no tumour yet (stages/segment/README.md), so the
-/// tumour is checked for being evaluated and reported, not against 0.75: that bar is open work.
+/// The CI bar: the shipped model's mean Dice ≥ 0.90 (kidney) and ≥ 0.75 (tumour) on three
+/// phantoms it never saw (the full table on ten is in stages/segment/README.md).
 #[test]
-fn segmenter_eval_reports_dice_on_three_unseen_phantoms_and_meets_the_kidney_bar() {
+fn segmenter_eval_on_three_unseen_phantoms_meets_the_ci_bar() {
     let dir = tempfile::tempdir().unwrap();
     // Seeds 2000.. were never used in training (100–119) or in the model's own evaluation (1000–1009).
     let o = pipeline(&[
@@ -212,6 +211,8 @@ fn segmenter_eval_reports_dice_on_three_unseen_phantoms_and_meets_the_kidney_bar
     assert_eq!(table["rows"].as_array().unwrap().len(), 3);
     let kidney = table["mean_dice"]["kidney"].as_f64().unwrap();
     assert!(kidney >= 0.90, "mean kidney Dice {kidney}: {table}");
+    let tumour = table["mean_dice"]["tumor"].as_f64().unwrap();
+    assert!(tumour >= 0.75, "mean tumour Dice {tumour}: {table}");
     for row in table["rows"].as_array().unwrap() {
         let k = &row["labels"]["kidney"];
         assert!(k["hd95_mm"].as_f64().unwrap() < 10.0, "{row}");

@@ -1,6 +1,7 @@
 //! Trains the phantom model and evaluates it on unseen phantoms.
 //!
 //!     cargo run --release -p surgforge-segment --example phantom -- train OUT [EPOCHS] [TIME_LIMIT_S]
+//!     cargo run --release -p surgforge-segment --example phantom -- train-2d OUT [EPOCHS] [TIME_LIMIT_S]
 //!     cargo run --release -p surgforge-segment --example phantom -- eval MODEL_DIR [FIRST_SEED] [COUNT]
 //!     cargo run --release -p surgforge-segment --example phantom -- resave MODEL_DIR OUT_DIR
 //!
@@ -10,7 +11,9 @@
 use std::path::Path;
 use std::time::Instant;
 use surgforge_ct::phantom::{PhantomParams, make_phantom};
-use surgforge_segment::{InferenceOptions, Model, TrainConfig, TrainEvent, cpu_device, dice, hd95, segment, train};
+use surgforge_segment::{
+    InferenceOptions, Model, TrainConfig, TrainEvent, UNetConfig, cpu_device, dice, hd95, segment, train,
+};
 
 fn phantom(seed: u64) -> (surgforge_ct::Volume<i16>, surgforge_ct::LabelMap) {
     let p = make_phantom(&PhantomParams {
@@ -26,17 +29,36 @@ fn phantom(seed: u64) -> (surgforge_ct::Volume<i16>, surgforge_ct::LabelMap) {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     match args.get(1).map(String::as_str) {
-        Some("train") => {
+        Some(mode @ ("train" | "train-2d")) => {
             let out = Path::new(&args[2]);
             let epochs = args.get(3).map_or(30, |s| s.parse().expect("EPOCHS"));
             let limit = args.get(4).map(|s| s.parse::<f64>().expect("TIME_LIMIT_S"));
             let cases: Vec<_> = (100..120).map(phantom).collect();
-            let cfg = TrainConfig {
-                name: "phantom-v1".into(),
-                spacing_mm: Some([5.0, 2.8, 2.8]),
-                epochs,
-                time_limit_s: limit,
-                ..TrainConfig::default()
+            let cfg = if mode == "train" {
+                // phantom-v1: the 3D network.
+                TrainConfig {
+                    name: "phantom-v1".into(),
+                    spacing_mm: Some([5.0, 2.8, 2.8]),
+                    epochs,
+                    time_limit_s: limit,
+                    ..TrainConfig::default()
+                }
+            } else {
+                // phantom-v2: the slice-wise network (nnU-Net's 2d configuration), ~10× the patches per
+                // second of the 3D one on a CPU, half of them forced onto a random present class.
+                TrainConfig {
+                    name: "phantom-v2".into(),
+                    architecture: UNetConfig::plain_2d(1, 4, &[16, 32, 64, 128]),
+                    patch_size: [1, 80, 96],
+                    spacing_mm: Some([5.0, 2.8, 2.8]),
+                    mirror_axes: vec![1, 2],
+                    batch_size: 16,
+                    iterations_per_epoch: 100,
+                    foreground_oversampling: 0.5,
+                    epochs,
+                    time_limit_s: limit,
+                    ..TrainConfig::default()
+                }
             };
             let t = Instant::now();
             let summary = train(&cases, &cfg, out, |e| match e {
@@ -83,7 +105,7 @@ fn main() {
                 &surgforge_segment::UNetConfig::plain_3d(1, 4, &[16, 32, 64, 128, 256]),
                 &device,
             );
-            let data: Vec<f32> = (0..96 * 96 * 96).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect();
+            let data: Vec<f32> = (0..96 * 96 * 96u64).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect();
             let mut times = Vec::new();
             for r in 0..=runs {
                 let t = Instant::now();
@@ -102,7 +124,7 @@ fn main() {
             if args.get(3).map(String::as_str) == Some("window") {
                 let image = Grid {
                     dims: [128, 256, 256],
-                    data: (0..128 * 256 * 256).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect(),
+                    data: (0..128 * 256 * 256u64).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect(),
                 };
                 let opts = WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1 };
                 let t = Instant::now();
@@ -116,7 +138,9 @@ fn main() {
             model.save(Path::new(&args[3])).expect("save");
         }
         _ => {
-            eprintln!("usage: phantom train OUT [EPOCHS] [TIME_LIMIT_S] | phantom eval MODEL_DIR [FIRST_SEED] [COUNT]")
+            eprintln!(
+                "usage: phantom train|train-2d OUT [EPOCHS] [TIME_LIMIT_S] | phantom eval MODEL_DIR [FIRST_SEED] [COUNT]"
+            )
         }
     }
 }
