@@ -11,9 +11,9 @@
 mod peer_frames;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use peer_frames::{cpu_seconds, inputs, peer_frames, walk_size};
+use peer_frames::{cpu_seconds, decoded_episodes, inputs, peer_frames, walk_size};
 use surgforge_shard::synthetic::synthetic_inputs;
-use surgforge_shard::{EpisodeInput, FrameImages, ShardParams, write_dataset};
+use surgforge_shard::{EpisodeInput, ShardParams, write_dataset};
 
 fn bench(c: &mut Criterion) {
     let n: usize = std::env::var("SHARD_BENCH_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(2000);
@@ -56,30 +56,7 @@ fn bench(c: &mut Criterion) {
     // From raw pixels: PNG encoding (image crate, fast) + shards + MCAPs, 4 patients; compare with
     // the peer's Pillow encode time per frame plus its writer.
     if let Some(eps) = peer_frames(n, 4) {
-        let raw: Vec<(String, surgforge_demos::Episode)> = eps
-            .iter()
-            .map(|e| {
-                let FrameImages::Memory { color_png, depth_png: Some(depth_png) } = &e.images else {
-                    unreachable!("peer frames are in memory with depth")
-                };
-                let frames = (0..e.frames())
-                    .map(|i| surgforge_demos::Frame {
-                        timestamp_ns: e.timestamps_ns[i],
-                        color: surgforge_demos::pixels::decode_rgb_file(&color_png[i]).expect("peer PNG"),
-                        depth: Some(surgforge_demos::pixels::decode_depth_file(&depth_png[i], 1.0).expect("peer PNG")),
-                    })
-                    .collect();
-                let ep = surgforge_demos::Episode {
-                    id: e.episode_id.clone(),
-                    frames,
-                    states: e.states.clone(),
-                    actions: e.actions.clone(),
-                    camera_info: None,
-                    report: Default::default(),
-                };
-                (e.patient_id.clone(), ep)
-            })
-            .collect();
+        let raw = decoded_episodes(&eps);
         let params = ShardParams { row_group_rows: 100, ..Default::default() };
         let out = tmp.path().join("from-pixels");
         let run = || {

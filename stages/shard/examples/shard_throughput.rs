@@ -4,8 +4,10 @@
 //!
 //! ```text
 //! throughput [--frames 2000] [--runs 5] [--patients 1] [--only parquet|parquet+mcap] [--out DIR]
-//!            [--mcap-zstd-level 1] [--threads N] [--remove-first]
+//!            [--mcap-zstd-level 1] [--threads N] [--remove-first] [--from-pixels]
 //! ```
+//! `--from-pixels` times PNG encoding of decoded frames plus the parquet shard instead (the work of
+//! the peer's Pillow encode + pyarrow write).
 //! `--remove-first` deletes the previous run's output at the start of each timed run (timed), as
 //! the peer's writers truncate their previous file: on this VM, memory freed more than ~2 s ago
 //! has been handed back to the host (virtio-balloon free page reporting) and costs a host fault
@@ -22,8 +24,8 @@ mod peer_frames;
 
 use std::time::Instant;
 
-use peer_frames::{cpu_seconds, inputs, machine_busy_seconds, peer_frames, wait_quiet, walk_size};
-use surgforge_shard::{ShardParams, write_dataset};
+use peer_frames::{cpu_seconds, decoded_episodes, inputs, machine_busy_seconds, peer_frames, wait_quiet, walk_size};
+use surgforge_shard::{EpisodeInput, ShardParams, write_dataset};
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
@@ -54,16 +56,28 @@ fn main() {
         eprintln!("throughput: peer frames for n = {n} not found under $PEERS_DIR/data/frames");
         std::process::exit(1);
     };
+    // "from-pixels": the same frames decoded once (untimed); each timed run PNG-encodes them (rayon,
+    // the demos stage's encoder) and writes the parquet shard, the work of a Pillow + pyarrow writer.
+    let raw = args.iter().any(|a| a == "--from-pixels").then(|| decoded_episodes(&eps));
     let data = inputs(eps);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let mut results = serde_json::Map::new();
-    for (label, mcap) in [("parquet", false), ("parquet+mcap", true)] {
-        if only.as_deref().is_some_and(|o| o != label) {
+    for (label, mcap) in [("parquet", false), ("parquet+mcap", true), ("from-pixels", false)] {
+        if only.as_deref().is_some_and(|o| o != label) || (label == "from-pixels") != raw.is_some() {
             continue;
         }
+        let encode_and_write = |out: &std::path::Path, params: &ShardParams| {
+            if let Some(raw) = &raw {
+                let episodes: Vec<EpisodeInput> =
+                    raw.iter().map(|(p, ep)| EpisodeInput::from_episode(p, p, ep).expect("encode")).collect();
+                write_dataset(&inputs(episodes), params, None, out).expect("write_dataset")
+            } else {
+                write_dataset(&data, params, None, out).expect("write_dataset")
+            }
+        };
         let params = ShardParams { row_group_rows: 100, write_mcap: mcap, mcap_zstd_level, ..defaults.clone() };
         let out = out_root.join(format!("{label}-{patients}"));
-        write_dataset(&data, &params, None, &out).expect("write_dataset (warm-up)");
+        encode_and_write(&out, &params);
         let (mut walls, mut cpus, mut foreign) = (vec![], vec![], vec![]);
         for _ in 0..runs {
             wait_quiet();
@@ -71,7 +85,7 @@ fn main() {
             if remove_first {
                 std::fs::remove_dir_all(&out).expect("remove the previous output");
             }
-            write_dataset(&data, &params, None, &out).expect("write_dataset");
+            encode_and_write(&out, &params);
             let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
             walls.push(wall);
             cpus.push(cpu);

@@ -61,6 +61,34 @@ pub fn peer_frames(n: usize, patients: usize) -> Option<Vec<EpisodeInput>> {
     Some(out)
 }
 
+/// The peers' frames decoded back to pixels, as demos episodes (patient id, episode): the input of
+/// "from raw pixels" runs, where PNG encoding is part of the work (as Pillow's is the peer's).
+pub fn decoded_episodes(eps: &[EpisodeInput]) -> Vec<(String, surgforge_demos::Episode)> {
+    eps.iter()
+        .map(|e| {
+            let FrameImages::Memory { color_png, depth_png: Some(depth_png) } = &e.images else {
+                unreachable!("peer frames are in memory with depth")
+            };
+            let frames = (0..e.frames())
+                .map(|i| surgforge_demos::Frame {
+                    timestamp_ns: e.timestamps_ns[i],
+                    color: surgforge_demos::pixels::decode_rgb_file(&color_png[i]).expect("peer PNG"),
+                    depth: Some(surgforge_demos::pixels::decode_depth_file(&depth_png[i], 1.0).expect("peer PNG")),
+                })
+                .collect();
+            let ep = surgforge_demos::Episode {
+                id: e.episode_id.clone(),
+                frames,
+                states: e.states.clone(),
+                actions: e.actions.clone(),
+                camera_info: None,
+                report: Default::default(),
+            };
+            (e.patient_id.clone(), ep)
+        })
+        .collect()
+}
+
 pub fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
     DatasetInputs {
         info: DatasetInfo {
