@@ -84,10 +84,20 @@ fn write_bag(
     color_encoding: &dyn Fn(i64) -> &'static str,
     extra: &mut dyn FnMut(&mut Ros2BagWriter, i64, i64),
 ) {
+    write_bag_at(path, 0..frames, color_encoding, extra)
+}
+
+/// [`write_bag`] at the 30 Hz frame indices `indices` only (a gap where some are left out).
+fn write_bag_at(
+    path: &Path,
+    indices: impl Iterator<Item = i64>,
+    color_encoding: &dyn Fn(i64) -> &'static str,
+    extra: &mut dyn FnMut(&mut Ros2BagWriter, i64, i64),
+) {
     let mut w = Ros2BagWriter::create(path, ChunkCompression::Zstd).unwrap();
     let ci = RosMessage::CameraInfo(Box::new(synthetic::camera_info(4, 3)));
     w.write("/camera/color/camera_info", &ci, T0).unwrap();
-    for i in 0..frames {
+    for i in indices {
         let t = T0 + i * DT;
         extra(&mut w, i, t);
         let s = (t - T0) as f64 / 1e9;
@@ -130,26 +140,8 @@ fn a_recording_whose_second_episode_cannot_be_written_leaves_no_episode() {
     let dir = tempfile::tempdir().unwrap();
     // 24 frame times with the camera and the tools silent for 10 of them (367 ms > the 250 ms default)
     // after frame 8: the recording splits into two episodes, `p7_gap-1` and `p7_gap-2`.
-    let kept = (0..24i64).filter(|i| !(9..19).contains(i));
     let filtered = dir.path().join("split.mcap");
-    {
-        let mut w = Ros2BagWriter::create(&filtered, ChunkCompression::Zstd).unwrap();
-        let ci = RosMessage::CameraInfo(Box::new(synthetic::camera_info(4, 3)));
-        w.write("/camera/color/camera_info", &ci, T0).unwrap();
-        for i in kept {
-            let t = T0 + i * DT;
-            let s = (t - T0) as f64 / 1e9;
-            let ps = |pose| RosMessage::PoseStamped(PoseStamped { header: header(t, "base"), pose });
-            w.write("/tools/cauter/pose", &ps(synthetic::cauter_at(s)), t).unwrap();
-            w.write("/tools/grasper/pose", &ps(synthetic::grasper_at(s)), t).unwrap();
-            let js = JointState { header: header(t, ""), position: vec![0.5], ..Default::default() };
-            w.write("/tools/grasper/jaw", &RosMessage::JointState(js), t).unwrap();
-            w.write("/tools/cauter/cutting", &RosMessage::Bool(false), t).unwrap();
-            w.write("/camera/color/image_raw", &image(t, "rgb8", 4, 3, 3), t).unwrap();
-            w.write("/camera/depth/image_raw", &image(t, "16UC1", 4, 3, 2), t).unwrap();
-        }
-        w.finish().unwrap();
-    }
+    write_bag_at(&filtered, (0..24i64).filter(|i| !(9..19).contains(i)), &|_| "rgb8", &mut |_, _, _| {});
     let out = dir.path().join("episodes");
     let written = ingest_to_dir_as(&filtered, &DemoParams::default(), &out, "p7_gap").unwrap();
     let ids: Vec<&str> = written.iter().map(|w| w.id.as_str()).collect();
