@@ -309,6 +309,25 @@ fn mesh_one(
     Ok(ExitCode::SUCCESS)
 }
 
+/// A single-file command's outcome: its report on stdout (`--json`, or plain lines) and exit 0, or
+/// `error: ...` on stderr and exit 1.
+fn single_file_report(report: Result<serde_json::Value, String>, json: bool) -> anyhow::Result<ExitCode> {
+    match report {
+        Ok(v) => {
+            if json {
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                print_plain(&v, "");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            Ok(ExitCode::from(1))
+        }
+    }
+}
+
 /// A JSON report as indented `key: value` lines.
 fn print_plain(v: &serde_json::Value, indent: &str) {
     match v {
@@ -607,20 +626,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             }
             Ok(if problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(2) })
         }
-        Command::Inspect { file, json } => match pipeline::inspect::inspect(&file) {
-            Ok(v) => {
-                if json {
-                    println!("{}", serde_json::to_string_pretty(&v)?);
-                } else {
-                    print_plain(&v, "");
-                }
-                Ok(ExitCode::SUCCESS)
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                Ok(ExitCode::from(1))
-            }
-        },
+        Command::Inspect { file, json } => single_file_report(pipeline::inspect::inspect(&file), json),
         Command::SynthDemos { manifest, out, patients, episodes, seed, json } => {
             let manifest = load(&manifest)?;
             let selected = select(&manifest, &patients)?;
@@ -672,20 +678,8 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Segment { ct, model, out, overlap, mirroring, json } => {
             let opts = SegmentParams { overlap, mirroring, ..SegmentParams::default() }.inference_options()?;
-            match pipeline::segmenter::segment_file(&ct, &model, &out, &opts) {
-                Ok(report) => {
-                    if json {
-                        println!("{}", serde_json::to_string_pretty(&report)?);
-                    } else {
-                        print_plain(&report, "");
-                    }
-                    Ok(ExitCode::SUCCESS)
-                }
-                Err(e) => {
-                    eprintln!("error: {e:#}");
-                    Ok(ExitCode::from(1))
-                }
-            }
+            let report = pipeline::segmenter::segment_file(&ct, &model, &out, &opts).map_err(|e| format!("{e:#}"));
+            single_file_report(report, json)
         }
         Command::Segmenter { command } => segmenter(command),
         Command::Mesh { labels, label, out, set, json } => mesh_one(&labels, label, &out, &set, json),

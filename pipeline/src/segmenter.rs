@@ -16,21 +16,11 @@ use surgforge_ct::{LabelMap, Volume, nifti};
 use surgforge_segment::stage::{LabelAgreement, agreement};
 use surgforge_segment::{InferenceOptions, LabelSpec, Model, SegmentParams, TrainConfig, TrainEvent, cpu_device};
 
-/// Reads a CT the way the ct stage does: a NIfTI file, or a folder of DICOM slices.
-pub fn read_ct(path: &Path) -> anyhow::Result<Volume<i16>> {
-    if path.is_dir() {
-        let series = surgforge_ct::dicom::read_series(path).map_err(|e| anyhow::anyhow!("{e}"))?;
-        Ok(series.volume)
-    } else {
-        Ok(nifti::read_hu(path)?)
-    }
-}
-
 /// `pipeline segment`: segments `ct` with `model` into `out` (written whole, then renamed into place).
 pub fn segment_file(ct: &Path, model: &Path, out: &Path, opts: &InferenceOptions) -> anyhow::Result<serde_json::Value> {
     let started = std::time::Instant::now();
     let model = Model::load(model, &cpu_device())?;
-    let volume = read_ct(ct)?;
+    let volume = surgforge_ct::stage::read_ct(ct)?;
     let read_s = started.elapsed().as_secs_f64();
     let labels =
         surgforge_segment::segment(&volume, &model, opts).map_err(|e| anyhow::anyhow!("{}: {e}", ct.display()))?;
@@ -76,10 +66,8 @@ pub fn labelled_cases(manifest: &Manifest) -> anyhow::Result<Vec<(String, Volume
         .map(|p| {
             let dir = PatientStore::new(&manifest.out, &p.id).stage_dir(surgforge_ct::stage::NAME);
             let ct = nifti::read_hu(&dir.join(surgforge_ct::stage::CT_FILE))?;
-            let labels_path = dir.join(surgforge_ct::stage::LABELS_FILE);
-            let labels = nifti::read(&labels_path)?
-                .to_labels()
-                .map_err(|e| anyhow::anyhow!("patient {}: {}: {e}", p.id, labels_path.display()))?;
+            let labels = stages::read_label_map(&dir.join(surgforge_ct::stage::LABELS_FILE))
+                .map_err(|e| anyhow::anyhow!("patient {}: {e}", p.id))?;
             Ok((p.id.clone(), ct, labels))
         })
         .collect()

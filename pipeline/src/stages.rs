@@ -150,7 +150,7 @@ impl Stage for SegmentStage {
 }
 
 /// Reads a label map written by an upstream stage.
-fn read_label_map(path: &Path) -> anyhow::Result<surgforge_ct::LabelMap> {
+pub(crate) fn read_label_map(path: &Path) -> anyhow::Result<surgforge_ct::LabelMap> {
     surgforge_ct::nifti::read(path)?.to_labels().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 

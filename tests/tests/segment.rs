@@ -6,6 +6,24 @@ fn model() -> String {
     repo().join("sample-data/models/phantom-v2").to_string_lossy().into_owned()
 }
 
+/// Phantoms made by `synth-ct --out dir/data <synth_args>`, and `dir/m.toml` naming them as labelled
+/// patients, with `labels` as its `[labels]` and `stages` (whole tables) before the patient set.
+fn phantom_manifest(dir: &std::path::Path, synth_args: &[&str], labels: &str, stages: &str) -> std::path::PathBuf {
+    let data = dir.join("data");
+    let o = pipeline(&[&["synth-ct", "--out", data.to_str().unwrap()], synth_args].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let manifest = dir.join("m.toml");
+    std::fs::write(
+        &manifest,
+        format!(
+            "[dataset]\nname = \"e\"\nversion = \"0.1.0\"\nout = \"out\"\n\n[labels]\n{labels}\n\n{stages}\
+             [[patient_sets]]\nglob = \"data/case_*/imaging.nii.gz\"\nid_from = \"{{parent}}\"\nlabels = \"{{dir}}/segmentation.nii.gz\"\n"
+        ),
+    )
+    .unwrap();
+    manifest
+}
+
 /// Appends `[stages.segment]` with `body` to the sandbox's manifest.
 fn with_segment(sb: &Sandbox, body: &str) {
     let mut m = std::fs::read_to_string(sb.manifest()).unwrap();
@@ -179,32 +197,12 @@ fn single_file_segment_writes_labels_on_the_ct_grid() {
 fn segmenter_eval_on_three_unseen_phantoms_meets_the_ci_bar() {
     let dir = tempfile::tempdir().unwrap();
     // Seeds 2000.. were never used in training (100–119) or in the model's own evaluation (1000–1009).
-    let o = pipeline(&[
-        "synth-ct",
-        "--out",
-        dir.path().join("data").to_str().unwrap(),
-        "--cases",
-        "3",
-        "--seed",
-        "2000",
-        "--shape",
-        "128,96,40",
-        "--spacing",
-        "2.8,2.8,5.0",
-        "--cyst",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let manifest = dir.path().join("m.toml");
-    std::fs::write(
-        &manifest,
-        format!(
-            "[dataset]\nname = \"e\"\nversion = \"0.1.0\"\nout = \"out\"\n\n[labels]\nkidney = 1\ntumor = 2\ncyst = 3\n\n\
-             [stages.segment]\nmethod = \"unet\"\nmodel = {:?}\n\n[[patient_sets]]\nglob = \"data/case_*/imaging.nii.gz\"\n\
-             id_from = \"{{parent}}\"\nlabels = \"{{dir}}/segmentation.nii.gz\"\n",
-            model()
-        ),
-    )
-    .unwrap();
+    let manifest = phantom_manifest(
+        dir.path(),
+        &["--cases", "3", "--seed", "2000", "--shape", "128,96,40", "--spacing", "2.8,2.8,5.0", "--cyst"],
+        "kidney = 1\ntumor = 2\ncyst = 3",
+        &format!("[stages.segment]\nmethod = \"unet\"\nmodel = {:?}\n\n", model()),
+    );
     let o = pipeline(&["segmenter", "eval", "--manifest", manifest.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", text(&o));
     let table: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -228,27 +226,12 @@ fn segmenter_eval_on_three_unseen_phantoms_meets_the_ci_bar() {
 #[test]
 fn segmenter_train_writes_a_loadable_model_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
-    let o = pipeline(&[
-        "synth-ct",
-        "--out",
-        dir.path().join("data").to_str().unwrap(),
-        "--cases",
-        "3",
-        "--seed",
-        "7",
-        "--shape",
-        "48,40,16",
-        "--spacing",
-        "7,7,12",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let manifest = dir.path().join("m.toml");
-    std::fs::write(
-        &manifest,
-        "[dataset]\nname = \"e\"\nversion = \"0.1.0\"\nout = \"out\"\n\n[labels]\nkidney = 1\ntumor = 2\n\n\
-         [[patient_sets]]\nglob = \"data/case_*/imaging.nii.gz\"\nid_from = \"{parent}\"\nlabels = \"{dir}/segmentation.nii.gz\"\n",
-    )
-    .unwrap();
+    let manifest = phantom_manifest(
+        dir.path(),
+        &["--cases", "3", "--seed", "7", "--shape", "48,40,16", "--spacing", "7,7,12"],
+        "kidney = 1\ntumor = 2",
+        "",
+    );
     let config = dir.path().join("train.toml");
     std::fs::write(
         &config,

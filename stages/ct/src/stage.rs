@@ -65,17 +65,22 @@ fn fmt_affine(a: &Affine) -> String {
     format!("[{}]", rows.join(", "))
 }
 
+/// Reads a patient's CT as HU: a NIfTI file, or a folder of DICOM slices.
+pub fn read_ct(path: &Path) -> Result<Volume<i16>, CtError> {
+    if path.is_dir() {
+        // A DICOM series: already HU on a RAS+ world affine (LPS converted by the reader).
+        Ok(crate::dicom::read_series(path).map_err(|e| CtError { file: e.path, problem: e.problem })?.volume)
+    } else {
+        // Straight to HU: peak memory stays near the decoded volume's size.
+        nifti::read_hu(path).map_err(|e| CtError { file: e.path, problem: e.problem })
+    }
+}
+
 /// Reads, reorients to RAS+, optionally resamples and clips, and writes the canonical volumes into
 /// `out_dir`. Returns the record's metrics.
 pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde_json::Value, CtError> {
     let nifti_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
-    let source = if inputs.ct.is_dir() {
-        // A DICOM series: already HU on a RAS+ world affine (LPS converted by the reader).
-        crate::dicom::read_series(inputs.ct).map_err(|e| CtError { file: e.path, problem: e.problem })?.volume
-    } else {
-        // Straight to HU: peak memory stays near the decoded volume's size.
-        nifti::read_hu(inputs.ct).map_err(nifti_err)?
-    };
+    let source = read_ct(inputs.ct)?;
     let labels = match inputs.labels {
         Some(path) => {
             let lab = nifti::read(path).map_err(nifti_err)?.to_labels().map_err(err(path))?;

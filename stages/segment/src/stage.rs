@@ -132,7 +132,9 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
     };
     let provided = if provided_path.exists() { Some(read_labels(&provided_path)?) } else { None };
     let mut warnings = Vec::new();
-    let (result, prediction) = match params.method {
+    // The record's per-label statistics of the result, taken where the result is at hand.
+    let stats = |labels: &LabelMap| surgforge_ct::stage::label_stats(labels, inputs.label_names);
+    let (result_stats, prediction) = match params.method {
         SegmentMethod::Provided => {
             let Some(provided) = &provided else {
                 return Err(SegmentError::invalid(
@@ -153,7 +155,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
                     }
                 },
             };
-            (provided.clone(), prediction)
+            (stats(provided), prediction)
         }
         SegmentMethod::Unet => {
             let model = inputs
@@ -161,7 +163,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
                 .ok_or_else(|| SegmentError::invalid("model", "method = \"unet\" needs `model` in [stages.segment]"))?;
             let p = predict(model, params, inputs)?;
             nifti::write(&out, &p.labels).map_err(|e| SegmentError::io(&e.path, e.problem))?;
-            (p.labels.clone(), Some(p))
+            (stats(&p.labels), Some(p))
         }
     };
     let evaluation = match (&prediction, &provided) {
@@ -171,7 +173,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
     };
     Ok(serde_json::json!({
         "method": params.method,
-        "labels": surgforge_ct::stage::label_stats(&result, inputs.label_names),
+        "labels": result_stats,
         "unet": prediction.map(|p| p.about),
         "evaluation": evaluation,
         "warnings": warnings,
