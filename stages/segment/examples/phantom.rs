@@ -95,9 +95,11 @@ fn main() {
         }
         Some("time") => {
             // The bench's two cases timed plainly (criterion needs 10 samples; a window pass takes minutes
-            // on a shared 2-core machine): `time RUNS [window]`.
+            // on a shared 2-core machine): `time RUNS [window] [burn]`. The patch is timed with both
+            // burn's operators and the CPU kernels; the window with the CPU kernels, or burn's with `burn`.
             use burn::prelude::*;
-            use surgforge_segment::inference::{WindowOptions, sliding_window};
+            use surgforge_segment::cpu::{Activations, CpuUNet};
+            use surgforge_segment::inference::{Kernels, WindowOptions, sliding_window};
             use surgforge_segment::preprocess::Grid;
             let runs: usize = args.get(2).map_or(3, |s| s.parse().expect("RUNS"));
             let device = cpu_device();
@@ -105,31 +107,42 @@ fn main() {
                 &surgforge_segment::UNetConfig::plain_3d(1, 4, &[16, 32, 64, 128, 256]),
                 &device,
             );
+            let cpu = CpuUNet::new(&net).expect("CPU kernels cover the bench network");
             let data: Vec<f32> = (0..96 * 96 * 96u64).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect();
-            let mut times = Vec::new();
-            for r in 0..=runs {
-                let t = Instant::now();
-                let x = Tensor::<5>::from_data(TensorData::new(data.clone(), [1, 1, 96, 96, 96]), &device);
-                let _ = net.forward(x).into_data();
-                if r > 0 {
-                    times.push(t.elapsed().as_secs_f64());
+            let median = |f: &mut dyn FnMut()| {
+                let mut times = Vec::new();
+                for r in 0..=runs {
+                    let t = Instant::now();
+                    f();
+                    if r > 0 {
+                        times.push(t.elapsed().as_secs_f64());
+                    }
                 }
+                times.sort_by(f64::total_cmp);
+                times[times.len() / 2]
+            };
+            let threads = rayon::current_num_threads();
+            if std::env::var_os("TIME_CPU_ONLY").is_none() {
+                let t = median(&mut || {
+                    let x = Tensor::<5>::from_data(TensorData::new(data.clone(), [1, 1, 96, 96, 96]), &device);
+                    let _ = net.forward(x).into_data();
+                });
+                println!("burn flex ops: patch_1x1x96x96x96 median {t:.3} s (runs {runs}, threads {threads})");
             }
-            times.sort_by(f64::total_cmp);
-            println!(
-                "burn flex: patch_1x1x96x96x96 median {:.3} s (runs {runs}, threads {})",
-                times[times.len() / 2],
-                rayon::current_num_threads()
-            );
+            let t = median(&mut || {
+                let _ = cpu.forward(&Activations::new(data.clone(), 1, 1, [96, 96, 96]));
+            });
+            println!("cpu kernels:   patch_1x1x96x96x96 median {t:.3} s (runs {runs}, threads {threads})");
             if args.get(3).map(String::as_str) == Some("window") {
+                let kernels = if args.get(4).map(String::as_str) == Some("burn") { Kernels::Burn } else { Kernels::Auto };
                 let image = Grid {
                     dims: [128, 256, 256],
                     data: (0..128 * 256 * 256u64).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect(),
                 };
-                let opts = WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1 };
+                let opts = WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1, kernels };
                 let t = Instant::now();
                 let _ = sliding_window(&net, &image, 4, &opts, &device);
-                println!("burn flex: sliding_window_256x256x128 {:.3} s (50 windows)", t.elapsed().as_secs_f64());
+                println!("{kernels:?}: sliding_window_256x256x128 {:.3} s (50 windows)", t.elapsed().as_secs_f64());
             }
         }
         Some("resave") => {

@@ -1,6 +1,7 @@
 //! Sliding-window inference (nnU-Net's): overlapping patches weighted by a Gaussian importance map,
 //! optional mirroring test-time augmentation, logits averaged, softmax.
 
+use crate::cpu::{Activations, CpuUNet};
 use crate::network::UNet;
 use crate::preprocess::Grid;
 use burn::prelude::*;
@@ -61,6 +62,19 @@ pub struct WindowOptions {
     pub mirror_axes: Vec<usize>,
     /// Windows run through the network at once.
     pub batch_size: usize,
+    /// Which operators run the network.
+    pub kernels: Kernels,
+}
+
+/// Which operators run the network's forward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kernels {
+    /// [`CpuUNet`]'s on the CPU (flex) device, burn's on any other (and for a network `CpuUNet`
+    /// does not cover).
+    #[default]
+    Auto,
+    /// burn's everywhere.
+    Burn,
 }
 
 /// Class probabilities `[C][D·H·W]` (flattened, class-major) of `image` under `net`.
@@ -100,11 +114,16 @@ pub fn sliding_window(net: &UNet, image: &Grid, num_classes: usize, opts: &Windo
     };
     let mut logits = vec![0.0f32; num_classes * voxels];
     let mut weights = vec![0.0f32; voxels];
+    // Every subset of the mirror axes (spatial axes 0..3).
     let mirrors: Vec<Vec<usize>> = {
         let axes = &opts.mirror_axes;
         (0..1usize << axes.len())
-            .map(|m| axes.iter().enumerate().filter(|(b, _)| m & (1 << b) != 0).map(|(_, &a)| a + 2).collect())
+            .map(|m| axes.iter().enumerate().filter(|(b, _)| m & (1 << b) != 0).map(|(_, &a)| a).collect())
             .collect()
+    };
+    let cpu = match opts.kernels {
+        Kernels::Auto if *device == Device::flex() => CpuUNet::new(net).ok(),
+        _ => None,
     };
     for chunk in starts.chunks(opts.batch_size.max(1)) {
         let mut input = Vec::with_capacity(chunk.len() * plen);
@@ -116,23 +135,41 @@ pub fn sliding_window(net: &UNet, image: &Grid, num_classes: usize, opts: &Windo
                 }
             }
         }
-        let x = Tensor::<5>::from_data(TensorData::new(input, [chunk.len(), 1, patch[0], patch[1], patch[2]]), device);
-        let mut sum: Option<Tensor<5>> = None;
-        for axes in &mirrors {
-            let flip = |mut t: Tensor<5>| {
-                for &a in axes {
-                    t = t.flip([a]);
+        let out = match &cpu {
+            Some(cpu) => {
+                let x = Activations::new(input, chunk.len(), 1, patch);
+                let mut sum = vec![0.0f32; chunk.len() * num_classes * plen];
+                for axes in &mirrors {
+                    let y = cpu.forward(&x.flipped(axes)).flipped(axes);
+                    sum.iter_mut().zip(&y.data).for_each(|(s, v)| *s += v);
                 }
-                t
-            };
-            let y = flip(net.forward(flip(x.clone())));
-            sum = Some(match sum {
-                None => y,
-                Some(s) => s + y,
-            });
-        }
-        let out = sum.expect("at least the unmirrored pass") / mirrors.len() as f64;
-        let out = out.into_data().try_into_vec::<f32>().expect("f32 logits");
+                let n = mirrors.len() as f32;
+                sum.iter_mut().for_each(|s| *s /= n);
+                sum
+            }
+            None => {
+                let x = Tensor::<5>::from_data(
+                    TensorData::new(input, [chunk.len(), 1, patch[0], patch[1], patch[2]]),
+                    device,
+                );
+                let mut sum: Option<Tensor<5>> = None;
+                for axes in &mirrors {
+                    let flip = |mut t: Tensor<5>| {
+                        for &a in axes {
+                            t = t.flip([a + 2]);
+                        }
+                        t
+                    };
+                    let y = flip(net.forward(flip(x.clone())));
+                    sum = Some(match sum {
+                        None => y,
+                        Some(s) => s + y,
+                    });
+                }
+                let out = sum.expect("at least the unmirrored pass") / mirrors.len() as f64;
+                out.into_data().try_into_vec::<f32>().expect("f32 logits")
+            }
+        };
         for (b, s) in chunk.iter().enumerate() {
             for c in 0..num_classes {
                 let base = (b * num_classes + c) * plen;
@@ -197,6 +234,39 @@ mod tests {
         assert_eq!(window_starts(128, 64, 0.5), vec![0, 32, 64]);
         assert_eq!(window_starts(100, 64, 0.5), vec![0, 18, 36]);
         assert_eq!(window_starts(100, 64, 0.0), vec![0, 36]);
+    }
+
+    #[test]
+    fn cpu_kernels_and_burn_give_the_same_probabilities_with_mirroring_and_batches() {
+        use crate::architecture::UNetConfig;
+        let device = Device::flex();
+        let net = UNet::new(&UNetConfig::plain_3d(1, 3, &[4, 8]), &device);
+        let dims = [6, 20, 18];
+        let mut s = 5u64;
+        let data = (0..dims.iter().product::<usize>())
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect();
+        let image = Grid { dims, data };
+        let run = |kernels| {
+            let opts = WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![0, 2], batch_size: 3, kernels };
+            sliding_window(&net, &image, 3, &opts, &device)
+        };
+        let (cpu, burn) = (run(Kernels::Auto), run(Kernels::Burn));
+        assert_eq!(cpu.len(), 3 * 6 * 20 * 18);
+        let worst = cpu.iter().zip(&burn).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "largest probability difference {worst}");
+        // The mirrored passes matter: without them the probabilities change.
+        let plain = sliding_window(
+            &net,
+            &image,
+            3,
+            &WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![], batch_size: 3, kernels: Kernels::Auto },
+            &device,
+        );
+        assert!(plain.iter().zip(&cpu).any(|(a, b)| (a - b).abs() > 1e-4));
     }
 
     #[test]

@@ -22,6 +22,7 @@
 
 pub mod architecture;
 pub mod augment;
+pub mod cpu;
 pub mod error;
 pub mod inference;
 pub mod metrics;
@@ -45,7 +46,7 @@ pub use segment::{InferenceOptions, SegmentMethod, SegmentParams, segment};
 pub use train::{TrainConfig, TrainEvent, TrainSummary, train};
 
 /// The `segment` stage's version: bump it when the same inputs would give different labels.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// The CPU device every build has.
 pub fn cpu_device() -> Device {

@@ -1,7 +1,7 @@
 //! The whole inference path: CT in, label map on the CT's grid out.
 
 use crate::error::SegmentError;
-use crate::inference::{WindowOptions, sliding_window};
+use crate::inference::{Kernels, WindowOptions, sliding_window};
 use crate::model::Model;
 use crate::postprocess::{PostProcess, postprocess};
 use crate::preprocess::{self, BODY_THRESHOLD_HU, kji};
@@ -126,6 +126,7 @@ pub fn segment(ct: &Volume<i16>, model: &Model, opts: &InferenceOptions) -> Resu
         overlap: opts.overlap,
         mirror_axes: if opts.mirroring { desc.mirror_axes.clone() } else { Vec::new() },
         batch_size: opts.batch_size,
+        kernels: Kernels::Auto,
     };
     let c = desc.architecture.num_classes;
     let probabilities = sliding_window(&model.net, &image, c, &window, &model.device);

@@ -8,7 +8,7 @@
 use crate::architecture::UNetConfig;
 use crate::augment::{Augmentation, Rng, TrainingCase, sample_patch};
 use crate::error::SegmentError;
-use crate::inference::{WindowOptions, sliding_window};
+use crate::inference::{Kernels, WindowOptions, sliding_window};
 use crate::model::{LabelSpec, MODEL_FORMAT, MODEL_FORMAT_VERSION, Model, ModelDescription, Normalization};
 use crate::network::UNet;
 use crate::preprocess::{self, BODY_THRESHOLD_HU, kji};
@@ -252,7 +252,7 @@ fn validate(
     let c = desc.architecture.num_classes;
     let mut inter = vec![0usize; c];
     let mut total = vec![0usize; c];
-    let opts = WindowOptions { patch: desc.patch_size, overlap, mirror_axes: vec![], batch_size: 1 };
+    let opts = WindowOptions { patch: desc.patch_size, overlap, mirror_axes: vec![], batch_size: 1, kernels: Kernels::Auto };
     for case in cases {
         let probs = sliding_window(net, &case.image, c, &opts, device);
         let n = case.classes.len();

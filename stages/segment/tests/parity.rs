@@ -1,8 +1,10 @@
 //! PyTorch parity: nnU-Net's PlainConvUNet with random weights (fixtures/make_parity.py) loaded into the
-//! burn network gives the same logits on the same input, to 1e-4 relative L2.
+//! burn network gives the same logits on the same input, to 1e-4 relative L2 — through burn's
+//! operators and through the CPU kernels (`surgforge_segment::cpu`) alike.
 
 use burn::prelude::*;
 use std::path::Path;
+use surgforge_segment::cpu::{Activations, CpuUNet};
 use surgforge_segment::{Model, cpu_device};
 
 fn read_tensor(bytes: &[u8], name: &str) -> (Vec<usize>, Vec<f32>) {
@@ -20,21 +22,51 @@ fn read_tensor(bytes: &[u8], name: &str) -> (Vec<usize>, Vec<f32>) {
     (shape, data)
 }
 
+fn relative_l2(got: &[f32], want: &[f32]) -> f64 {
+    assert_eq!(got.len(), want.len());
+    let num: f64 = got.iter().zip(want).map(|(a, b)| (*a as f64 - *b as f64).powi(2)).sum();
+    let den: f64 = want.iter().map(|b| (*b as f64).powi(2)).sum();
+    (num / den).sqrt()
+}
+
+struct Fixture {
+    model: Model,
+    input_shape: Vec<usize>,
+    input: Vec<f32>,
+    output_shape: Vec<usize>,
+    output: Vec<f32>,
+}
+
+fn fixture() -> Fixture {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/parity");
+    let model = Model::load(&dir, &cpu_device()).expect("parity model loads");
+    let io = std::fs::read(dir.join("io.safetensors")).expect("io fixture");
+    let (input_shape, input) = read_tensor(&io, "input");
+    let (output_shape, output) = read_tensor(&io, "output");
+    Fixture { model, input_shape, input, output_shape, output }
+}
+
 #[test]
 fn burn_matches_pytorch_plain_conv_unet() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/parity");
-    let device = cpu_device();
-    let model = Model::load(&dir, &device).expect("parity model loads");
-    let io = std::fs::read(dir.join("io.safetensors")).expect("io fixture");
-    let (xs, x) = read_tensor(&io, "input");
-    let (ys, y) = read_tensor(&io, "output");
-    let input = Tensor::<5>::from_data(TensorData::new(x, [xs[0], xs[1], xs[2], xs[3], xs[4]]), &device);
-    let out = model.net.forward(input);
-    assert_eq!(out.dims().to_vec(), ys);
-    let got = out.into_data().try_into_vec::<f32>().unwrap();
-    let num: f64 = got.iter().zip(&y).map(|(a, b)| (*a as f64 - *b as f64).powi(2)).sum();
-    let den: f64 = y.iter().map(|b| (*b as f64).powi(2)).sum();
-    let rel = (num / den).sqrt();
-    eprintln!("relative L2 {rel:.3e} over {} logits", y.len());
+    let f = fixture();
+    let s = &f.input_shape;
+    let input = Tensor::<5>::from_data(TensorData::new(f.input, [s[0], s[1], s[2], s[3], s[4]]), &f.model.device);
+    let out = f.model.net.forward(input);
+    assert_eq!(out.dims().to_vec(), f.output_shape);
+    let rel = relative_l2(&out.into_data().try_into_vec::<f32>().unwrap(), &f.output);
+    eprintln!("burn's operators: relative L2 {rel:.3e} over {} logits", f.output.len());
+    assert!(rel <= 1e-4, "relative L2 {rel}");
+}
+
+#[test]
+fn cpu_kernels_match_pytorch_plain_conv_unet() {
+    let f = fixture();
+    let s = &f.input_shape;
+    let cpu = CpuUNet::new(&f.model.net).expect("the CPU kernels cover PlainConvUNet");
+    let out = cpu.forward(&Activations::new(f.input, s[0], s[1], [s[2], s[3], s[4]]));
+    let shape = [out.batch, out.channels, out.dims[0], out.dims[1], out.dims[2]];
+    assert_eq!(shape.to_vec(), f.output_shape);
+    let rel = relative_l2(&out.data, &f.output);
+    eprintln!("CPU kernels: relative L2 {rel:.3e} over {} logits", f.output.len());
     assert!(rel <= 1e-4, "relative L2 {rel}");
 }
