@@ -12,6 +12,8 @@
 //! - [`preprocess`]: RAS+ orientation, crop to the body, resampling to the model's spacing, clipping to
 //!   the training foreground's 0.5–99.5 percentiles, z-normalisation;
 //! - [`inference`]: sliding window with Gaussian importance weighting, overlap 0.5, mirroring TTA;
+//! - [`cpu`]: the network's inference forward pass on the CPU with kernels of our own (burn's flex
+//!   convolutions are 2.6–3.5× PyTorch's time; these match it), used by the sliding window on the CPU;
 //! - [`postprocess`]: largest kidney components (≤ 2), lesions touching a kidney, holes filled;
 //! - [`train`]: Dice + cross-entropy, foreground oversampling, spatial and intensity augmentation;
 //! - [`weights`]: safetensors with nnU-Net's tensor names (PyTorch weights load as they are);
@@ -46,6 +48,7 @@ pub use segment::{InferenceOptions, SegmentMethod, SegmentParams, segment};
 pub use train::{TrainConfig, TrainEvent, TrainSummary, train};
 
 /// The `segment` stage's version: bump it when the same inputs would give different labels.
+/// 2: CPU inference through [`cpu::CpuUNet`] (logits within 1e-5 of burn's, not bit-identical).
 pub const VERSION: u32 = 2;
 
 /// The CPU device every build has.
