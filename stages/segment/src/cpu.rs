@@ -514,15 +514,9 @@ mod tests {
     }
 
     fn input(batch: usize, dims: [usize; 3], seed: u64) -> Activations {
-        let mut s = seed;
+        let mut rng = crate::augment::Rng(seed);
         let n = batch * dims.iter().product::<usize>();
-        let data = (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-            })
-            .collect();
-        Activations::new(data, batch, 1, dims)
+        Activations::new((0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect(), batch, 1, dims)
     }
 
     fn relative_l2(a: &[f32], b: &[f32]) -> f64 {

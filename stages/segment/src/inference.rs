@@ -242,13 +242,8 @@ mod tests {
         let device = Device::flex();
         let net = UNet::new(&UNetConfig::plain_3d(1, 3, &[4, 8]), &device);
         let dims = [6, 20, 18];
-        let mut s = 5u64;
-        let data = (0..dims.iter().product::<usize>())
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect();
+        let mut rng = crate::augment::Rng(5);
+        let data = (0..dims.iter().product::<usize>()).map(|_| rng.range(-1.0, 1.0) as f32).collect();
         let image = Grid { dims, data };
         let run = |kernels| {
             let opts = WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![0, 2], batch_size: 3, kernels };
