@@ -78,9 +78,9 @@ struct OutPtr(*mut f32);
 unsafe impl Send for OutPtr {}
 unsafe impl Sync for OutPtr {}
 impl OutPtr {
+    /// The element `offset` floats on (callers stay inside the buffer the pointer came from).
     fn at(self, offset: usize) -> *mut f32 {
-        // SAFETY: callers stay inside the buffer the pointer came from.
-        unsafe { self.0.add(offset) }
+        self.0.wrapping_add(offset)
     }
 }
 
@@ -236,14 +236,16 @@ impl Conv {
                 let r0 = t * rows_per_tile;
                 let r1 = (r0 + rows_per_tile).min(rows);
                 let n = (r1 - r0) * out[2];
-                COL.with_borrow_mut(|col| {
-                    if col.len() < k * n {
-                        col.resize(k * n, 0.0);
-                    }
-                    self.im2col(x, b, r0..r1, out, &mut col[..k * n]);
-                    let dst = ptr.at(b * self.cout * n_out + r0 * out[2]);
-                    matmul(self.cout, n, k, dst, n_out, &self.weight, [k, 1], &col[..k * n], n, par);
-                });
+                // Taken out of the thread-local, not borrowed: a thread waiting inside a threaded
+                // `gemm` may run another forward pass's tile meanwhile.
+                let mut col = COL.take();
+                if col.len() < k * n {
+                    col.resize(k * n, 0.0);
+                }
+                self.im2col(x, b, r0..r1, out, &mut col[..k * n]);
+                let dst = ptr.at(b * self.cout * n_out + r0 * out[2]);
+                matmul(self.cout, n, k, dst, n_out, &self.weight, [k, 1], &col[..k * n], n, par);
+                COL.set(col);
             };
             if jobs >= threads {
                 (0..jobs).into_par_iter().for_each(|job| run(job, Parallelism::None));
@@ -294,7 +296,9 @@ impl Conv {
                             let src = &xc[((id - pd) * h + ih - ph) * w..][..w];
                             seg[..lo].fill(0.0);
                             seg[hi..].fill(0.0);
-                            if sw == 1 {
+                            if lo == hi {
+                                // The padding is wider than the input: this kernel column sees none of it.
+                            } else if sw == 1 {
                                 seg[lo..hi].copy_from_slice(&src[lo + t - pw..hi + t - pw]);
                             } else {
                                 for (o, v) in seg[lo..hi].iter_mut().enumerate() {
@@ -346,10 +350,11 @@ impl Block {
             let ss: f64 = plane.chunks(1024).map(|s| s.iter().map(|&p| (p - m) * (p - m)).sum::<f32>() as f64).sum();
             let inv = 1.0 / (ss / v as f64 + self.eps).sqrt();
             let scale = (inv * self.gamma[ch] as f64) as f32;
-            let shift = self.beta[ch] - m * scale;
-            let slope = self.slope;
+            let (beta, slope) = (self.beta[ch], self.slope);
             plane.iter_mut().for_each(|p| {
-                let n = *p * scale + shift;
+                // (p − mean)·scale, not p·scale − mean·scale: a near-constant channel (scale up to
+                // 1/√eps) would lose the difference to cancellation.
+                let n = (*p - m) * scale + beta;
                 *p = if n >= 0.0 { n } else { n * slope };
             });
         });
@@ -496,7 +501,9 @@ impl CpuUNet {
             buffers.give(std::mem::replace(&mut low, run(stage, &joined)).data);
             buffers.give(joined.data);
         }
-        let logits = self.head.forward(&low, buffers);
+        // The logits leave with the caller: allocated at their own size, not a pooled buffer that
+        // fits (which would be a full-resolution one, gone from the pool on every call).
+        let logits = self.head.forward(&low, &Buffers::default());
         buffers.give(low.data);
         logits
     }
@@ -560,6 +567,18 @@ mod tests {
         cfg.strides = vec![[1, 1, 1], [2, 2, 2]];
         let net = UNet::new(&cfg, &device);
         let x = input(1, [6, 10, 14], 3);
+        let rel = relative_l2(&CpuUNet::new(&net).unwrap().forward(&x).data, &burn_forward(&net, &x, &device));
+        assert!(rel < 1e-5, "relative L2 {rel}");
+    }
+
+    #[test]
+    fn padding_wider_than_the_input_agrees_with_burn() {
+        // 5×5 kernels (padding 2) on a stage whose width is 1.
+        let device = Device::flex();
+        let mut cfg = UNetConfig::plain_2d(1, 2, &[4, 8]);
+        cfg.kernel_sizes = vec![[1, 5, 5], [1, 5, 5]];
+        let net = UNet::new(&cfg, &device);
+        let x = input(2, [1, 6, 2], 13);
         let rel = relative_l2(&CpuUNet::new(&net).unwrap().forward(&x).data, &burn_forward(&net, &x, &device));
         assert!(rel < 1e-5, "relative L2 {rel}");
     }
