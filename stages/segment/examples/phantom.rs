@@ -134,12 +134,14 @@ fn main() {
             });
             println!("cpu kernels:   patch_1x1x96x96x96 median {t:.3} s (runs {runs}, threads {threads})");
             if args.get(3).map(String::as_str) == Some("window") {
-                let kernels = if args.get(4).map(String::as_str) == Some("burn") { Kernels::Burn } else { Kernels::Auto };
+                let kernels =
+                    if args.get(4).map(String::as_str) == Some("burn") { Kernels::Burn } else { Kernels::Auto };
                 let image = Grid {
                     dims: [128, 256, 256],
                     data: (0..128 * 256 * 256u64).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect(),
                 };
-                let opts = WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1, kernels };
+                let opts =
+                    WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1, kernels };
                 let t = Instant::now();
                 let _ = sliding_window(&net, &image, 4, &opts, &device);
                 println!("{kernels:?}: sliding_window_256x256x128 {:.3} s (50 windows)", t.elapsed().as_secs_f64());

@@ -194,7 +194,9 @@ impl Conv {
         let pad = match c.padding.clone() {
             PaddingConfig3d::Explicit(a, b, d) => [a, b, d],
             PaddingConfig3d::Valid => [0, 0, 0],
-            PaddingConfig3d::Same if c.stride == [1, 1, 1] && kernel.iter().all(|k| k % 2 == 1) => kernel.map(|k| k / 2),
+            PaddingConfig3d::Same if c.stride == [1, 1, 1] && kernel.iter().all(|k| k % 2 == 1) => {
+                kernel.map(|k| k / 2)
+            }
             PaddingConfig3d::Same => return Err("'same' padding with a stride or an even kernel".into()),
         };
         Ok(Conv {
@@ -223,7 +225,18 @@ impl Conv {
             for b in 0..x.batch {
                 let xb = &x.data[b * self.cin * n_out..][..self.cin * n_out];
                 let dst = ptr.at(b * self.cout * n_out);
-                matmul(self.cout, n_out, self.cin, dst, n_out, &self.weight, [self.cin, 1], xb, n_out, Parallelism::Rayon(threads));
+                matmul(
+                    self.cout,
+                    n_out,
+                    self.cin,
+                    dst,
+                    n_out,
+                    &self.weight,
+                    [self.cin, 1],
+                    xb,
+                    n_out,
+                    Parallelism::Rayon(threads),
+                );
             }
         } else {
             let k = self.cin * self.kernel.iter().product::<usize>();
@@ -412,7 +425,18 @@ impl Up {
             let xb = &x.data[b * self.cin * n_in..][..self.cin * n_in];
             // z[(co, kernel offset)][input voxel] = Σ_ci w[ci][co][offset] · x[ci][voxel]
             let rows = self.cout * kvol;
-            matmul(rows, n_in, self.cin, z.as_mut_ptr(), n_in, &self.weight, [1, rows], xb, n_in, Parallelism::Rayon(threads));
+            matmul(
+                rows,
+                n_in,
+                self.cin,
+                z.as_mut_ptr(),
+                n_in,
+                &self.weight,
+                [1, rows],
+                xb,
+                n_in,
+                Parallelism::Rayon(threads),
+            );
             let yb = &mut y[b * self.cout * n_out..][..self.cout * n_out];
             yb.par_chunks_mut(n_out).enumerate().for_each(|(co, plane)| {
                 let bias = self.bias.as_ref().map_or(0.0, |v| v[co]);

@@ -246,7 +246,8 @@ mod tests {
         let data = (0..dims.iter().product::<usize>()).map(|_| rng.range(-1.0, 1.0) as f32).collect();
         let image = Grid { dims, data };
         let run = |kernels| {
-            let opts = WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![0, 2], batch_size: 3, kernels };
+            let opts =
+                WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![0, 2], batch_size: 3, kernels };
             sliding_window(&net, &image, 3, &opts, &device)
         };
         let (cpu, burn) = (run(Kernels::Auto), run(Kernels::Burn));
@@ -258,7 +259,13 @@ mod tests {
             &net,
             &image,
             3,
-            &WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![], batch_size: 3, kernels: Kernels::Auto },
+            &WindowOptions {
+                patch: [4, 16, 16],
+                overlap: 0.5,
+                mirror_axes: vec![],
+                batch_size: 3,
+                kernels: Kernels::Auto,
+            },
             &device,
         );
         assert!(plain.iter().zip(&cpu).any(|(a, b)| (a - b).abs() > 1e-4));

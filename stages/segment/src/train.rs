@@ -252,7 +252,8 @@ fn validate(
     let c = desc.architecture.num_classes;
     let mut inter = vec![0usize; c];
     let mut total = vec![0usize; c];
-    let opts = WindowOptions { patch: desc.patch_size, overlap, mirror_axes: vec![], batch_size: 1, kernels: Kernels::Auto };
+    let opts =
+        WindowOptions { patch: desc.patch_size, overlap, mirror_axes: vec![], batch_size: 1, kernels: Kernels::Auto };
     for case in cases {
         let probs = sliding_window(net, &case.image, c, &opts, device);
         let n = case.classes.len();
