@@ -557,54 +557,45 @@ mod tests {
         (num / den).sqrt()
     }
 
+    /// Runs `cfg`'s freshly initialised network on `x` both ways; asserts they agree, returns ours.
+    fn agrees_with_burn(cfg: &UNetConfig, x: &Activations) -> Activations {
+        let device = Device::flex();
+        let net = UNet::new(cfg, &device);
+        let got = CpuUNet::new(&net).unwrap().forward(x);
+        let rel = relative_l2(&got.data, &burn_forward(&net, x, &device));
+        assert!(rel < 1e-5, "relative L2 {rel}");
+        got
+    }
+
     #[test]
     fn the_cpu_kernels_agree_with_burn_on_an_anisotropic_3d_net_with_biases() {
-        let device = Device::flex();
         let mut cfg = UNetConfig::plain_3d(1, 3, &[4, 8, 12]);
         cfg.strides = vec![[1, 1, 1], [1, 2, 2], [2, 2, 2]];
         cfg.kernel_sizes = vec![[1, 3, 3], [3, 3, 3], [3, 3, 3]];
         cfg.conv_bias = true;
-        let net = UNet::new(&cfg, &device);
-        let cpu = CpuUNet::new(&net).unwrap();
-        let x = input(2, [4, 12, 20], 7);
-        let got = cpu.forward(&x);
+        let got = agrees_with_burn(&cfg, &input(2, [4, 12, 20], 7));
         assert_eq!((got.batch, got.channels, got.dims), (2, 3, [4, 12, 20]));
-        let rel = relative_l2(&got.data, &burn_forward(&net, &x, &device));
-        assert!(rel < 1e-5, "relative L2 {rel}");
     }
 
     #[test]
     fn the_cpu_kernels_agree_with_burn_on_the_slice_wise_net() {
-        let device = Device::flex();
-        let net = UNet::new(&UNetConfig::plain_2d(1, 4, &[4, 8, 16]), &device);
-        let cpu = CpuUNet::new(&net).unwrap();
-        let x = input(3, [1, 16, 24], 11);
-        let rel = relative_l2(&cpu.forward(&x).data, &burn_forward(&net, &x, &device));
-        assert!(rel < 1e-5, "relative L2 {rel}");
+        agrees_with_burn(&UNetConfig::plain_2d(1, 4, &[4, 8, 16]), &input(3, [1, 16, 24], 11));
     }
 
     #[test]
     fn big_tiles_and_odd_sizes_take_the_threaded_gemm_path_and_still_agree() {
         // One batch item and a wide first layer: fewer im2col tiles than threads for the deep stages.
-        let device = Device::flex();
         let mut cfg = UNetConfig::plain_3d(1, 2, &[8, 96]);
         cfg.strides = vec![[1, 1, 1], [2, 2, 2]];
-        let net = UNet::new(&cfg, &device);
-        let x = input(1, [6, 10, 14], 3);
-        let rel = relative_l2(&CpuUNet::new(&net).unwrap().forward(&x).data, &burn_forward(&net, &x, &device));
-        assert!(rel < 1e-5, "relative L2 {rel}");
+        agrees_with_burn(&cfg, &input(1, [6, 10, 14], 3));
     }
 
     #[test]
     fn padding_wider_than_the_input_agrees_with_burn() {
         // 5×5 kernels (padding 2) on a stage whose width is 1.
-        let device = Device::flex();
         let mut cfg = UNetConfig::plain_2d(1, 2, &[4, 8]);
         cfg.kernel_sizes = vec![[1, 5, 5], [1, 5, 5]];
-        let net = UNet::new(&cfg, &device);
-        let x = input(2, [1, 6, 2], 13);
-        let rel = relative_l2(&CpuUNet::new(&net).unwrap().forward(&x).data, &burn_forward(&net, &x, &device));
-        assert!(rel < 1e-5, "relative L2 {rel}");
+        agrees_with_burn(&cfg, &input(2, [1, 6, 2], 13));
     }
 
     #[test]

@@ -245,29 +245,16 @@ mod tests {
         let mut rng = crate::augment::Rng(5);
         let data = (0..dims.iter().product::<usize>()).map(|_| rng.range(-1.0, 1.0) as f32).collect();
         let image = Grid { dims, data };
-        let run = |kernels| {
-            let opts =
-                WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes: vec![0, 2], batch_size: 3, kernels };
+        let run = |kernels, mirror_axes| {
+            let opts = WindowOptions { patch: [4, 16, 16], overlap: 0.5, mirror_axes, batch_size: 3, kernels };
             sliding_window(&net, &image, 3, &opts, &device)
         };
-        let (cpu, burn) = (run(Kernels::Auto), run(Kernels::Burn));
+        let (cpu, burn) = (run(Kernels::Auto, vec![0, 2]), run(Kernels::Burn, vec![0, 2]));
         assert_eq!(cpu.len(), 3 * 6 * 20 * 18);
         let worst = cpu.iter().zip(&burn).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst < 1e-5, "largest probability difference {worst}");
         // The mirrored passes matter: without them the probabilities change.
-        let plain = sliding_window(
-            &net,
-            &image,
-            3,
-            &WindowOptions {
-                patch: [4, 16, 16],
-                overlap: 0.5,
-                mirror_axes: vec![],
-                batch_size: 3,
-                kernels: Kernels::Auto,
-            },
-            &device,
-        );
+        let plain = run(Kernels::Auto, vec![]);
         assert!(plain.iter().zip(&cpu).any(|(a, b)| (a - b).abs() > 1e-4));
     }
 
