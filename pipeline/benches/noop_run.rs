@@ -15,7 +15,7 @@ fn make_patients(dir: &Path, n: usize) {
         cyst: false,
         noise_hu: 20.0,
     };
-    pipeline::synth::synth_ct(&dir.join("data"), n, 0, &params).expect("write phantoms");
+    pipeline::cli::synth::synth_ct(&dir.join("data"), n, 0, &params).expect("write phantoms");
     let manifest = "[dataset]\nname = \"bench\"\nversion = \"0.1.0\"\nout = \"out\"\n[labels]\nkidney = 1\ntumor = 2\n\
                     [[patient_sets]]\nglob = \"data/case_*/imaging.nii.gz\"\nlabels = \"{dir}/segmentation.nii.gz\"\n";
     std::fs::write(dir.join("m.toml"), manifest).expect("write manifest");

@@ -1,6 +1,7 @@
 //! The manifest: one TOML file that names the dataset, its labels, every stage's parameters and the
 //! patients. Unknown keys are errors that name the key with its line and column.
 
+use schemars::JsonSchema;
 use serde::Deserialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -15,15 +16,23 @@ pub struct ManifestError {
     pub message: String,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(
+    title = "surgforge manifest",
+    description = "A surgforge manifest (TOML), as parsed by pipeline/src/manifest.rs. Paths are relative to the manifest.",
+    extend("$id" = "https://surgforge.invalid/schemas/manifest.schema.json")
+)]
 struct RawManifest {
     dataset: RawDataset,
+    /// Organ name → label value, 1..=255 and each value once (KiTS: kidney 1, tumor 2, cyst 3).
     #[serde(default)]
+    #[schemars(extend("additionalProperties" = {"type": "integer", "minimum": 1, "maximum": 255}))]
     labels: BTreeMap<String, u8>,
     /// Parsed to reject unknown stages and keys with their positions; the values come from the raw table.
     #[serde(default)]
     #[allow(dead_code)]
+    #[schemars(description = "Each stage's parameters; every key has a default.")]
     stages: RawStages,
     #[serde(default)]
     patients: Vec<RawPatient>,
@@ -31,22 +40,31 @@ struct RawManifest {
     patient_sets: Vec<RawPatientSet>,
 }
 
-#[derive(Debug, Deserialize)]
+/// `[dataset]`.
+#[derive(Debug, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(rename = "Dataset")]
 struct RawDataset {
+    /// Also the default output directory's name.
+    #[schemars(with = "String", regex(pattern = ID_PATTERN))]
     name: Spanned<String>,
+    /// Semantic version (MAJOR.MINOR.PATCH).
+    #[schemars(with = "String", regex(pattern = surgforge_shard::manifest::SEMVER_PATTERN))]
     version: Spanned<String>,
     #[serde(default)]
     description: String,
+    /// SPDX identifier of the dataset's license.
     #[serde(default)]
     license: String,
+    /// The output root; default `build/<name>` beside the manifest.
     out: Option<String>,
 }
 
 /// `[stages.*]`: typed here only to reject unknown stages and keys with their positions; the values
 /// that are merged and hashed come from the raw table.
-#[derive(Debug, Default, Deserialize)]
+#[derive(Debug, Default, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(rename = "Stages", description = "Each stage's parameters (`[stages.<stage>]`); every key has a default.")]
 struct RawStages {
     #[allow(dead_code)]
     ct: Option<CtParams>,
@@ -64,22 +82,31 @@ struct RawStages {
     expert: Option<surgforge_expert::ExpertParams>,
 }
 
-#[derive(Debug, Deserialize)]
+/// `[[patients]]`: one patient.
+#[derive(Debug, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(rename = "Patient")]
 struct RawPatient {
+    #[schemars(with = "String", regex(pattern = ID_PATTERN))]
     id: Spanned<String>,
+    /// The CT: a NIfTI-1 file (.nii, .nii.gz) or a DICOM series folder.
+    #[schemars(with = "String")]
     ct: Spanned<String>,
+    /// The label map on the CT's grid.
+    #[schemars(with = "Option<String>")]
     labels: Option<Spanned<String>>,
     #[serde(default)]
     demos: RawDemos,
+    /// Overrides of `[stages.<stage>]` for this patient, key by key.
     #[serde(default)]
     #[allow(dead_code)]
     stages: RawStages,
 }
 
 /// `demos = ["a.mcap", "bags/*"]`, or `demos = { paths = [...], synthetic = { episodes = N, seed = S } }`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, JsonSchema)]
 #[serde(untagged)]
+#[schemars(rename = "Demos")]
 enum RawDemos {
     Paths(Vec<String>),
     Spec(RawDemoSpec),
@@ -91,26 +118,26 @@ impl Default for RawDemos {
     }
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(rename = "DemoSpec")]
 struct RawDemoSpec {
+    /// Recordings: paths or globs.
     #[serde(default)]
     paths: Vec<String>,
     synthetic: Option<SyntheticDemos>,
 }
 
 /// Scripted-expert demonstrations to make for a patient as part of the run.
-#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct SyntheticDemos {
-    pub episodes: usize,
-    #[serde(default)]
-    pub seed: u64,
-}
+pub use surgforge_contract::SyntheticDemos;
 
-#[derive(Debug, Deserialize)]
+/// `[[patient_sets]]`: one patient per CT a glob matches.
+#[derive(Debug, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(rename = "PatientSet")]
 struct RawPatientSet {
+    /// CT files; the matches are sorted.
+    #[schemars(with = "String")]
     glob: Spanned<String>,
     /// `{parent}` (the CT's folder name) or `{stem}` (its file name without .nii/.nii.gz), with any text
     /// around them.
@@ -186,8 +213,7 @@ impl Manifest {
         let resolve = |p: &str| abs_base.join(p);
 
         let version = raw.dataset.version.get_ref();
-        let parts: Vec<&str> = version.split(['-', '+']).next().unwrap_or("").split('.').collect();
-        if parts.len() != 3 || parts.iter().any(|p| p.is_empty() || !p.bytes().all(|b| b.is_ascii_digit())) {
+        if semver::Version::parse(version).is_err() {
             return Err(fail(format!(
                 "{}: key `dataset.version` = {version:?} is not a semantic version (MAJOR.MINOR.PATCH)",
                 at(raw.dataset.version.span())
@@ -323,6 +349,59 @@ fn expand_demos(entries: &[String], resolve: &dyn Fn(&str) -> PathBuf) -> Result
         }
     }
     Ok(out)
+}
+
+/// What [`check_id`] accepts, for the schema.
+const ID_PATTERN: &str = "^[A-Za-z0-9_-][A-Za-z0-9._-]*$";
+
+/// The JSON Schema of a manifest as [`Manifest::load`] reads it, with the checks it makes beyond
+/// serde's that a schema can say (ids, the version, label values): schemas/manifest.schema.json.
+/// TOML has no null, so absent-able keys are just optional.
+pub fn json_schema() -> schemars::Schema {
+    schemars::generate::SchemaSettings::draft2020_12()
+        .for_deserialize()
+        .with_transform(schemars::transform::RecursiveTransform(drop_null))
+        .into_generator()
+        .into_root_schema_for::<RawManifest>()
+}
+
+/// `Option<T>`'s schema is T's or null's: keeps T's, and drops absent values from defaults.
+fn drop_null(schema: &mut schemars::Schema) {
+    use serde_json::Value;
+    fn absent_keys_out(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                m.retain(|_, x| !x.is_null());
+                m.values_mut().for_each(absent_keys_out);
+            }
+            Value::Array(a) => a.iter_mut().for_each(absent_keys_out),
+            _ => {}
+        }
+    }
+    let Some(obj) = schema.as_object_mut() else { return };
+    match obj.get_mut("default") {
+        Some(Value::Null) => _ = obj.remove("default"),
+        Some(d) => absent_keys_out(d),
+        None => {}
+    }
+    if let Some(Value::Array(types)) = obj.get_mut("type") {
+        types.retain(|t| t != "null");
+        if let [only] = types.as_slice() {
+            let only = only.clone();
+            obj.insert("type".into(), only);
+        }
+    }
+    let null = serde_json::json!({"type": "null"});
+    if let Some(Value::Array(any)) = obj.get("anyOf")
+        && any.len() == 2
+        && any.contains(&null)
+        && let Some(Value::Object(other)) = any.iter().find(|s| **s != null).cloned()
+    {
+        obj.remove("anyOf");
+        for (k, v) in other {
+            obj.entry(k).or_insert(v);
+        }
+    }
 }
 
 /// Patient ids and dataset names become directory names: keep them portable.

@@ -1,13 +1,13 @@
 //! Planning: for one patient, each stage's resolved parameters, input hashes and key.
 
 use crate::manifest::{Manifest, Patient};
-use crate::stages::Stage;
+use crate::stages::PatientStage;
 use crate::store::{FingerprintCache, stage_key};
 use std::collections::BTreeMap;
 
 /// A stage as it would run for one patient.
 pub struct Planned {
-    pub stage: &'static dyn Stage,
+    pub stage: &'static dyn PatientStage,
     pub params: serde_json::Value,
     /// Input name → content hash (files) or `stage:<name>` → the upstream key.
     pub inputs: BTreeMap<String, String>,
@@ -18,13 +18,13 @@ pub struct Planned {
 pub fn plan_patient(
     manifest: &Manifest,
     patient: &Patient,
-    stages: &[&'static dyn Stage],
+    stages: &[&'static dyn PatientStage],
     cache: &mut FingerprintCache,
 ) -> Result<Vec<Planned>, (String, String)> {
     let mut planned: Vec<Planned> = Vec::with_capacity(stages.len());
     for &stage in stages {
         let params = stage
-            .params(&manifest.stage_table(stage.name(), patient), patient)
+            .params(manifest, patient)
             .map_err(|e| (stage.name().to_string(), format!("parameters [stages.{}]: {e}", stage.name())))?;
         let mut inputs = BTreeMap::new();
         for (name, path) in stage.input_files(manifest, patient, &params) {

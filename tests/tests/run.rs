@@ -63,7 +63,9 @@ fn changing_stage_parameters_reruns_every_patient_and_status_says_why() {
     assert_eq!(rec["metrics"]["shape"], serde_json::json!([64, 48, 40]));
     assert_eq!(rec["metrics"]["orientation"], "RAS");
     let st = pipeline(&["status", "--manifest", &sb.m()]);
-    assert_eq!(text(&st).matches("fresh").count(), 24, "{}", text(&st));
+    // 24 patient stages and the dataset stage.
+    assert_eq!(text(&st).matches("fresh").count(), 25, "{}", text(&st));
+    assert!(text(&st).contains("(dataset)"), "{}", text(&st));
 }
 
 #[test]
@@ -115,6 +117,51 @@ fn missing_and_corrupt_cts_fail_their_patients_only_with_keep_going() {
     assert!(!sb.work("case_00002", "ct").exists(), "nothing half-written where a result belongs");
     let st = pipeline(&["status", "--manifest", &sb.m(), "--patient", "case_00002"]);
     assert!(text(&st).contains("failed"), "{}", text(&st));
+
+    // The dataset is built from the patients that succeeded and lists the others with why.
+    let dataset: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sb.dir.path().join("out/dataset/0.1.0/dataset.json")).unwrap()).unwrap();
+    let left: Vec<(String, String)> = dataset["left_out"]
+        .as_array()
+        .expect("left_out listed")
+        .iter()
+        .map(|l| (l["patient"].as_str().unwrap().to_string(), l["reason"].as_str().unwrap().to_string()))
+        .collect();
+    // In manifest order: the explicit patient, then the set's.
+    assert_eq!(left.iter().map(|l| l.0.as_str()).collect::<Vec<_>>(), ["gone", "case_00002"], "{left:?}");
+    assert!(left[0].1.contains("cannot be read"), "{left:?}");
+    assert!(left[1].1.contains("stage ct failed") && left[1].1.contains("truncated"), "{left:?}");
+    assert_eq!(dataset["totals"]["patients"], 0, "the sandbox has no demonstrations: no episodes, no patients");
+    // A release of it needs --allow-missing, and its card lists them.
+    let refused = pipeline(&["release", "--manifest", &sb.m()]);
+    assert_eq!(refused.status.code(), Some(1));
+    assert!(
+        text(&refused).contains("leaves out 2 patient(s)") && text(&refused).contains("--allow-missing"),
+        "{}",
+        text(&refused)
+    );
+    let released = pipeline(&["release", "--manifest", &sb.m(), "--allow-missing"]);
+    assert!(released.status.success(), "{}", text(&released));
+    let card = std::fs::read_to_string(sb.dir.path().join("out/releases/t-0.1.0/README.md")).unwrap();
+    assert!(card.contains("## Patients left out") && card.contains("| gone |"), "{card}");
+}
+
+#[test]
+fn per_patient_runs_never_touch_the_dataset() {
+    let sb = Sandbox::new("");
+    let o = pipeline(&["run", "--manifest", &sb.m(), "--patient", "case_00000", "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(!sb.dir.path().join("out/dataset").exists(), "a --patient run wrote the dataset");
+    let d = pipeline(&["dataset", "--manifest", &sb.m(), "--json"]);
+    assert!(d.status.success(), "{}", text(&d));
+    let dataset: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sb.dir.path().join("out/dataset/0.1.0/dataset.json")).unwrap()).unwrap();
+    let left: Vec<&str> =
+        dataset["left_out"].as_array().unwrap().iter().map(|l| l["patient"].as_str().unwrap()).collect();
+    assert_eq!(left, ["case_00001", "case_00002", "case_00003"]);
+    let again = pipeline(&["dataset", "--manifest", &sb.m(), "--json"]);
+    let cached = events(&again).iter().any(|e| e["event"] == "cached" && e["stage"] == "shard");
+    assert!(cached, "the unchanged dataset was rebuilt: {}", text(&again));
 }
 
 #[test]
@@ -217,4 +264,62 @@ fn inspect_reports_nifti_like_nibabel_and_fails_in_one_line() {
     let t = text(&o);
     assert_eq!(t.trim().lines().count(), 1, "{t}");
     assert!(t.contains("bad.nii.gz"), "{t}");
+}
+
+#[test]
+fn renamed_organs_keep_their_meshes_in_the_dataset() {
+    let sb = Sandbox::new("");
+    let m = "[dataset]\nname = \"t\"\nversion = \"0.1.0\"\nout = \"out\"\n\n[labels]\nrenal = 1\nmass = 2\ncyst = 3\n\n\
+             [stages.scene]\nkidney_organ = \"renal\"\ntumour_organ = \"mass\"\n\n[[patients]]\nid = \"case_00000\"\n\
+             ct = \"data/case_00000/imaging.nii.gz\"\nlabels = \"data/case_00000/segmentation.nii.gz\"\n\
+             demos = { synthetic = { episodes = 1, seed = 1 } }\n";
+    std::fs::write(sb.manifest(), m).unwrap();
+    let o = pipeline(&["run", "--manifest", &sb.m()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let scenes = sb.dir.path().join("out/dataset/0.1.0/scenes/case_00000");
+    for f in ["renal_target.obj", "renal_target.stl", "mass_target.obj", "mass_target.stl", "scene.json", "scene.scn"] {
+        assert!(scenes.join(f).is_file(), "{f} is not in the dataset");
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sb.dir.path().join("out/dataset/0.1.0/dataset.json")).unwrap()).unwrap();
+    let listed = manifest.to_string();
+    assert!(
+        listed.contains("scenes/case_00000/renal_target.obj") && listed.contains("scenes/case_00000/mass_target.stl")
+    );
+    assert_eq!(manifest["episodes"].as_array().map(Vec::len), Some(1), "{listed}");
+    // The episode's MCAP shows both bodies under their organ names (the /scene SceneUpdate).
+    let mcap =
+        std::fs::read_dir(sb.dir.path().join("out/dataset/0.1.0/mcap/case_00000")).unwrap().next().unwrap().unwrap();
+    let bytes = std::fs::read(mcap.path()).unwrap();
+    let scene: Vec<u8> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/scene")
+        .flat_map(|m| m.data.into_owned())
+        .collect();
+    let has = |s: &str| scene.windows(s.len()).any(|w| w == s.as_bytes());
+    assert!(!scene.is_empty() && has("renal") && has("mass"), "the MCAP scene does not name both organs");
+}
+
+#[test]
+fn status_shows_the_dataset_stage() {
+    let sb = Sandbox::new("");
+    let before = pipeline(&["status", "--manifest", &sb.m(), "--json"]);
+    let rows: serde_json::Value = serde_json::from_slice(&before.stdout).unwrap();
+    let dataset = |rows: &serde_json::Value| {
+        rows.as_array().unwrap().iter().find(|r| r["patient"] == "(dataset)").cloned().expect("a dataset row")
+    };
+    assert_eq!(dataset(&rows)["stage"], "shard");
+    assert_eq!(dataset(&rows)["state"], "missing");
+    assert!(pipeline(&["run", "--manifest", &sb.m()]).status.success());
+    let after: serde_json::Value =
+        serde_json::from_slice(&pipeline(&["status", "--manifest", &sb.m(), "--json"]).stdout).unwrap();
+    assert_eq!(dataset(&after)["state"], "fresh", "{after}");
+    let m = std::fs::read_to_string(sb.manifest())
+        .unwrap()
+        .replace("version = \"0.1.0\"", "version = \"0.1.0\"\ndescription = \"changed\"");
+    std::fs::write(sb.manifest(), m).unwrap();
+    let changed: serde_json::Value =
+        serde_json::from_slice(&pipeline(&["status", "--manifest", &sb.m(), "--json"]).stdout).unwrap();
+    assert_eq!(dataset(&changed)["state"], "stale", "{changed}");
 }

@@ -14,7 +14,7 @@
 //! - DICOM's patient coordinates are LPS; the affine is converted to RAS by negating its first two rows.
 //!   Voxel `(i, j, k)` is column `i`, row `j` of the `k`-th slice along the normal.
 
-use crate::inspect::ValueStats;
+use crate::value_stats::ValueStats;
 use crate::volume::{Affine, IDENTITY, Volume};
 use dicom_object::{OpenFileOptions, Tag};
 use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder};

@@ -10,6 +10,7 @@ use serde::Serialize;
 use std::path::Path;
 
 pub use crate::dicom::{DicomError, DicomReport, inspect_dicom};
+pub use crate::value_stats::ValueStats;
 
 /// What a NIfTI file holds.
 #[derive(Debug, Clone, Serialize)]
@@ -35,50 +36,6 @@ pub struct NiftiReport {
     pub scl_slope: Option<f64>,
     pub scl_inter: Option<f64>,
     pub values: ValueStats,
-}
-
-/// Statistics of the scaled voxel values.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct ValueStats {
-    /// Over finite values only; `None` when there are none.
-    pub min: Option<f64>,
-    pub max: Option<f64>,
-    pub sum: f64,
-    pub mean: Option<f64>,
-    pub finite: u64,
-    pub nan: u64,
-    /// ±infinity.
-    pub infinite: u64,
-}
-
-impl ValueStats {
-    /// Accumulates `values` in order (so the sum is reproducible).
-    pub fn of(values: impl Iterator<Item = f64>) -> Self {
-        let (mut min, mut max, mut sum) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
-        let (mut finite, mut nan, mut infinite) = (0u64, 0u64, 0u64);
-        for v in values {
-            if v.is_finite() {
-                min = min.min(v);
-                max = max.max(v);
-                sum += v;
-                finite += 1;
-            } else if v.is_nan() {
-                nan += 1;
-            } else {
-                infinite += 1;
-            }
-        }
-        let some = finite > 0;
-        ValueStats {
-            min: some.then_some(min),
-            max: some.then_some(max),
-            sum,
-            mean: some.then(|| sum / finite as f64),
-            finite,
-            nan,
-            infinite,
-        }
-    }
 }
 
 /// Reads `path` whole and describes it. Fails with the same one-line errors as [`nifti::read`].
@@ -126,12 +83,5 @@ mod tests {
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["header"]["dim"][0], 3);
         assert_eq!(json["affine"][0][0], 1.0);
-    }
-
-    #[test]
-    fn nan_and_infinity_are_counted_apart() {
-        let s = ValueStats::of([1.0, f64::NAN, f64::INFINITY, 3.0].into_iter());
-        assert_eq!((s.finite, s.nan, s.infinite, s.sum, s.mean), (2, 1, 1, 4.0, Some(2.0)));
-        assert_eq!(ValueStats::of(std::iter::empty()).min, None);
     }
 }

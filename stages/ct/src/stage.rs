@@ -7,6 +7,7 @@ use crate::volume::{Affine, Volume};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use surgforge_contract::{Metrics, Patient, Stage, Upstream};
 
 /// Bump whenever the same inputs and parameters would give different output bytes.
 pub const VERSION: u32 = 1;
@@ -15,16 +16,28 @@ pub const VERSION: u32 = 1;
 pub const NAME: &str = "ct";
 
 /// `[stages.ct]` in the manifest.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct CtParams {
     /// Resample the canonical volume to this voxel size (mm along R, A, S); absent keeps the scan's.
     /// Trilinear for the CT, nearest for labels.
+    #[schemars(schema_with = "spacing_schema")]
     pub spacing: Option<[f64; 3]>,
     /// Clip Hounsfield units to `[low, high]`; absent keeps the full range.
     pub hu_clip: Option<[i16; 2]>,
     /// How far (mm) a label map's affine may differ from its CT's and still count as the same grid.
+    #[schemars(range(min = 0))]
     pub grid_tolerance_mm: f64,
+}
+
+/// `spacing`: three voxel sizes, each > 0 (the stage rejects others).
+fn spacing_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    schemars::json_schema!({
+        "type": "array",
+        "items": {"type": "number", "exclusiveMinimum": 0},
+        "minItems": 3,
+        "maxItems": 3
+    })
 }
 
 impl Default for CtParams {
@@ -34,20 +47,48 @@ impl Default for CtParams {
 }
 
 /// What the stage reads.
-pub struct CtInputs<'a> {
-    pub ct: &'a Path,
-    pub labels: Option<&'a Path>,
+pub struct CtInputs {
+    pub ct: PathBuf,
+    pub labels: Option<PathBuf>,
     /// Organ name → label value, from the manifest's `[labels]`.
-    pub label_names: &'a BTreeMap<String, u8>,
+    pub label_names: BTreeMap<String, u8>,
+}
+
+/// The stage, for the pipeline's adapter: the patient's CT (and provided labels) in, canonical RAS+
+/// volumes out.
+pub struct CtStage;
+
+impl Stage for CtStage {
+    const NAME: &'static str = NAME;
+    const VERSION: u32 = VERSION;
+    const DEPS: &'static [&'static str] = &[];
+    type Params = CtParams;
+    type Inputs = CtInputs;
+    type Error = CtError;
+
+    fn input_files(patient: &Patient, _params: &CtParams) -> Vec<(String, PathBuf)> {
+        let mut v = vec![("ct".to_string(), patient.ct.to_path_buf())];
+        if let Some(l) = patient.labels {
+            v.push(("labels".to_string(), l.to_path_buf()));
+        }
+        v
+    }
+
+    fn inputs(patient: &Patient, _params: &CtParams, _upstream: &Upstream) -> Result<CtInputs, CtError> {
+        Ok(CtInputs {
+            ct: patient.ct.to_path_buf(),
+            labels: patient.labels.map(Path::to_path_buf),
+            label_names: patient.organs.clone(),
+        })
+    }
+
+    fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<Metrics, CtError> {
+        run(inputs, params, out_dir)
+    }
 }
 
 /// A failure of the stage, naming the file and what is wrong with it.
-#[derive(Debug, thiserror::Error)]
-#[error("{}: {problem}", file.display())]
-pub struct CtError {
-    pub file: PathBuf,
-    pub problem: String,
-}
+pub type CtError = surgforge_contract::FileError;
 
 /// Output file names inside the stage directory.
 pub const CT_FILE: &str = "ct.nii.gz";
@@ -65,6 +106,11 @@ fn fmt_affine(a: &Affine) -> String {
     format!("[{}]", rows.join(", "))
 }
 
+/// Reads a label map a stage wrote (u8 labels on the CT's grid).
+pub fn read_label_map(path: &Path) -> Result<crate::LabelMap, CtError> {
+    nifti::read(path).map_err(|e| CtError { file: e.path, problem: e.problem })?.to_labels().map_err(err(path))
+}
+
 /// Reads a patient's CT as HU: a NIfTI file, or a folder of DICOM slices.
 pub fn read_ct(path: &Path) -> Result<Volume<i16>, CtError> {
     if path.is_dir() {
@@ -80,8 +126,8 @@ pub fn read_ct(path: &Path) -> Result<Volume<i16>, CtError> {
 /// `out_dir`. Returns the record's metrics.
 pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde_json::Value, CtError> {
     let nifti_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
-    let source = read_ct(inputs.ct)?;
-    let labels = match inputs.labels {
+    let source = read_ct(&inputs.ct)?;
+    let labels = match inputs.labels.as_deref() {
         Some(path) => {
             let lab = nifti::read(path).map_err(nifti_err)?.to_labels().map_err(err(path))?;
             if !lab.same_grid(&source, params.grid_tolerance_mm) {
@@ -124,7 +170,7 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
     let mut label_metrics = BTreeMap::new();
     if let Some(lab) = &labels {
         nifti::write(&out_dir.join(LABELS_FILE), lab).map_err(write_err)?;
-        label_metrics = label_stats(lab, inputs.label_names);
+        label_metrics = label_stats(lab, &inputs.label_names);
     }
     let (lo, hi) = ct.data.iter().fold((i16::MAX, i16::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
     Ok(serde_json::json!({
@@ -187,7 +233,12 @@ mod tests {
         let out = dir.path().join("out");
         std::fs::create_dir(&out).unwrap();
         let names = names();
-        let m = run(&CtInputs { ct: &c, labels: Some(&l), label_names: &names }, &CtParams::default(), &out).unwrap();
+        let m = run(
+            &CtInputs { ct: c.clone(), labels: Some(l.clone()), label_names: names.clone() },
+            &CtParams::default(),
+            &out,
+        )
+        .unwrap();
         assert_eq!(m["source_orientation"], "LPS");
         assert_eq!(m["orientation"], "RAS");
         let back = nifti::read(&out.join(LABELS_FILE)).unwrap().to_labels().unwrap();
@@ -204,9 +255,13 @@ mod tests {
         let other = dir.path().join("other.nii.gz");
         nifti::write(&other, &Volume::filled([3, 3, 3], crate::volume::IDENTITY, 0u8)).unwrap();
         let names = names();
-        let e = run(&CtInputs { ct: &c, labels: Some(&other), label_names: &names }, &CtParams::default(), dir.path())
-            .unwrap_err()
-            .to_string();
+        let e = run(
+            &CtInputs { ct: c.clone(), labels: Some(other.clone()), label_names: names.clone() },
+            &CtParams::default(),
+            dir.path(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("other.nii.gz") && e.contains("[3, 3, 3]") && e.contains("[40, 32, 16]"), "{e}");
     }
 
@@ -218,7 +273,8 @@ mod tests {
         std::fs::create_dir(&out).unwrap();
         let names = names();
         let params = CtParams { spacing: Some([18.0, 18.0, 12.0]), hu_clip: Some([-200, 300]), ..Default::default() };
-        let m = run(&CtInputs { ct: &c, labels: Some(&l), label_names: &names }, &params, &out).unwrap();
+        let m = run(&CtInputs { ct: c.clone(), labels: Some(l.clone()), label_names: names.clone() }, &params, &out)
+            .unwrap();
         assert_eq!(m["shape"], serde_json::json!([20, 16, 16]));
         assert_eq!(m["hu_range"], serde_json::json!([-200, 300]));
     }

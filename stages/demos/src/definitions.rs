@@ -1,7 +1,81 @@
+//! The message kinds this crate reads ([`MsgKind`]: their ROS 1 and ROS 2 type names) and their
 //! `ros2msg` schema texts, as rosbag2 stores them in MCAP: the type's own fields, then each
 //! dependency after a line of 80 `=` and `MSG: pkg/Name`. Comments are left out.
+//!
+//! The bottom layer of message handling: no other module of the crate is used here;
+//! [`crate::messages`] re-exports [`MsgKind`] and decodes and encodes the messages themselves.
 
-use crate::messages::MsgKind;
+/// The message types this crate reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MsgKind {
+    PoseStamped,
+    TransformStamped,
+    TfMessage,
+    Image,
+    CompressedImage,
+    CameraInfo,
+    JointState,
+    Joy,
+    Bool,
+    Float64,
+}
+
+impl MsgKind {
+    pub const ALL: [MsgKind; 10] = [
+        MsgKind::PoseStamped,
+        MsgKind::TransformStamped,
+        MsgKind::TfMessage,
+        MsgKind::Image,
+        MsgKind::CompressedImage,
+        MsgKind::CameraInfo,
+        MsgKind::JointState,
+        MsgKind::Joy,
+        MsgKind::Bool,
+        MsgKind::Float64,
+    ];
+
+    /// Parses `pkg/msg/Name` (ROS 2) or `pkg/Name` (ROS 1).
+    pub fn from_type_name(name: &str) -> Option<Self> {
+        let (pkg, ty) = match name.split('/').collect::<Vec<_>>()[..] {
+            [pkg, "msg", ty] | [pkg, ty] => (pkg, ty),
+            _ => return None,
+        };
+        Some(match (pkg, ty) {
+            ("geometry_msgs", "PoseStamped") => MsgKind::PoseStamped,
+            ("geometry_msgs", "TransformStamped") => MsgKind::TransformStamped,
+            ("tf2_msgs", "TFMessage") | ("tf", "tfMessage") => MsgKind::TfMessage,
+            ("sensor_msgs", "Image") => MsgKind::Image,
+            ("sensor_msgs", "CompressedImage") => MsgKind::CompressedImage,
+            ("sensor_msgs", "CameraInfo") => MsgKind::CameraInfo,
+            ("sensor_msgs", "JointState") => MsgKind::JointState,
+            ("sensor_msgs", "Joy") => MsgKind::Joy,
+            ("std_msgs", "Bool") => MsgKind::Bool,
+            ("std_msgs", "Float64") => MsgKind::Float64,
+            _ => return None,
+        })
+    }
+
+    /// The ROS 2 type name, `pkg/msg/Name`.
+    pub fn ros2_name(self) -> &'static str {
+        match self {
+            MsgKind::PoseStamped => "geometry_msgs/msg/PoseStamped",
+            MsgKind::TransformStamped => "geometry_msgs/msg/TransformStamped",
+            MsgKind::TfMessage => "tf2_msgs/msg/TFMessage",
+            MsgKind::Image => "sensor_msgs/msg/Image",
+            MsgKind::CompressedImage => "sensor_msgs/msg/CompressedImage",
+            MsgKind::CameraInfo => "sensor_msgs/msg/CameraInfo",
+            MsgKind::JointState => "sensor_msgs/msg/JointState",
+            MsgKind::Joy => "sensor_msgs/msg/Joy",
+            MsgKind::Bool => "std_msgs/msg/Bool",
+            MsgKind::Float64 => "std_msgs/msg/Float64",
+        }
+    }
+
+    /// The `ros2msg` schema text (with its dependencies) that rosbag2 writes into MCAP.
+    pub fn ros2msg_definition(self) -> String {
+        ros2msg(self)
+    }
+}
 
 const TIME: &str = "builtin_interfaces/Time\nint32 sec\nuint32 nanosec";
 const HEADER: &str = "std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id";
@@ -27,7 +101,7 @@ fn join(own: &str, deps: &[&str]) -> String {
     s
 }
 
-pub(crate) fn ros2msg(kind: MsgKind) -> String {
+fn ros2msg(kind: MsgKind) -> String {
     match kind {
         MsgKind::PoseStamped => join("std_msgs/Header header\nPose pose", &[HEADER, TIME, POSE, POINT, QUAT]),
         MsgKind::TransformStamped => join(

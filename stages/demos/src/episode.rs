@@ -19,30 +19,13 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use crate::error::{DemoError, Result, io_err};
-use crate::messages::CameraInfo;
 use crate::pixels::{DepthImage, RgbImage, encode_png_depth, encode_png_rgb};
 use crate::sync::SyncReport;
+use surgforge_contract::{CameraIntrinsics, ToolState};
 
 /// The state vector's columns, in the order of the source paper (DESIGN.md): positions in
 /// millimetres in the scene frame, quaternions x, y, z, w, cutting 0/1, jaw opening radians.
-pub const STATE_NAMES: [&str; 16] = [
-    "cauter_x",
-    "cauter_y",
-    "cauter_z",
-    "cauter_qx",
-    "cauter_qy",
-    "cauter_qz",
-    "cauter_qw",
-    "grasper_x",
-    "grasper_y",
-    "grasper_z",
-    "grasper_qx",
-    "grasper_qy",
-    "grasper_qz",
-    "grasper_qw",
-    "cauter_cutting",
-    "grasper_jaw_rad",
-];
+pub use surgforge_contract::STATE_NAMES;
 
 /// One camera frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,30 +44,121 @@ pub struct Episode {
     pub id: String,
     pub frames: Vec<Frame>,
     /// One per frame, see [`STATE_NAMES`].
-    pub states: Vec<[f32; 16]>,
+    pub states: Vec<ToolState>,
     /// `actions[t] = states[t + 1]`; the last frame's action is its own state (hold still), so
     /// that every frame has one.
-    pub actions: Vec<[f32; 16]>,
-    pub camera_info: Option<CameraInfo>,
+    pub actions: Vec<ToolState>,
+    pub camera_info: Option<CameraIntrinsics>,
     pub report: SyncReport,
 }
 
 /// The actions of a state sequence: the next state, the last one held.
-pub fn actions_from_states(states: &[[f32; 16]]) -> Vec<[f32; 16]> {
-    (0..states.len()).map(|i| states[(i + 1).min(states.len() - 1)]).collect()
+pub fn actions_from_states(states: &[ToolState]) -> Vec<ToolState> {
+    ToolState::actions_of(states)
 }
 
-#[derive(serde::Serialize)]
-struct EpisodeJson<'a> {
-    id: &'a str,
-    frames: usize,
-    has_depth: bool,
-    depth_unit: &'static str,
-    position_unit: &'static str,
-    state_names: &'a [&'a str; 16],
-    first_timestamp_ns: Option<i64>,
-    last_timestamp_ns: Option<i64>,
-    demos_version: u32,
+/// `episode.json`, written and read only here.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeJson {
+    pub id: String,
+    pub frames: usize,
+    pub has_depth: bool,
+    /// Only `mm` is written (and read).
+    #[serde(default = "default_mm")]
+    pub depth_unit: String,
+    #[serde(default = "default_mm")]
+    pub position_unit: String,
+    #[serde(default)]
+    pub state_names: Vec<String>,
+    #[serde(default)]
+    pub first_timestamp_ns: Option<i64>,
+    #[serde(default)]
+    pub last_timestamp_ns: Option<i64>,
+    #[serde(default)]
+    pub demos_version: u32,
+}
+
+fn default_mm() -> String {
+    "mm".into()
+}
+
+/// An episode directory read back, all but its pixels (`color/`, `depth/` hold one PNG per frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeDir {
+    pub dir: PathBuf,
+    pub meta: EpisodeJson,
+    /// Camera clock, ns, one per frame.
+    pub timestamps_ns: Vec<i64>,
+    pub states: Vec<ToolState>,
+    pub actions: Vec<ToolState>,
+    pub camera_info: Option<CameraIntrinsics>,
+}
+
+fn bad(path: &Path, reason: impl Into<String>) -> DemoError {
+    DemoError::Container { path: path.to_path_buf(), reason: reason.into() }
+}
+
+/// Reads an episode directory that [`write_episode_dir`] (or the demos stage) wrote: episode.json,
+/// states.csv and camera_info.json. Errors name the file (and line) and what is wrong.
+pub fn read_episode_dir(dir: &Path) -> Result<EpisodeDir> {
+    let meta_path = dir.join("episode.json");
+    let bytes = std::fs::read(&meta_path).map_err(io_err(&meta_path))?;
+    let meta: EpisodeJson = serde_json::from_slice(&bytes).map_err(|e| bad(&meta_path, e.to_string()))?;
+    if meta.depth_unit != "mm" {
+        return Err(bad(&meta_path, format!("depth_unit {:?}; only \"mm\" is supported", meta.depth_unit)));
+    }
+    let csv_path = dir.join("states.csv");
+    let text = std::fs::read(&csv_path).map_err(io_err(&csv_path))?;
+    let text = String::from_utf8(text).map_err(|e| bad(&csv_path, e.to_string()))?;
+    let (timestamps_ns, states, actions) = parse_states_csv(&csv_path, &text)?;
+    if states.len() != meta.frames {
+        return Err(bad(&csv_path, format!("{} rows, episode.json says {} frames", states.len(), meta.frames)));
+    }
+    let ci_path = dir.join("camera_info.json");
+    let camera_info = if ci_path.exists() {
+        let bytes = std::fs::read(&ci_path).map_err(io_err(&ci_path))?;
+        Some(serde_json::from_slice(&bytes).map_err(|e| bad(&ci_path, e.to_string()))?)
+    } else {
+        None
+    };
+    Ok(EpisodeDir { dir: dir.to_path_buf(), meta, timestamps_ns, states, actions, camera_info })
+}
+
+/// Timestamps (ns), states and actions of an episode's frames.
+type StateRows = (Vec<i64>, Vec<ToolState>, Vec<ToolState>);
+
+/// Parses `states.csv` (frame, timestamp_ns, 16 states, 16 `action_` columns).
+fn parse_states_csv(path: &Path, text: &str) -> Result<StateRows> {
+    let mut lines = text.lines();
+    let header = lines.next().ok_or_else(|| bad(path, "empty file"))?;
+    let cols: Vec<&str> = header.split(',').collect();
+    let mut want = vec!["frame".to_string(), "timestamp_ns".to_string()];
+    want.extend(STATE_NAMES.iter().map(|s| s.to_string()));
+    want.extend(STATE_NAMES.iter().map(|s| format!("action_{s}")));
+    if cols != want {
+        return Err(bad(path, format!("header is {header:?}, expected frame,timestamp_ns,<16 states>,<16 action_>")));
+    }
+    let (mut ts, mut st, mut ac) = (Vec::new(), Vec::new(), Vec::new());
+    for (n, line) in lines.enumerate() {
+        let at = |reason: String| bad(path, format!("line {}: {reason}", n + 2));
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 34 {
+            return Err(at(format!("{} fields, expected 34", f.len())));
+        }
+        if f[0].parse::<usize>().ok() != Some(n) {
+            return Err(at(format!("frame {:?}, expected {n}", f[0])));
+        }
+        ts.push(f[1].parse::<i64>().map_err(|e| at(format!("timestamp_ns {:?}: {e}", f[1])))?);
+        let mut s = [0f32; 16];
+        let mut a = [0f32; 16];
+        for k in 0..16 {
+            s[k] = f[2 + k].parse().map_err(|e| at(format!("{} {:?}: {e}", STATE_NAMES[k], f[2 + k])))?;
+            a[k] = f[18 + k].parse().map_err(|e| at(format!("action_{} {:?}: {e}", STATE_NAMES[k], f[18 + k])))?;
+        }
+        st.push(ToolState(s));
+        ac.push(ToolState(a));
+    }
+    Ok((ts, st, ac))
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -105,7 +179,7 @@ pub fn states_csv(ep: &Episode) -> String {
     states_csv_of(&timestamps, &ep.states, &ep.actions)
 }
 
-fn states_csv_of(timestamps: &[i64], states: &[[f32; 16]], actions: &[[f32; 16]]) -> String {
+fn states_csv_of(timestamps: &[i64], states: &[ToolState], actions: &[ToolState]) -> String {
     use std::fmt::Write as _;
     let mut s = String::from("frame,timestamp_ns");
     for n in STATE_NAMES {
@@ -151,9 +225,9 @@ pub fn write_episode_dir(episode: &Episode, out_dir: &Path) -> Result<PathBuf> {
 pub(crate) struct EpisodeContent<'a> {
     pub id: &'a str,
     pub timestamps_ns: &'a [i64],
-    pub states: &'a [[f32; 16]],
-    pub actions: &'a [[f32; 16]],
-    pub camera_info: Option<&'a CameraInfo>,
+    pub states: &'a [ToolState],
+    pub actions: &'a [ToolState],
+    pub camera_info: Option<&'a CameraIntrinsics>,
     pub report: &'a SyncReport,
     pub has_depth: bool,
 }
@@ -198,12 +272,12 @@ pub(crate) fn write_episode_content<'a>(
         }
         write_file(&tmp.join("report.json"), &to_json(episode.report))?;
         let meta = EpisodeJson {
-            id: episode.id,
+            id: episode.id.to_string(),
             frames: episode.timestamps_ns.len(),
             has_depth: episode.has_depth,
-            depth_unit: "mm",
-            position_unit: "mm",
-            state_names: &STATE_NAMES,
+            depth_unit: "mm".into(),
+            position_unit: "mm".into(),
+            state_names: STATE_NAMES.iter().map(|n| n.to_string()).collect(),
             first_timestamp_ns: episode.timestamps_ns.first().copied(),
             last_timestamp_ns: episode.timestamps_ns.last().copied(),
             demos_version: crate::VERSION,
@@ -224,6 +298,35 @@ pub(crate) fn write_episode_content<'a>(
 mod tests {
     use super::*;
 
+    #[test]
+    fn bad_csv_names_the_line() {
+        let p = Path::new("x/states.csv");
+        let mut text = String::from("frame,timestamp_ns");
+        for n in STATE_NAMES {
+            text += &format!(",{n}");
+        }
+        for n in STATE_NAMES {
+            text += &format!(",action_{n}");
+        }
+        text += "\n0,5";
+        let e = parse_states_csv(p, &text).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("2 fields"), "{e}");
+    }
+
+    #[test]
+    fn reads_back_what_it_writes() {
+        let ep = episode();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = write_episode_dir(&ep, tmp.path()).unwrap();
+        let back = read_episode_dir(&dir).unwrap();
+        assert_eq!(back.meta.id, "ep");
+        assert!(back.meta.has_depth);
+        assert_eq!(back.states, ep.states);
+        assert_eq!(back.actions, ep.actions);
+        assert_eq!(back.camera_info, ep.camera_info);
+        assert_eq!(back.timestamps_ns, ep.frames.iter().map(|f| f.timestamp_ns).collect::<Vec<_>>());
+    }
+
     fn episode() -> Episode {
         let frames: Vec<Frame> = (0..3)
             .map(|i| Frame {
@@ -232,21 +335,22 @@ mod tests {
                 depth: Some(DepthImage { width: 2, height: 1, data: vec![1000, i as u16] }),
             })
             .collect();
-        let states: Vec<[f32; 16]> = (0..3).map(|i| [i as f32 * 0.5; 16]).collect();
+        let states: Vec<ToolState> = (0..3).map(|i| ToolState([i as f32 * 0.5; 16])).collect();
         Episode {
             id: "ep".into(),
             actions: actions_from_states(&states),
             states,
             frames,
-            camera_info: Some(CameraInfo { width: 2, height: 1, ..Default::default() }),
+            camera_info: Some(CameraIntrinsics { width: 2, height: 1, ..Default::default() }),
             report: SyncReport::default(),
         }
     }
 
     #[test]
     fn actions_are_the_next_state_and_the_last_holds() {
-        let a = actions_from_states(&[[1.0; 16], [2.0; 16], [3.0; 16]]);
-        assert_eq!(a, vec![[2.0; 16], [3.0; 16], [3.0; 16]]);
+        let t = |v: f32| ToolState([v; 16]);
+        let a = actions_from_states(&[t(1.0), t(2.0), t(3.0)]);
+        assert_eq!(a, vec![t(2.0), t(3.0), t(3.0)]);
         assert!(actions_from_states(&[]).is_empty());
     }
 

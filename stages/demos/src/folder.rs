@@ -18,8 +18,9 @@ use std::path::{Path, PathBuf};
 use crate::episode::STATE_NAMES;
 use crate::error::{DemoError, Result, io_err};
 use crate::mapping::DemoMapping;
-use crate::messages::{CameraInfo, Pose};
+use crate::messages::Pose;
 use rayon::prelude::*;
+use surgforge_contract::CameraIntrinsics;
 
 use crate::pixels;
 use crate::series::{Recording, Track};
@@ -158,7 +159,7 @@ pub fn read_recording_folder(dir: &Path, m: &DemoMapping) -> Result<Recording> {
     let ci = dir.join("camera_info.json");
     if ci.exists() {
         let text = std::fs::read_to_string(&ci).map_err(io_err(&ci))?;
-        let info: CameraInfo = serde_json::from_str(&text)
+        let info: CameraIntrinsics = serde_json::from_str(&text)
             .map_err(|e| DemoError::Container { path: ci.clone(), reason: e.to_string() })?;
         rec.camera_info = Some(info);
     }

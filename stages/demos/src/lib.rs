@@ -7,39 +7,45 @@
 //! names the file (and topic and time where there is one), never a panic; the same input and
 //! [`DemoParams`] give the same episodes and the same bytes on disk.
 //!
-//! Layers, bottom up: [`wire`] and [`messages`] (pure decoding of CDR and ROS 1 bytes),
-//! [`pixels`], the containers ([`bag`]: MCAP, rosbag2, ROS 1; [`folder`]; [`jigsaws`]), then
-//! [`validate`] and [`sync`] (pure functions over time series), then [`episode`] (types and the
-//! on-disk writer) and [`ingest`] which ties them together.
+//! Layers, bottom up: `wire` and [`messages`] (pure decoding of CDR and ROS 1 bytes),
+//! [`pixels`], the containers ([`bag`]: MCAP, rosbag2 with its metadata.yaml, ROS 1; `folder`;
+//! `jigsaws`), then `validate` and `sync` (pure functions over time series), then [`episode`] (the
+//! episode directory's one owner: types, writer and reader), `ingest` which ties them together, and
+//! [`stage`], the demos stage's contract. Public are only the modules other crates use; the rest
+//! is re-exported by name below.
 
 pub mod bag;
+mod bag_reader;
 mod definitions;
 pub mod episode;
-pub mod error;
-pub mod folder;
+mod episode_plan;
+mod error;
+mod folder;
 mod frames;
 pub mod geometry;
-pub mod ingest;
-pub mod inspect;
-pub mod jigsaws;
+mod ingest;
+mod inspect;
+mod jigsaws;
 pub mod mapping;
 pub mod messages;
+mod params;
 pub mod pixels;
 pub mod scene_tf;
-pub mod series;
-pub mod sync;
+mod series;
+pub mod stage;
+mod sync;
 pub mod synthetic;
-pub mod validate;
-pub mod wire;
-pub mod wire_write;
+mod validate;
+mod wire;
+mod wire_write;
 
 pub use episode::{Episode, Frame, STATE_NAMES, write_episode_dir};
 pub use error::{DecodeError, DemoError, Result};
-pub use ingest::{DemoParams, WrittenEpisode, ingest_path, ingest_to_dir, ingest_to_dir_as, recording_id};
+pub use ingest::{WrittenEpisode, ingest_path, ingest_to_dir, ingest_to_dir_as, recording_id};
 pub use inspect::{BagSummary, TopicSummary, inspect_bag};
 pub use mapping::DemoMapping;
 pub use pixels::{DepthImage, RgbImage};
-pub use sync::{SyncReport, sync_to_camera_clock};
-
-/// Bumped whenever the same inputs and parameters would give different episode bytes.
-pub const VERSION: u32 = 2;
+pub use series::{Recording, Track};
+pub use stage::{DemoParams, DemosStage, NAME, VERSION};
+pub use sync::{SyncParams, SyncReport, ToolTracks, sync_to_camera_clock};
+pub use validate::{Finding, FindingKind, ValidationParams};

@@ -6,7 +6,7 @@ use crate::scene_tf::SceneTfSource;
 
 /// A tool pose stream: `geometry_msgs/PoseStamped` or `TransformStamped`, or a
 /// `tf2_msgs/TFMessage` topic filtered by `child_frame_id`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PoseSource {
     pub topic: String,
@@ -22,7 +22,7 @@ impl PoseSource {
 }
 
 /// Where the grasper opening angle (radians) comes from.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, tag = "type", rename_all = "snake_case")]
 pub enum JawSource {
     /// `sensor_msgs/JointState`, `position[index]`.
@@ -40,7 +40,7 @@ impl JawSource {
 }
 
 /// Where the cauter cutting flag comes from.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, tag = "type", rename_all = "snake_case")]
 pub enum CuttingSource {
     /// `std_msgs/Bool`.
@@ -58,7 +58,7 @@ impl CuttingSource {
 }
 
 /// Which timestamp a message is placed at.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TimeSource {
     /// `header.stamp`; the bag's log time for types without a header or a zero stamp.
@@ -69,7 +69,7 @@ pub enum TimeSource {
 }
 
 /// The mapping from a recording's topics to the episode's roles.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DemoMapping {
     /// `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8) or `CompressedImage` (jpeg, png).
@@ -97,16 +97,28 @@ pub struct DemoMapping {
     pub time_source: TimeSource,
 }
 
+/// The topics of surgforge's own recordings (the scripted expert's bags and the `surgforge` preset):
+/// spelled here once; the expert writes them, the preset reads them.
+pub mod topics {
+    pub const COLOR: &str = "/camera/color/image_raw";
+    pub const DEPTH: &str = "/camera/depth/image_raw";
+    pub const CAMERA_INFO: &str = "/camera/color/camera_info";
+    pub const CAUTER_POSE: &str = "/tools/cauter/pose";
+    pub const GRASPER_POSE: &str = "/tools/grasper/pose";
+    pub const GRASPER_JAW: &str = "/tools/grasper/jaw";
+    pub const CUTTING: &str = "/tools/cauter/cutting";
+}
+
 impl Default for DemoMapping {
     fn default() -> Self {
         Self {
-            color_topic: "/camera/color/image_raw".into(),
-            depth_topic: Some("/camera/depth/image_raw".into()),
-            camera_info_topic: Some("/camera/color/camera_info".into()),
-            cauter_pose: PoseSource::topic("/tools/cauter/pose"),
-            grasper_pose: PoseSource::topic("/tools/grasper/pose"),
-            grasper_jaw: Some(JawSource::JointState { topic: "/tools/grasper/jaw".into(), index: 0 }),
-            cutting: Some(CuttingSource::Bool { topic: "/tools/cauter/cutting".into() }),
+            color_topic: topics::COLOR.into(),
+            depth_topic: Some(topics::DEPTH.into()),
+            camera_info_topic: Some(topics::CAMERA_INFO.into()),
+            cauter_pose: PoseSource::topic(topics::CAUTER_POSE),
+            grasper_pose: PoseSource::topic(topics::GRASPER_POSE),
+            grasper_jaw: Some(JawSource::JointState { topic: topics::GRASPER_JAW.into(), index: 0 }),
+            cutting: Some(CuttingSource::Bool { topic: topics::CUTTING.into() }),
             depth_mm_per_unit: 1.0,
             position_mm_per_unit: 1000.0,
             scene_tf: None,

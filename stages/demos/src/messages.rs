@@ -5,6 +5,7 @@
 //! types out with the same fields in the same order; they differ only in the wire rules of
 //! [`crate::wire`] and in `Header.seq`, which exists only in ROS 1 (0 here for ROS 2).
 
+pub use crate::definitions::MsgKind;
 use crate::error::DecodeError;
 use crate::wire::{WireFormat, WireReader};
 use crate::wire_write::WireWriter;
@@ -168,45 +169,21 @@ pub fn decode_image_view(kind: MsgKind, format: WireFormat, bytes: &[u8]) -> R<O
 }
 
 /// `sensor_msgs/RegionOfInterest`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-pub struct RegionOfInterest {
-    pub x_offset: u32,
-    pub y_offset: u32,
-    pub height: u32,
-    pub width: u32,
-    pub do_rectify: bool,
-}
+pub use surgforge_contract::RegionOfInterest;
 
-/// `sensor_msgs/CameraInfo` (ROS 1 names the matrices D, K, R, P).
-#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+/// `sensor_msgs/CameraInfo` (ROS 1 names the matrices D, K, R, P): the header and the calibration,
+/// which is the contract's [`CameraIntrinsics`](surgforge_contract::CameraIntrinsics) (what episodes
+/// and datasets keep).
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct CameraInfo {
-    #[serde(skip)]
     pub header: Header,
-    pub height: u32,
-    pub width: u32,
-    pub distortion_model: String,
-    pub d: Vec<f64>,
-    /// Row-major 3×3 intrinsics.
-    pub k: [f64; 9],
-    pub r: [f64; 9],
-    /// Row-major 3×4 projection; serde as a list.
-    #[serde(with = "p_matrix")]
-    pub p: [f64; 12],
-    pub binning_x: u32,
-    pub binning_y: u32,
-    pub roi: RegionOfInterest,
+    pub calibration: surgforge_contract::CameraIntrinsics,
 }
 
-mod p_matrix {
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    pub fn serialize<S: Serializer>(p: &[f64; 12], s: S) -> Result<S::Ok, S::Error> {
-        s.collect_seq(p.iter())
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 12], D::Error> {
-        let v = Vec::<f64>::deserialize(d)?;
-        v.try_into().map_err(|v: Vec<f64>| serde::de::Error::invalid_length(v.len(), &"12 values"))
+impl CameraInfo {
+    /// The calibration without the header.
+    pub fn intrinsics(&self) -> surgforge_contract::CameraIntrinsics {
+        self.calibration.clone()
     }
 }
 
@@ -226,78 +203,6 @@ pub struct Joy {
     pub header: Header,
     pub axes: Vec<f32>,
     pub buttons: Vec<i32>,
-}
-
-/// The message types this crate reads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum MsgKind {
-    PoseStamped,
-    TransformStamped,
-    TfMessage,
-    Image,
-    CompressedImage,
-    CameraInfo,
-    JointState,
-    Joy,
-    Bool,
-    Float64,
-}
-
-impl MsgKind {
-    pub const ALL: [MsgKind; 10] = [
-        MsgKind::PoseStamped,
-        MsgKind::TransformStamped,
-        MsgKind::TfMessage,
-        MsgKind::Image,
-        MsgKind::CompressedImage,
-        MsgKind::CameraInfo,
-        MsgKind::JointState,
-        MsgKind::Joy,
-        MsgKind::Bool,
-        MsgKind::Float64,
-    ];
-
-    /// Parses `pkg/msg/Name` (ROS 2) or `pkg/Name` (ROS 1).
-    pub fn from_type_name(name: &str) -> Option<Self> {
-        let (pkg, ty) = match name.split('/').collect::<Vec<_>>()[..] {
-            [pkg, "msg", ty] | [pkg, ty] => (pkg, ty),
-            _ => return None,
-        };
-        Some(match (pkg, ty) {
-            ("geometry_msgs", "PoseStamped") => MsgKind::PoseStamped,
-            ("geometry_msgs", "TransformStamped") => MsgKind::TransformStamped,
-            ("tf2_msgs", "TFMessage") | ("tf", "tfMessage") => MsgKind::TfMessage,
-            ("sensor_msgs", "Image") => MsgKind::Image,
-            ("sensor_msgs", "CompressedImage") => MsgKind::CompressedImage,
-            ("sensor_msgs", "CameraInfo") => MsgKind::CameraInfo,
-            ("sensor_msgs", "JointState") => MsgKind::JointState,
-            ("sensor_msgs", "Joy") => MsgKind::Joy,
-            ("std_msgs", "Bool") => MsgKind::Bool,
-            ("std_msgs", "Float64") => MsgKind::Float64,
-            _ => return None,
-        })
-    }
-
-    /// The ROS 2 type name, `pkg/msg/Name`.
-    pub fn ros2_name(self) -> &'static str {
-        match self {
-            MsgKind::PoseStamped => "geometry_msgs/msg/PoseStamped",
-            MsgKind::TransformStamped => "geometry_msgs/msg/TransformStamped",
-            MsgKind::TfMessage => "tf2_msgs/msg/TFMessage",
-            MsgKind::Image => "sensor_msgs/msg/Image",
-            MsgKind::CompressedImage => "sensor_msgs/msg/CompressedImage",
-            MsgKind::CameraInfo => "sensor_msgs/msg/CameraInfo",
-            MsgKind::JointState => "sensor_msgs/msg/JointState",
-            MsgKind::Joy => "sensor_msgs/msg/Joy",
-            MsgKind::Bool => "std_msgs/msg/Bool",
-            MsgKind::Float64 => "std_msgs/msg/Float64",
-        }
-    }
-
-    /// The `ros2msg` schema text (with its dependencies) that rosbag2 writes into MCAP.
-    pub fn ros2msg_definition(self) -> String {
-        crate::definitions::ros2msg(self)
-    }
 }
 
 /// One decoded message.
@@ -382,21 +287,23 @@ pub fn decode_kind(kind: MsgKind, format: WireFormat, bytes: &[u8]) -> R<RosMess
         }),
         MsgKind::CameraInfo => RosMessage::CameraInfo(Box::new(CameraInfo {
             header: header(r)?,
-            height: r.u32("height")?,
-            width: r.u32("width")?,
-            distortion_model: r.string("distortion_model")?,
-            d: r.f64_seq("d")?,
-            k: r.f64_array("k")?,
-            r: r.f64_array("r")?,
-            p: r.f64_array("p")?,
-            binning_x: r.u32("binning_x")?,
-            binning_y: r.u32("binning_y")?,
-            roi: RegionOfInterest {
-                x_offset: r.u32("roi.x_offset")?,
-                y_offset: r.u32("roi.y_offset")?,
-                height: r.u32("roi.height")?,
-                width: r.u32("roi.width")?,
-                do_rectify: r.bool("roi.do_rectify")?,
+            calibration: surgforge_contract::CameraIntrinsics {
+                height: r.u32("height")?,
+                width: r.u32("width")?,
+                distortion_model: r.string("distortion_model")?,
+                d: r.f64_seq("d")?,
+                k: r.f64_array("k")?,
+                r: r.f64_array("r")?,
+                p: r.f64_array("p")?,
+                binning_x: r.u32("binning_x")?,
+                binning_y: r.u32("binning_y")?,
+                roi: RegionOfInterest {
+                    x_offset: r.u32("roi.x_offset")?,
+                    y_offset: r.u32("roi.y_offset")?,
+                    height: r.u32("roi.height")?,
+                    width: r.u32("roi.width")?,
+                    do_rectify: r.bool("roi.do_rectify")?,
+                },
             },
         })),
         MsgKind::JointState => RosMessage::JointState(JointState {
@@ -465,8 +372,9 @@ pub fn encode(msg: &RosMessage, format: WireFormat) -> Vec<u8> {
             w_.string(&m.format);
             w_.bytes(&m.data);
         }
-        RosMessage::CameraInfo(m) => {
-            write_header(w_, &m.header);
+        RosMessage::CameraInfo(info) => {
+            write_header(w_, &info.header);
+            let m = &info.calibration;
             w_.u32(m.height);
             w_.u32(m.width);
             w_.string(&m.distortion_model);
@@ -622,16 +530,18 @@ mod tests {
             }),
             RosMessage::CameraInfo(Box::new(CameraInfo {
                 header: hdr(3, "cam"),
-                height: 480,
-                width: 640,
-                distortion_model: "plumb_bob".into(),
-                d: vec![0.1, 0.0, 0.0, 0.0, 0.0],
-                k: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
-                r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                p: [500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                binning_x: 1,
-                binning_y: 1,
-                roi: RegionOfInterest { x_offset: 1, y_offset: 2, height: 3, width: 4, do_rectify: true },
+                calibration: surgforge_contract::CameraIntrinsics {
+                    height: 480,
+                    width: 640,
+                    distortion_model: "plumb_bob".into(),
+                    d: vec![0.1, 0.0, 0.0, 0.0, 0.0],
+                    k: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0],
+                    r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                    p: [500.0, 0.0, 320.0, 0.0, 0.0, 500.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                    binning_x: 1,
+                    binning_y: 1,
+                    roi: RegionOfInterest { x_offset: 1, y_offset: 2, height: 3, width: 4, do_rectify: true },
+                },
             })),
             RosMessage::JointState(JointState {
                 header: hdr(4, ""),

@@ -15,7 +15,7 @@ use crate::series::Track;
 use crate::sync::interpolate_pose;
 
 /// The frame pair to look up, as the mapping's `scene_tf` names it.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SceneTfSource {
     /// The scene frame: `header.frame_id` of the transform.

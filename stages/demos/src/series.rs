@@ -2,8 +2,9 @@
 
 use std::path::PathBuf;
 
-use crate::messages::{CameraInfo, Pose};
+use crate::messages::Pose;
 use crate::pixels::{DepthImage, RgbImage};
+use surgforge_contract::CameraIntrinsics;
 
 /// Samples of one topic (or column), `(time ns, value)`, in the order they were read.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,7 +35,7 @@ pub struct Recording<C = RgbImage, D = DepthImage> {
     pub source: PathBuf,
     pub color: Track<C>,
     pub depth: Option<Track<D>>,
-    pub camera_info: Option<CameraInfo>,
+    pub camera_info: Option<CameraIntrinsics>,
     pub cauter: Track<Pose>,
     pub grasper: Track<Pose>,
     /// Grasper opening angle, radians.

@@ -14,7 +14,7 @@ use crate::messages::Pose;
 use crate::validate::Finding;
 
 /// Synchronisation parameters (part of the stage parameters).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SyncParams {
     /// Largest |t_colour − t_depth| for a pair, milliseconds.

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use crate::bag::{ChunkCompression, Ros2BagWriter};
 use crate::error::Result;
+use crate::mapping::topics;
 use crate::messages::{CameraInfo, Header, Image, JointState, Pose, PoseStamped, RosMessage};
 
 /// What to generate.
@@ -118,16 +119,18 @@ pub fn camera_info(w: u32, h: u32) -> CameraInfo {
     let f = f64::from(w);
     CameraInfo {
         header: header(T0_NS, "camera"),
-        width: w,
-        height: h,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [f, 0.0, f64::from(w) / 2.0, 0.0, f, f64::from(h) / 2.0, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [f, 0.0, f64::from(w) / 2.0, 0.0, 0.0, f, f64::from(h) / 2.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-        binning_x: 0,
-        binning_y: 0,
-        roi: Default::default(),
+        calibration: surgforge_contract::CameraIntrinsics {
+            width: w,
+            height: h,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            k: [f, 0.0, f64::from(w) / 2.0, 0.0, f, f64::from(h) / 2.0, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [f, 0.0, f64::from(w) / 2.0, 0.0, 0.0, f, f64::from(h) / 2.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            binning_x: 0,
+            binning_y: 0,
+            roi: Default::default(),
+        },
     }
 }
 
@@ -144,21 +147,21 @@ pub fn write_synthetic_bag(path: &Path, spec: &SyntheticSpec) -> Result<()> {
     let t_end = frame_time(spec, spec.frames.saturating_sub(1)) + 20_000_000;
     let tool_dt = (1e9 / spec.tool_hz).round() as i64;
     let mut tool_t = T0_NS - 20_000_000;
-    w.write("/camera/color/camera_info", &RosMessage::CameraInfo(Box::new(camera_info(cw, ch))), T0_NS)?;
+    w.write(topics::CAMERA_INFO, &RosMessage::CameraInfo(Box::new(camera_info(cw, ch))), T0_NS)?;
     let mut write_tools_until = |w: &mut Ros2BagWriter, until: i64| -> Result<()> {
         while tool_t <= until.min(t_end) {
             let s = (tool_t - T0_NS) as f64 / 1e9;
             let ps = |pose| RosMessage::PoseStamped(PoseStamped { header: header(tool_t, "world"), pose });
-            w.write("/tools/cauter/pose", &ps(cauter_at(s)), tool_t)?;
-            w.write("/tools/grasper/pose", &ps(grasper_at(s)), tool_t)?;
+            w.write(topics::CAUTER_POSE, &ps(cauter_at(s)), tool_t)?;
+            w.write(topics::GRASPER_POSE, &ps(grasper_at(s)), tool_t)?;
             let js = JointState {
                 header: header(tool_t, ""),
                 name: vec!["jaw".into()],
                 position: vec![jaw_at(s)],
                 ..Default::default()
             };
-            w.write("/tools/grasper/jaw", &RosMessage::JointState(js), tool_t)?;
-            w.write("/tools/cauter/cutting", &RosMessage::Bool(cutting_at(s)), tool_t)?;
+            w.write(topics::GRASPER_JAW, &RosMessage::JointState(js), tool_t)?;
+            w.write(topics::CUTTING, &RosMessage::Bool(cutting_at(s)), tool_t)?;
             tool_t += tool_dt;
         }
         Ok(())
@@ -175,7 +178,7 @@ pub fn write_synthetic_bag(path: &Path, spec: &SyntheticSpec) -> Result<()> {
             step: cw * 3,
             data: if spec.texture { textured_color_pixels(i, cw, ch) } else { color_pixels(i, cw, ch) },
         };
-        w.write("/camera/color/image_raw", &RosMessage::Image(color), t)?;
+        w.write(topics::COLOR, &RosMessage::Image(color), t)?;
         let depth = Image {
             header: header(t, "camera"),
             height: ch,
@@ -188,7 +191,7 @@ pub fn write_synthetic_bag(path: &Path, spec: &SyntheticSpec) -> Result<()> {
                 .flat_map(|v| v.to_le_bytes())
                 .collect(),
         };
-        w.write("/camera/depth/image_raw", &RosMessage::Image(depth), t)?;
+        w.write(topics::DEPTH, &RosMessage::Image(depth), t)?;
     }
     write_tools_until(&mut w, t_end)?;
     w.finish()

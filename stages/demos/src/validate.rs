@@ -7,7 +7,7 @@ use crate::messages::Pose;
 use crate::series::{Recording, Track};
 
 /// What to do about timestamps that go backwards.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum BackwardsPolicy {
     /// Sort the samples by time (stable) and keep going.
@@ -17,7 +17,7 @@ pub enum BackwardsPolicy {
 }
 
 /// What to do about a bad sample (NaN/Inf, or a quaternion outside the tolerance).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SamplePolicy {
     /// Drop the sample; interpolation bridges it.
@@ -27,7 +27,7 @@ pub enum SamplePolicy {
 }
 
 /// What to do about a gap longer than `max_gap_ms` in the camera or a tool pose stream.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum GapPolicy {
     /// Split the episode: frames inside the gap are dropped, each side becomes an episode.
@@ -37,7 +37,7 @@ pub enum GapPolicy {
 }
 
 /// Validation parameters (part of the stage parameters).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ValidationParams {
     pub backwards: BackwardsPolicy,

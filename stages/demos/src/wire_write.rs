@@ -43,10 +43,6 @@ impl WireWriter {
         }
     }
 
-    pub fn u8(&mut self, v: u8) {
-        self.buf.push(v);
-    }
-
     pub fn bool(&mut self, v: bool) {
         self.buf.push(u8::from(v));
     }

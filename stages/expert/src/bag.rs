@@ -17,10 +17,11 @@
 //! header stamp.
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::path::Path;
 
-use surgforge_demos::bag::Ros2BagWriter;
+use surgforge_demos::bag::{
+    FileInformation, Nanoseconds, NanosecondsSinceEpoch, Ros2BagWriter, Rosbag2Metadata, TopicMetadata, TopicWithCount,
+};
 use surgforge_demos::messages::{CameraInfo, Header, Image, JointState, Pose, PoseStamped, RosMessage};
 use surgforge_scene::camera::Camera;
 
@@ -29,13 +30,14 @@ use crate::pose::Rigid;
 use crate::raster::RgbdFrame;
 use crate::script::ToolSample;
 
-pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
-pub const DEPTH_TOPIC: &str = "/camera/depth/image_raw";
-pub const CAMERA_INFO_TOPIC: &str = "/camera/color/camera_info";
-pub const CAUTER_POSE_TOPIC: &str = "/tools/cauter/pose";
-pub const GRASPER_POSE_TOPIC: &str = "/tools/grasper/pose";
-pub const GRASPER_JAW_TOPIC: &str = "/tools/grasper/jaw";
-pub const CUTTING_TOPIC: &str = "/tools/cauter/cutting";
+use surgforge_demos::mapping::topics;
+pub const COLOR_TOPIC: &str = topics::COLOR;
+pub const DEPTH_TOPIC: &str = topics::DEPTH;
+pub const CAMERA_INFO_TOPIC: &str = topics::CAMERA_INFO;
+pub const CAUTER_POSE_TOPIC: &str = topics::CAUTER_POSE;
+pub const GRASPER_POSE_TOPIC: &str = topics::GRASPER_POSE;
+pub const GRASPER_JAW_TOPIC: &str = topics::GRASPER_JAW;
+pub const CUTTING_TOPIC: &str = topics::CUTTING;
 /// The frame of the tool poses.
 pub const SCENE_FRAME: &str = "scene";
 /// The frame of the images (depth is registered to colour).
@@ -67,16 +69,9 @@ pub fn ros_pose(p: &Rigid) -> Pose {
 pub fn camera_info(cam: &Camera, stamp_ns: i64) -> CameraInfo {
     CameraInfo {
         header: header(stamp_ns, CAMERA_FRAME),
-        height: cam.height,
-        width: cam.width,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        binning_x: 0,
-        binning_y: 0,
-        roi: Default::default(),
+        calibration: surgforge_contract::CameraIntrinsics::pinhole(
+            cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy,
+        ),
     }
 }
 
@@ -150,39 +145,44 @@ impl EpisodeBagWriter {
     }
 }
 
-/// The text of a rosbag2 `metadata.yaml` (format version 9) for one MCAP file.
+/// The text of a rosbag2 `metadata.yaml` (format version 9) for one MCAP file, through the demos
+/// crate's typed [`Rosbag2Metadata`] (the file's one owner).
 pub fn metadata_yaml(file_name: &str, counts: &BTreeMap<&'static str, usize>, start_ns: i64, end_ns: i64) -> String {
     let total: usize = counts.values().sum();
-    let duration = end_ns - start_ns;
-    let mut s = String::new();
-    // `write!` into a String cannot fail.
-    let _ = writeln!(s, "rosbag2_bagfile_information:");
-    let _ = writeln!(s, "  version: 9");
-    let _ = writeln!(s, "  storage_identifier: mcap");
-    let _ = writeln!(s, "  duration:\n    nanoseconds: {duration}");
-    let _ = writeln!(s, "  starting_time:\n    nanoseconds_since_epoch: {start_ns}");
-    let _ = writeln!(s, "  message_count: {total}");
-    let _ = writeln!(s, "  topics_with_message_count:");
-    for (topic, ty) in TOPICS {
-        let _ = writeln!(s, "    - topic_metadata:");
-        let _ = writeln!(s, "        name: {topic}");
-        let _ = writeln!(s, "        type: {ty}");
-        let _ = writeln!(s, "        serialization_format: cdr");
-        let _ = writeln!(s, "        offered_qos_profiles: []");
-        let _ = writeln!(s, "        type_description_hash: \"\"");
-        let _ = writeln!(s, "      message_count: {}", counts.get(topic).copied().unwrap_or(0));
+    let duration = Nanoseconds { nanoseconds: end_ns - start_ns };
+    let starting_time = NanosecondsSinceEpoch { nanoseconds_since_epoch: start_ns };
+    Rosbag2Metadata {
+        version: 9,
+        storage_identifier: "mcap".into(),
+        duration,
+        starting_time,
+        message_count: total as u64,
+        topics_with_message_count: TOPICS
+            .iter()
+            .map(|(topic, ty)| TopicWithCount {
+                topic_metadata: TopicMetadata {
+                    name: topic.to_string(),
+                    type_name: ty.to_string(),
+                    serialization_format: "cdr".into(),
+                    offered_qos_profiles: serde_norway::Value::Sequence(Vec::new()),
+                    type_description_hash: String::new(),
+                },
+                message_count: counts.get(topic).copied().unwrap_or(0) as u64,
+            })
+            .collect(),
+        compression_format: String::new(),
+        compression_mode: String::new(),
+        relative_file_paths: vec![file_name.to_string()],
+        files: vec![FileInformation {
+            path: file_name.to_string(),
+            starting_time,
+            duration,
+            message_count: total as u64,
+        }],
+        custom_data: None,
+        ros_distro: String::new(),
     }
-    let _ = writeln!(s, "  compression_format: \"\"");
-    let _ = writeln!(s, "  compression_mode: \"\"");
-    let _ = writeln!(s, "  relative_file_paths:\n    - {file_name}");
-    let _ = writeln!(s, "  files:");
-    let _ = writeln!(s, "    - path: {file_name}");
-    let _ = writeln!(s, "      starting_time:\n        nanoseconds_since_epoch: {start_ns}");
-    let _ = writeln!(s, "      duration:\n        nanoseconds: {duration}");
-    let _ = writeln!(s, "      message_count: {total}");
-    let _ = writeln!(s, "  custom_data: ~");
-    let _ = writeln!(s, "  ros_distro: \"\"");
-    s
+    .to_yaml()
 }
 
 #[cfg(test)]
@@ -193,10 +193,11 @@ mod tests {
     fn metadata_reads_back_with_the_demos_parser() {
         let counts: BTreeMap<&'static str, usize> = TOPICS.iter().map(|(t, _)| (*t, 3)).collect();
         let text = metadata_yaml("ep_0.mcap", &counts, 10, 20);
-        let m = surgforge_demos::bag::parse_metadata_yaml(&text);
+        let m = surgforge_demos::bag::parse_metadata_yaml(&text).unwrap();
         assert_eq!(m.storage_identifier, "mcap");
         assert_eq!(m.relative_file_paths, vec!["ep_0.mcap"]);
         assert_eq!(m.compression_mode, "");
-        assert!(text.contains("  message_count: 21\n"));
+        assert_eq!(m.message_count, 21);
+        assert_eq!(m.topics_with_message_count.len(), TOPICS.len());
     }
 }

@@ -16,13 +16,14 @@
 //! failure is an [`ExpertError`] naming the file or field.
 
 pub mod bag;
+#[cfg(any(test, feature = "fixture"))]
 pub mod fixture;
-pub mod params;
 pub mod pose;
 pub mod raster;
 pub mod scene;
 pub mod script;
 pub mod shapes;
+pub mod stage;
 pub mod tools;
 
 use std::collections::BTreeMap;
@@ -31,16 +32,12 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde::Serialize;
 
-pub use params::ExpertParams;
 pub use raster::{Lighting, Rasteriser, RgbdFrame, View};
 pub use scene::ExpertScene;
 pub use script::{Script, Timeline, ToolSample};
+pub use stage::{ExpertParams, ExpertStage, ExpertStageParams, NAME, VERSION};
 pub use tools::SceneMeshes;
 
-/// The stage's name in the pipeline.
-pub const NAME: &str = "expert";
-/// Bump whenever the same inputs and parameters would give other bytes.
-pub const VERSION: u32 = 1;
 /// The first camera frame's stamp of every episode, ns (fixed so that bags are reproducible).
 pub const T0_NS: i64 = 1_700_000_000_000_000_000;
 
@@ -61,24 +58,7 @@ pub enum ExpertError {
     Bag(#[from] surgforge_demos::DemoError),
 }
 
-/// SplitMix64: tiny and stable across platforms and releases.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(pub u64);
-
-impl SplitMix64 {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+pub use surgforge_contract::SplitMix64;
 
 /// The seed of episode `index` of a run seeded with `seed`.
 pub fn episode_seed(seed: u64, index: usize) -> u64 {

@@ -3,8 +3,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use serde_json::Value;
 use surgforge_mesh::Mesh;
+use surgforge_scene::SceneJson;
 use surgforge_scene::camera::Camera;
 use surgforge_scene::geometry::{V3, normalize};
 
@@ -40,33 +40,7 @@ fn bad(path: &Path, field: &str, why: impl Into<String>) -> ExpertError {
     ExpertError::SceneJson { path: path.to_path_buf(), field: field.to_string(), why: why.into() }
 }
 
-fn get<'a>(v: &'a Value, path: &Path, field: &str) -> Result<&'a Value, ExpertError> {
-    field.split('.').try_fold(v, |v, k| v.get(k).ok_or_else(|| bad(path, field, "missing")))
-}
-
-fn num(v: &Value, path: &Path, field: &str) -> Result<f64, ExpertError> {
-    get(v, path, field)?.as_f64().filter(|x| x.is_finite()).ok_or_else(|| bad(path, field, "not a finite number"))
-}
-
-fn text(v: &Value, path: &Path, field: &str) -> Result<String, ExpertError> {
-    get(v, path, field)?.as_str().map(str::to_string).ok_or_else(|| bad(path, field, "not a string"))
-}
-
-fn array<const N: usize>(v: &Value, path: &Path, field: &str) -> Result<[f64; N], ExpertError> {
-    let a = get(v, path, field)?.as_array().ok_or_else(|| bad(path, field, "not an array"))?;
-    if a.len() != N {
-        return Err(bad(path, field, format!("{} values, expected {N}", a.len())));
-    }
-    let mut out = [0.0; N];
-    for (o, x) in out.iter_mut().zip(a) {
-        *o = x.as_f64().filter(|x| x.is_finite()).ok_or_else(|| bad(path, field, "holds a non-number"))?;
-    }
-    Ok(out)
-}
-
-fn pose(v: &Value, path: &Path, field: &str) -> Result<Rigid, ExpertError> {
-    let q = array::<4>(v, path, &format!("{field}.orientation_xyzw"))?;
-    let p = array::<3>(v, path, &format!("{field}.position"))?;
+fn pose(q: [f64; 4], p: V3, path: &Path, field: &str) -> Result<Rigid, ExpertError> {
     if (q.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() > 1e-3 {
         return Err(bad(path, &format!("{field}.orientation_xyzw"), "not a unit quaternion"));
     }
@@ -74,93 +48,61 @@ fn pose(v: &Value, path: &Path, field: &str) -> Result<Rigid, ExpertError> {
 }
 
 impl ExpertScene {
-    /// Reads `dir/scene.json` and the meshes it lists (`<organ>.ply`, `<kidney>_target.ply`,
-    /// `<tumour>_target.ply`). Errors name the file and the field.
+    /// Reads `dir/scene.json` (through [`SceneJson`]) and the meshes it lists (`<organ>.ply`,
+    /// `<kidney>_target.ply`, `<tumour>_target.ply`). Errors name the file and the field.
     pub fn load(dir: &Path) -> Result<Self, ExpertError> {
-        let path = dir.join("scene.json");
-        let text_ = std::fs::read_to_string(&path).map_err(|source| ExpertError::Io { path: path.clone(), source })?;
-        let v: Value = serde_json::from_str(&text_).map_err(|e| bad(&path, "", e.to_string()))?;
+        let path = dir.join(surgforge_scene::SCENE_FILE);
         let p = path.as_path();
-        if text(&v, p, "units")? != "mm" {
+        let doc = SceneJson::read(dir).map_err(|e| bad(&e.path, "", e.problem))?;
+        if doc.units != "mm" {
             return Err(bad(p, "units", "the expert works in millimetres; build the scene with units = \"mm\""));
         }
-        let q = array::<4>(&v, p, "camera.orientation_xyzw")?;
-        let k = get(&v, p, "camera.K")?;
-        let kr = |r: usize, c: usize| {
-            k.get(r).and_then(|row| row.get(c)).and_then(Value::as_f64).ok_or_else(|| bad(p, "camera.K", "not 3×3"))
-        };
-        let dim = |f: &str| -> Result<u32, ExpertError> {
-            get(&v, p, f)?.as_u64().and_then(|x| u32::try_from(x).ok()).ok_or_else(|| bad(p, f, "not a size"))
-        };
+        let c = &doc.camera;
         let camera = Camera {
-            position: array::<3>(&v, p, "camera.position")?,
-            rotation: quat_to_matrix(q),
-            look_at: array::<3>(&v, p, "camera.look_at")?,
-            fx: kr(0, 0)?,
-            fy: kr(1, 1)?,
-            cx: kr(0, 2)?,
-            cy: kr(1, 2)?,
-            width: dim("camera.width")?,
-            height: dim("camera.height")?,
-            fov_y_deg: num(&v, p, "camera.fov_y_deg")?,
+            position: c.position,
+            rotation: quat_to_matrix(c.orientation_xyzw),
+            look_at: c.look_at,
+            fx: c.k[0][0],
+            fy: c.k[1][1],
+            cx: c.k[0][2],
+            cy: c.k[1][2],
+            width: c.width,
+            height: c.height,
+            fov_y_deg: c.fov_y_deg,
         };
-        let kidney_organ = text(&v, p, "kidney.organ")?;
-        let tumour_organ = text(&v, p, "tumour.organ")?;
-        let points = get(&v, p, "cutting_path.points")?
-            .as_array()
-            .ok_or_else(|| bad(p, "cutting_path.points", "not an array"))?;
-        let mut cutting_path = Vec::with_capacity(points.len());
-        for (i, pt) in points.iter().enumerate() {
-            let a = pt
-                .as_array()
-                .filter(|a| a.len() == 3)
-                .ok_or_else(|| bad(p, &format!("cutting_path.points[{i}]"), "not xyz"))?;
-            let mut q = [0.0; 3];
-            for (o, x) in q.iter_mut().zip(a) {
-                *o = x.as_f64().ok_or_else(|| bad(p, &format!("cutting_path.points[{i}]"), "not a number"))?;
-            }
-            cutting_path.push(q);
-        }
-        if cutting_path.len() < 3 {
+        if doc.cutting_path.points.len() < 3 {
             return Err(bad(p, "cutting_path.points", "fewer than 3 points"));
         }
-        let normal = normalize(array::<3>(&v, p, "tumour.surface_normal")?)
-            .ok_or_else(|| bad(p, "tumour.surface_normal", "zero vector"))?;
-        let mut colours = BTreeMap::new();
-        if let Some(m) = v.get("materials").and_then(Value::as_object) {
-            for organ in m.keys() {
-                colours.insert(organ.clone(), array::<4>(&v, p, &format!("materials.{organ}.colour_rgba"))?);
-            }
-        }
+        let normal =
+            normalize(doc.tumour.surface_normal).ok_or_else(|| bad(p, "tumour.surface_normal", "zero vector"))?;
+        let colours = doc.materials.iter().map(|(organ, m)| (organ.clone(), m.colour_rgba)).collect();
         let read = |stem: &str| -> Result<Mesh, ExpertError> {
             let f: PathBuf = dir.join(format!("{stem}.ply"));
-            surgforge_scene::read_ply(&f).map_err(ExpertError::Scene)
+            surgforge_mesh::read_mesh(&f).map_err(|e| bad(&f, "", e.to_string()))
         };
-        let kidney = read(&format!("{kidney_organ}_target"))?;
-        let tumour = read(&format!("{tumour_organ}_target"))?;
+        let kidney = read(&doc.kidney_target())?;
+        let tumour = read(&doc.tumour_target())?;
         let mut others = BTreeMap::new();
-        if let Some(files) = v.get("files").and_then(Value::as_object) {
-            for organ in files.keys() {
-                if *organ == kidney_organ || *organ == tumour_organ || organ.ends_with("_target") {
-                    continue;
-                }
-                others.insert(organ.clone(), read(organ)?);
+        for organ in doc.files.keys() {
+            if *organ == doc.kidney.organ || *organ == doc.tumour.organ || organ.ends_with("_target") {
+                continue;
             }
+            others.insert(organ.clone(), read(organ)?);
         }
         Ok(ExpertScene {
-            scene_id: text(&v, p, "scene_id")?,
+            cauter_start: pose(doc.tools.cauter.orientation_xyzw, doc.tools.cauter.position, p, "tools.cauter")?,
+            grasper_start: pose(doc.tools.grasper.orientation_xyzw, doc.tools.grasper.position, p, "tools.grasper")?,
+            scene_id: doc.scene_id,
             camera,
-            kidney_organ,
-            tumour_organ,
+            kidney_organ: doc.kidney.organ,
+            tumour_organ: doc.tumour.organ,
             kidney,
             tumour,
             others,
             colours,
-            tumour_centroid: array::<3>(&v, p, "tumour.centroid")?,
+            tumour_centroid: doc.tumour.centroid,
             surface_normal: normal,
-            cutting_path,
-            cauter_start: pose(&v, p, "tools.cauter")?,
-            grasper_start: pose(&v, p, "tools.grasper")?,
+            cutting_path: doc.cutting_path.points,
         })
     }
 

@@ -22,9 +22,9 @@
 
 use surgforge_scene::geometry::{V3, add, dist, dot, scale, sub};
 
-use crate::params::ExpertParams;
 use crate::pose::{Rigid, rotation_vector};
 use crate::scene::ExpertScene;
+use crate::stage::ExpertParams;
 use crate::{ExpertError, SplitMix64};
 
 /// The tools and the tumour at one instant.
@@ -71,12 +71,12 @@ impl Tremor {
     fn new(rng: &mut SplitMix64, rms: f64) -> Self {
         let mut terms = [[(0.0, 0.0, 0.0); 3]; 3];
         for axis in &mut terms {
-            let weights: [f64; 3] = std::array::from_fn(|_| 0.3 + rng.unit());
+            let weights: [f64; 3] = std::array::from_fn(|_| 0.3 + rng.uniform());
             // A sum of sinusoids with amplitudes a_k has RMS sqrt(Σ a_k² / 2).
             let norm = (weights.iter().map(|w| w * w).sum::<f64>() / 2.0).sqrt();
             for (term, w) in axis.iter_mut().zip(weights) {
-                let freq = 0.2 + 1.3 * rng.unit();
-                let phase = std::f64::consts::TAU * rng.unit();
+                let freq = 0.2 + 1.3 * rng.uniform();
+                let phase = std::f64::consts::TAU * rng.uniform();
                 *term = (rms * w / norm, freq, phase);
             }
         }
@@ -132,7 +132,7 @@ impl Script {
             return Err(ExpertError::BadScene(format!("a cutting path of {n} points and length {length} mm")));
         }
         let mut rng = SplitMix64(episode_seed);
-        let jitter = 1.0 + params.speed_jitter * (2.0 * rng.unit() - 1.0);
+        let jitter = 1.0 + params.speed_jitter * (2.0 * rng.uniform() - 1.0);
         let cut_speed = params.cut_speed_mm_s * jitter;
         let move_speed = params.move_speed_mm_s * jitter;
         let ramp = params.speed_ramp_s.min(length / cut_speed);

@@ -1,12 +1,12 @@
 //! The two tools as meshes in their own frames (tip at the origin, +z toward the tumour, the
 //! shaft along −z), and the frame's draw list.
 
-use crate::params::ExpertParams;
 use crate::pose::Rigid;
 use crate::raster::{DrawItem, RenderMesh, Shading};
 use crate::scene::ExpertScene;
 use crate::script::ToolSample;
 use crate::shapes::{cuboid, frustum, merge};
+use crate::stage::ExpertParams;
 
 const SEGMENTS: u32 = 16;
 

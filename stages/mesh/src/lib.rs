@@ -13,6 +13,9 @@
 //! 6. [`quality`]: the QA record against the raw marching-cubes surface;
 //! 7. [`export`]: PLY, OBJ, STL, GLB, written by [`write_mesh`] through a temporary file and a rename.
 //!
+//! [`stage`] is the mesh stage's contract: the segment stage's label map in, one surface per organ of
+//! the manifest's `[labels]` out.
+//!
 //! Guarantees: every mesh this crate returns is a closed, consistently outward-wound 2-manifold
 //! (positive volume, whatever the affine's handedness), or the call fails with a [`MeshError`]
 //! that says why; the same inputs and parameters give the same bytes for any thread count; no
@@ -27,6 +30,7 @@ pub mod mesh;
 pub mod phantom;
 pub mod quality;
 pub mod smooth;
+pub mod stage;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -41,118 +45,7 @@ pub use export::MeshFormat;
 pub use import::{MeshInspect, inspect_mesh, read_mesh};
 pub use mesh::Mesh;
 pub use quality::MeshQa;
-
-/// The stage's version: bump it whenever the same inputs and parameters would give other bytes.
-pub const VERSION: u32 = 3; // 2: decimation rework (tie-breaking, placement rule, lazy re-costing); 3: decimation in Z-curve order (ties differ)
-
-/// The stage's name in the pipeline.
-pub const STAGE: &str = "mesh";
-
-/// How the surface is smoothed after extraction.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SmoothingMethod {
-    None,
-    /// Taubin λ|μ: `taubin_lambda`, `taubin_mu`, `smoothing_iterations` pairs of steps.
-    Taubin,
-    /// VTK's vtkWindowedSincPolyDataFilter: `smoothing_iterations`, `pass_band`,
-    /// `normalize_coordinates`.
-    WindowedSinc,
-}
-
-/// The mesh stage's parameters (the manifest's `[stages.mesh]`). Every field has a default.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MeshParams {
-    /// σ of the Gaussian applied to the 0/1 mask before extraction at level 0.5, millimetres,
-    /// converted to voxels per axis with the spacing (3D Slicer's "joint smoothing" style).
-    /// 0 extracts the binary mask directly. Default 0.
-    pub gaussian_sigma_mm: f64,
-    /// 6-connected mask components smaller than this are dropped before extraction, millilitres.
-    /// Default 0.1 mL (drops specks; a 0.8 × 0.8 × 2.5 mm voxel is 0.0016 mL).
-    pub min_component_ml: f64,
-    /// Keep only the N largest components (by voxel count) that pass `min_component_ml`; 0 keeps
-    /// all. Default 0.
-    pub keep_largest: usize,
-    /// Smoothing method: "none", "taubin" or "windowed_sinc". Default "windowed_sinc".
-    pub smoothing: SmoothingMethod,
-    /// Smoothing iterations: the windowed-sinc polynomial degree, or Taubin λ|μ step pairs.
-    /// Default 20.
-    pub smoothing_iterations: u32,
-    /// Windowed-sinc pass band (VTK's PassBand, in (0, 2]); smaller is smoother. 3D Slicer's
-    /// default is 0.01 (smoothing factor 0.5). Default 0.1.
-    pub pass_band: f64,
-    /// Windowed sinc: centre and scale the vertices to the unit box while filtering (VTK's
-    /// NormalizeCoordinates). Default true.
-    pub normalize_coordinates: bool,
-    /// Taubin shrinking factor λ (> 0). Default 0.5.
-    pub taubin_lambda: f64,
-    /// Taubin inflating factor μ (< −λ). Default −0.53.
-    pub taubin_mu: f64,
-    /// Fraction of triangles to keep, in (0, 1]; 1 turns decimation off. Default 0.1.
-    pub decimate_ratio: f64,
-    /// Upper bound on the quadric error of any collapse, millimetres (the root of the summed
-    /// squared distances to the original planes); decimation stops at whichever of ratio and
-    /// bound comes first. Absent: no bound. Default absent.
-    pub decimate_max_error_mm: Option<f64>,
-    /// Files to write, by format: "ply", "obj", "stl", "glb". Default ["ply"].
-    pub formats: Vec<MeshFormat>,
-}
-
-impl Default for MeshParams {
-    fn default() -> Self {
-        MeshParams {
-            gaussian_sigma_mm: 0.0,
-            min_component_ml: 0.1,
-            keep_largest: 0,
-            smoothing: SmoothingMethod::WindowedSinc,
-            smoothing_iterations: 20,
-            pass_band: 0.1,
-            normalize_coordinates: true,
-            taubin_lambda: 0.5,
-            taubin_mu: -0.53,
-            decimate_ratio: 0.1,
-            decimate_max_error_mm: None,
-            formats: vec![MeshFormat::Ply],
-        }
-    }
-}
-
-impl MeshParams {
-    /// Checks ranges; the error names the field.
-    pub fn validate(&self) -> Result<(), MeshError> {
-        let bad = |name: &'static str, value: String, why: &'static str| {
-            Err(MeshError::InvalidParameter { name, value, why })
-        };
-        if !(self.gaussian_sigma_mm >= 0.0 && self.gaussian_sigma_mm.is_finite()) {
-            return bad("gaussian_sigma_mm", self.gaussian_sigma_mm.to_string(), "must be a finite number ≥ 0");
-        }
-        if !(self.min_component_ml >= 0.0 && self.min_component_ml.is_finite()) {
-            return bad("min_component_ml", self.min_component_ml.to_string(), "must be a finite number ≥ 0");
-        }
-        if self.smoothing == SmoothingMethod::WindowedSinc && !(self.pass_band > 0.0 && self.pass_band <= 2.0) {
-            return bad("pass_band", self.pass_band.to_string(), "must lie in (0, 2]");
-        }
-        if self.smoothing == SmoothingMethod::Taubin
-            && !(self.taubin_lambda > 0.0 && self.taubin_mu < -self.taubin_lambda && self.taubin_mu > -1.0)
-        {
-            return bad(
-                "taubin_mu",
-                format!("{} (λ = {})", self.taubin_mu, self.taubin_lambda),
-                "needs λ > 0 and −1 < μ < −λ",
-            );
-        }
-        if !(self.decimate_ratio > 0.0 && self.decimate_ratio <= 1.0) {
-            return bad("decimate_ratio", self.decimate_ratio.to_string(), "must lie in (0, 1]");
-        }
-        if let Some(e) = self.decimate_max_error_mm
-            && !(e >= 0.0 && e.is_finite())
-        {
-            return bad("decimate_max_error_mm", e.to_string(), "must be a finite number ≥ 0");
-        }
-        Ok(())
-    }
-}
+pub use stage::{MeshParams, MeshStage, NAME, SmoothingMethod, VERSION, mesh_labels};
 
 /// What went wrong, with what it was about.
 #[derive(Debug, thiserror::Error)]

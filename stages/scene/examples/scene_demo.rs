@@ -9,10 +9,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use surgforge_ct::orient::{reorient, reorientation_to_ras};
-use surgforge_ct::phantom::{PhantomParams, make_phantom};
-use surgforge_mesh::{MeshParams, mesh_organ};
-use surgforge_scene::{SceneParams, Units, build_scene, read_ply};
+use surgforge_scene::{SceneParams, Units, build_scene};
 
 fn main() {
     if let Err(e) = run() {
@@ -47,27 +44,16 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             for organ in values.keys() {
                 let p = dir.join(format!("{organ}.ply"));
                 if p.exists() {
-                    meshes.insert(organ.clone(), read_ply(&p)?);
+                    meshes.insert(organ.clone(), surgforge_mesh::read_mesh(&p)?);
                 }
             }
             labels
         }
         (None, None) => {
-            let ph = make_phantom(&PhantomParams {
-                shape: [128, 96, 40],
-                spacing: [2.8, 2.8, 5.0],
-                seed,
-                cyst: true,
-                noise_hu: 0.0,
-            });
-            let labels = reorient(&ph.labels, reorientation_to_ras(&ph.labels.affine));
-            let mp = MeshParams { decimate_ratio: 0.5, ..MeshParams::default() };
-            for (organ, &v) in &values {
-                if let Ok(m) = mesh_organ(&labels, v, &mp) {
-                    meshes.insert(organ.clone(), m.mesh);
-                }
-            }
-            std::fs::write(out.join("phantom_truth.json"), serde_json::to_string_pretty(&ph.truth)?)?;
+            let case = surgforge_scene::fixture::phantom_case(seed);
+            meshes = case.meshes;
+            let (labels, truth) = (case.labels, case.truth);
+            std::fs::write(out.join("phantom_truth.json"), serde_json::to_string_pretty(&truth)?)?;
             labels
         }
         _ => return Err("--labels and --meshes go together".into()),

@@ -210,12 +210,9 @@ pub fn from_columns(x: V3, y: V3, z: V3) -> M3 {
     [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]]
 }
 
-/// Rotation of quaternion (x, y, z, w) applied to `v` (for tests and checks).
+/// Rotates `v` by the unit quaternion `q` (x, y, z, w): the contract's rotation.
 pub fn quat_rotate(q: [f64; 4], v: V3) -> V3 {
-    let u = [q[0], q[1], q[2]];
-    let w = q[3];
-    let t = scale(cross(u, v), 2.0);
-    add(add(v, scale(t, w)), cross(u, t))
+    surgforge_contract::pose::rotate(&q, &v)
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! pose and cutting path, camera and tool start poses, materials, scene.json and a SOFA scene.
 //!
 //! Takes the ct stage's canonical [`LabelMap`] (RAS+ world mm), the mesh stage's organ meshes (CT
-//! world mm, e.g. read back with [`read_ply`]) and the manifest's label values. Gives, in the
+//! world mm, e.g. read back with [`surgforge_mesh::read_mesh`]) and the manifest's label values. Gives, in the
 //! directory it is handed ([`build_scene`]):
 //!
 //! - `scene.json` (schemas/scene.schema.json): the chosen kidney and its side, the CT-world → scene
@@ -22,11 +22,13 @@
 
 pub mod camera;
 pub mod contact;
+#[cfg(any(test, feature = "fixture"))]
+pub mod fixture;
 pub mod geometry;
-pub mod params;
-pub mod ply;
+pub mod scene_json;
 pub mod select;
 pub mod sofa;
+pub mod stage;
 pub mod variants;
 
 use std::collections::BTreeMap;
@@ -40,13 +42,11 @@ use surgforge_mesh::{Mesh, MeshFormat, write_mesh};
 use crate::camera::{Camera, screen_clockwise_area2, tool_pose};
 use crate::geometry::{M4, V3, add, dist, dot, inverse3, norm, normalize, scale, solid_centroid, sub, transform_mesh};
 
-pub use params::{Material, MaterialOverride, MultipleTumours, SceneParams, Units, default_material};
-pub use ply::{parse_ply, read_ply};
-
-/// The stage's name in the pipeline.
-pub const NAME: &str = "scene";
-/// The stage's version: bump it whenever the same inputs and parameters would give other bytes.
-pub const VERSION: u32 = 1;
+pub use scene_json::{SCENE_FILE, SceneJson, SceneJsonError};
+pub use stage::{
+    Material, MaterialOverride, MultipleTumours, NAME, SceneInputs, SceneParams, SceneStage, Units, VERSION,
+    default_material,
+};
 /// The `schema_version` written into scene.json.
 pub const SCHEMA_VERSION: u32 = 1;
 
@@ -93,8 +93,6 @@ pub enum SceneError {
     InvalidParameter { name: &'static str, value: String, why: &'static str },
     #[error("label map: {0}")]
     BadLabelMap(String),
-    #[error("{path}: {why}")]
-    BadMeshFile { path: PathBuf, why: String },
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error("re-meshing a variant: {0}")]
@@ -128,8 +126,8 @@ pub struct ScenePlacement {
     pub tolerance: f64,
     /// The selection on the label map.
     pub selection: select::Selection,
-    /// scene.json's content.
-    pub record: Value,
+    /// scene.json's content (materials and files are filled in when it is written).
+    pub record: SceneJson,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SceneError + '_ {
@@ -189,12 +187,8 @@ fn nearest_component(mesh: &Mesh, target: V3, organ: &str) -> Result<Mesh, Scene
         .ok_or_else(|| SceneError::BadMesh { organ: organ.into(), why: "no triangles".into() })
 }
 
-fn v3(p: V3) -> Value {
-    json!(p.to_vec())
-}
-
 /// Tumour voxel statistics of the chosen component: principal axes of its voxel positions.
-fn principal_axes(labels: &LabelMap, sel: &select::Selection, per_mm: f64) -> Value {
+fn principal_axes(labels: &LabelMap, sel: &select::Selection, per_mm: f64) -> Vec<scene_json::PrincipalAxis> {
     let [nx, ny, _] = labels.dims;
     let c = sel.tumour_component().centroid_mm;
     let mut cov = [[0.0f64; 3]; 3];
@@ -213,18 +207,17 @@ fn principal_axes(labels: &LabelMap, sel: &select::Selection, per_mm: f64) -> Va
     }
     let cov = cov.map(|row| row.map(|x| x / n.max(1) as f64));
     let (vals, vecs) = geometry::symmetric_eigen(&cov);
-    let axes: Vec<Value> = (0..3)
+    (0..3)
         .map(|k| {
             let sd = vals[k].max(0.0).sqrt();
-            json!({
-                "direction": v3(vecs[k]),
-                "std": sd * per_mm,
+            scene_json::PrincipalAxis {
+                direction: vecs[k],
+                std: sd * per_mm,
                 // The semi-axis of the solid ellipsoid with this second moment: σ² = a² / 5.
-                "semi_axis": (5.0f64).sqrt() * sd * per_mm,
-            })
+                semi_axis: (5.0f64).sqrt() * sd * per_mm,
+            }
         })
-        .collect();
-    json!(axes)
+        .collect()
 }
 
 /// Builds one scene (no variants) from labels and world meshes; writes nothing.
@@ -307,98 +300,105 @@ pub fn place(
 
     let unit = params.units.name();
     let vol_ml = |v: f64| v / (s * s * s) / 1000.0;
-    let others: Vec<Value> = sel
+    let other_components: Vec<scene_json::OtherComponent> = sel
         .tumours
         .iter()
         .filter(|t| t.id != sel.tumour)
-        .map(|t| {
-            json!({
-                "voxels": t.voxels,
-                "volume_ml": t.voxels as f64 * labels.voxel_volume_mm3() / 1000.0,
-                "centroid": v3(geometry::apply(&world_to_scene, t.centroid_mm)),
-            })
+        .map(|t| scene_json::OtherComponent {
+            voxels: t.voxels,
+            volume_ml: t.voxels as f64 * labels.voxel_volume_mm3() / 1000.0,
+            centroid: geometry::apply(&world_to_scene, t.centroid_mm),
         })
         .collect();
     let kcomp = sel.kidney_component();
     let tcomp = sel.tumour_component();
-    let pose = |p: V3, q: [f64; 4]| json!({"position": v3(p), "orientation_xyzw": q.to_vec()});
-    let tool_json = |t: &camera::ToolPose| {
-        let mut v = pose(t.position, t.quaternion());
-        v["pixel"] = json!(camera.project(t.position).map(|p| p.to_vec()));
-        v
+    let tool_json = |t: &camera::ToolPose| scene_json::ToolJson {
+        position: t.position,
+        orientation_xyzw: t.quaternion(),
+        pixel: camera.project(t.position),
     };
-    let ct_world_to_scene: Vec<Vec<f64>> = world_to_scene.iter().map(|r| r.to_vec()).collect();
-    let record = json!({
-        "schema_version": SCHEMA_VERSION,
-        "stage": NAME,
-        "stage_version": VERSION,
-        "scene_id": scene_id,
-        "units": unit,
-        "frame": {
-            "origin": "solid centroid of the chosen kidney's mesh",
-            "axes": "RAS (parallel to CT world)",
-            "ct_world_to_scene": ct_world_to_scene,
-            "kidney_centroid_ct_mm": v3(kc),
+    let k_stem = format!("{}_target", params.kidney_organ);
+    let t_stem = format!("{}_target", params.tumour_organ);
+    let record = SceneJson {
+        schema_version: SCHEMA_VERSION,
+        stage: NAME.into(),
+        stage_version: VERSION,
+        scene_id: scene_id.into(),
+        units: unit.into(),
+        frame: scene_json::FrameJson {
+            origin: "solid centroid of the chosen kidney's mesh".into(),
+            axes: "RAS (parallel to CT world)".into(),
+            ct_world_to_scene: world_to_scene,
+            kidney_centroid_ct_mm: kc,
         },
-        "kidney": {
-            "organ": params.kidney_organ,
-            "label": kv,
-            "side": sel.side,
-            "side_reference": sel.side_reference,
-            "components": sel.kidneys.len(),
-            "voxels": kcomp.voxels,
-            "contact_voxels": sel.contact_voxels,
-            "centroid": v3(solid_centroid(&kidney).map(|c| c.1).unwrap_or([0.0; 3])),
-            "volume": kvol * s * s * s,
-            "volume_ml": kvol / 1000.0,
-            "mesh": format!("{}_target.obj", params.kidney_organ),
+        kidney: scene_json::KidneyJson {
+            organ: params.kidney_organ.clone(),
+            label: kv,
+            side: sel.side.into(),
+            side_reference: sel.side_reference.into(),
+            components: sel.kidneys.len(),
+            voxels: kcomp.voxels,
+            contact_voxels: sel.contact_voxels,
+            centroid: solid_centroid(&kidney).map(|c| c.1).unwrap_or([0.0; 3]),
+            volume: kvol * s * s * s,
+            volume_ml: kvol / 1000.0,
+            mesh: format!("{k_stem}.obj"),
         },
-        "tumour": {
-            "organ": params.tumour_organ,
-            "label": tv,
-            "components": sel.tumours.len(),
-            "voxels": tcomp.voxels,
-            "other_components": others,
-            "centroid": v3(tc),
-            "volume": tvol,
-            "volume_ml": vol_ml(tvol),
-            "bounding_radius": radius,
-            "principal_axes": principal_axes(labels, &sel, s),
-            "exposed_surface_fraction": contact.exposed_fraction,
-            "contact_tolerance": tol,
-            "contact_patch_area": contact.patch_area,
-            "surface_normal": v3(normal),
-            "site": v3(site),
-            "mesh": format!("{}_target.obj", params.tumour_organ),
+        tumour: scene_json::TumourJson {
+            organ: params.tumour_organ.clone(),
+            label: tv,
+            components: sel.tumours.len(),
+            voxels: tcomp.voxels,
+            other_components,
+            centroid: tc,
+            volume: tvol,
+            volume_ml: vol_ml(tvol),
+            bounding_radius: radius,
+            principal_axes: principal_axes(labels, &sel, s),
+            exposed_surface_fraction: contact.exposed_fraction,
+            contact_tolerance: tol,
+            contact_patch_area: contact.patch_area,
+            surface_normal: normal,
+            site,
+            mesh: format!("{t_stem}.obj"),
         },
-        "cutting_path": {
-            "closed": true,
-            "order": "clockwise in the camera image",
-            "start": "leftmost point in the camera image",
-            "spacing": step,
-            "length": step * path.len() as f64,
-            "points": path.iter().map(|p| p.to_vec()).collect::<Vec<_>>(),
-            "pixels": path_pixels.iter().map(|p| p.to_vec()).collect::<Vec<_>>(),
+        cutting_path: scene_json::CuttingPathJson {
+            closed: true,
+            order: "clockwise in the camera image".into(),
+            start: "leftmost point in the camera image".into(),
+            spacing: step,
+            length: step * path.len() as f64,
+            points: path.clone(),
+            pixels: path_pixels.clone(),
         },
-        "camera": {
-            "frame": "optical: +x right, +y down, +z forward",
-            "position": v3(camera.position),
-            "orientation_xyzw": camera.quaternion().to_vec(),
-            "look_at": v3(camera.look_at),
-            "distance": params.camera_distance_mm * s,
-            "fov_y_deg": params.camera_fov_y_deg,
-            "width": params.camera_width,
-            "height": params.camera_height,
-            "z_near": params.camera_z_near_mm * s,
-            "z_far": params.camera_z_far_mm * s,
-            "K": camera.k().iter().map(|r| r.to_vec()).collect::<Vec<_>>(),
+        camera: scene_json::CameraJson {
+            frame: "optical: +x right, +y down, +z forward".into(),
+            position: camera.position,
+            orientation_xyzw: camera.quaternion(),
+            look_at: camera.look_at,
+            distance: params.camera_distance_mm * s,
+            fov_y_deg: params.camera_fov_y_deg,
+            width: params.camera_width,
+            height: params.camera_height,
+            z_near: params.camera_z_near_mm * s,
+            z_far: params.camera_z_far_mm * s,
+            k: camera.k(),
         },
-        "tools": {
-            "frame": "+z from the tool toward the tumour centroid, +y image-up, x = y × z",
-            "cauter": tool_json(&cauter),
-            "grasper": tool_json(&grasper),
+        tools: scene_json::ToolsJson {
+            frame: "+z from the tool toward the tumour centroid, +y image-up, x = y × z".into(),
+            cauter: tool_json(&cauter),
+            grasper: tool_json(&grasper),
         },
-    });
+        materials: BTreeMap::new(),
+        files: BTreeMap::new(),
+        sofa: scene_json::SofaJson {
+            file: "scene.scn".into(),
+            youngs_modulus_unit: if params.units == Units::M { "Pa" } else { "kPa (kg/(mm·s²))" }.into(),
+            bodies: scene_json::SofaBodies { kidney: format!("{k_stem}.obj"), tumour: format!("{t_stem}.obj") },
+        },
+        variant: None,
+        variants: None,
+    };
     Ok(ScenePlacement {
         scene_id: scene_id.into(),
         side: sel.side,
@@ -436,15 +436,15 @@ fn write_formats(dir: &Path, stem: &str, mesh: &Mesh) -> Result<Vec<String>, Sce
     Ok(names)
 }
 
-/// Writes one placement's files into `dir`: meshes, scene.scn, scene.json (with `extra` merged
-/// into the record). Returns the record written.
+/// Writes one placement's files into `dir`: meshes, scene.scn, scene.json (after `extra` has set
+/// the variant fields). Returns the record written.
 fn write_placement(
     placement: &ScenePlacement,
     meshes: &BTreeMap<String, Mesh>,
     params: &SceneParams,
     dir: &Path,
-    extra: Value,
-) -> Result<Value, SceneError> {
+    extra: impl FnOnce(&mut SceneJson),
+) -> Result<SceneJson, SceneError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let mut files = BTreeMap::new();
     for (organ, mesh) in meshes {
@@ -506,24 +506,12 @@ fn write_placement(
     std::fs::write(&scn, sofa::document(&tree)).map_err(io(&scn))?;
 
     let mut record = placement.record.clone();
-    let mut materials = serde_json::Map::new();
     for organ in meshes.keys().chain([&params.kidney_organ, &params.tumour_organ]) {
-        materials.insert(organ.clone(), serde_json::to_value(params.material(organ)).unwrap_or(Value::Null));
+        record.materials.insert(organ.clone(), params.material(organ));
     }
-    record["materials"] = Value::Object(materials);
-    record["files"] = json!(files);
-    record["sofa"] = json!({
-        "file": "scene.scn",
-        "youngs_modulus_unit": if params.units == Units::M { "Pa" } else { "kPa (kg/(mm·s²))" },
-        "bodies": {"kidney": kobj, "tumour": tobj},
-    });
-    if let (Value::Object(r), Value::Object(e)) = (&mut record, extra) {
-        r.extend(e);
-    }
-    let path = dir.join("scene.json");
-    let mut text = serde_json::to_string_pretty(&record).unwrap_or_default();
-    text.push('\n');
-    std::fs::write(&path, text).map_err(io(&path))?;
+    record.files = files;
+    extra(&mut record);
+    record.write(dir).map_err(|e| SceneError::Io { path: e.path, source: std::io::Error::other(e.problem) })?;
     Ok(record)
 }
 
@@ -550,16 +538,20 @@ pub fn build_scene(
     for index in 1..=params.variants {
         let v = variants::make_variant(labels, meshes, label_values, params, &base, index)?;
         let dir_name = format!("variants/{}", v.placement.scene_id);
+        let info = v.info.clone();
         let rec =
-            write_placement(&v.placement, &v.meshes, params, &out_dir.join(&dir_name), json!({"variant": v.info}))?;
-        listed.push(json!({"scene_id": v.placement.scene_id, "dir": dir_name}));
+            write_placement(&v.placement, &v.meshes, params, &out_dir.join(&dir_name), |r| r.variant = Some(info))?;
+        listed.push(scene_json::VariantRef { scene_id: v.placement.scene_id.clone(), dir: dir_name });
         variant_metrics.push(json!({
             "scene_id": v.placement.scene_id,
             "exposed_surface_fraction": v.placement.exposed_fraction,
-            "shift_mm": rec["variant"]["shift_mm"],
+            "shift_mm": rec.variant.as_ref().map(|v| v.shift_mm),
         }));
     }
-    write_placement(&base, meshes, params, out_dir, json!({"variant": Value::Null, "variants": listed}))?;
+    write_placement(&base, meshes, params, out_dir, |r| {
+        r.variant = None;
+        r.variants = Some(listed);
+    })?;
     Ok(json!({
         "scenes": 1 + params.variants,
         "side": base.side,

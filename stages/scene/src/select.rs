@@ -6,7 +6,7 @@ use surgforge_mesh::cleanup::mask_components;
 
 use crate::SceneError;
 use crate::geometry::{V3, add, scale};
-use crate::params::MultipleTumours;
+use crate::stage::MultipleTumours;
 
 /// One 6-connected component of a label.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,7 +6,7 @@
 
 use crate::camera::{Camera, ToolPose};
 use crate::geometry::V3;
-use crate::params::Material;
+use crate::stage::Material;
 
 /// One XML element.
 #[derive(Debug, Clone, PartialEq)]

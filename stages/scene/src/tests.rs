@@ -2,42 +2,18 @@
 
 use std::collections::BTreeMap;
 
-use surgforge_ct::orient::{reorient, reorientation_to_ras};
-use surgforge_ct::phantom::{PhantomParams, PhantomTruth, make_phantom};
 use surgforge_mesh::quality::SurfaceGrid;
 use surgforge_mesh::{MeshParams, mesh_organ};
 
 use super::*;
 use crate::geometry::quat_rotate;
 
-pub(crate) struct Case {
-    pub labels: LabelMap,
-    pub meshes: BTreeMap<String, Mesh>,
-    pub values: BTreeMap<String, u8>,
-    pub truth: PhantomTruth,
-}
+pub(crate) use crate::fixture::PhantomCase as Case;
 
-/// A sample-sized phantom (128 × 96 × 40 at 2.8 × 2.8 × 5 mm), canonicalised to RAS like the ct
-/// stage does, meshed like manifests/sample.toml.
+/// A sample-sized phantom, canonicalised to RAS like the ct stage does, meshed like
+/// manifests/sample.toml.
 pub(crate) fn case(seed: u64) -> Case {
-    let ph = make_phantom(&PhantomParams {
-        shape: [128, 96, 40],
-        spacing: [2.8, 2.8, 5.0],
-        seed,
-        cyst: true,
-        noise_hu: 0.0,
-    });
-    let labels = reorient(&ph.labels, reorientation_to_ras(&ph.labels.affine));
-    let mp = MeshParams { decimate_ratio: 0.5, ..MeshParams::default() };
-    let values: BTreeMap<String, u8> =
-        [("kidney", 1u8), ("tumor", 2), ("cyst", 3)].map(|(k, v)| (k.to_string(), v)).into();
-    let mut meshes = BTreeMap::new();
-    for (organ, &v) in &values {
-        if let Ok(m) = mesh_organ(&labels, v, &mp) {
-            meshes.insert(organ.clone(), m.mesh);
-        }
-    }
-    Case { labels, meshes, values, truth: ph.truth }
+    crate::fixture::phantom_case(seed)
 }
 
 fn max_spacing(l: &LabelMap) -> f64 {
@@ -52,7 +28,7 @@ fn check_placement(p: &ScenePlacement, labels: &LabelMap) {
     // The path is closed (evenly spaced all the way round), on both surfaces within a voxel.
     let n = p.path.len();
     assert!(n >= 10, "{n} path points");
-    let step = p.record["cutting_path"]["spacing"].as_f64().unwrap();
+    let step = p.record.cutting_path.spacing;
     for i in 0..n {
         let d = dist(p.path[i], p.path[(i + 1) % n]);
         assert!(d <= step + 1e-9 && d > 0.0, "gap {d} vs step {step}");
@@ -191,7 +167,7 @@ fn metres_scale_everything_and_keep_the_origin() {
         .unwrap();
     assert!(norm(solid_centroid(&m.kidney).unwrap().1) < 1e-9);
     assert!(dist(scale(mm.tumour_centroid, 1e-3), m.tumour_centroid) < 1e-9);
-    assert_eq!(m.record["units"], "m");
+    assert_eq!(m.record.units, "m");
     assert_eq!(m.world_to_scene[0][0], 1e-3);
 }
 
@@ -242,8 +218,8 @@ fn two_tumours_follow_the_policy() {
     meshes.insert("tumor".into(), mesh_organ(&two, 2, &mp).unwrap().mesh);
     let largest = place(&two, &meshes, &c.values, &SceneParams::default(), "base").unwrap();
     assert_eq!(largest.side, c.truth.tumour_side);
-    assert_eq!(largest.record["tumour"]["components"], 2);
-    assert_eq!(largest.record["tumour"]["other_components"].as_array().unwrap().len(), 1);
+    assert_eq!(largest.record.tumour.components, 2);
+    assert_eq!(largest.record.tumour.other_components.len(), 1);
     check_placement(&largest, &two);
     let strict = SceneParams { multiple_tumours: MultipleTumours::Error, ..SceneParams::default() };
     let e = place(&two, &meshes, &c.values, &strict, "base").unwrap_err();

@@ -14,7 +14,6 @@
 
 use std::collections::BTreeMap;
 
-use serde_json::{Value, json};
 use surgforge_ct::LabelMap;
 use surgforge_mesh::cleanup::vertex_normals;
 use surgforge_mesh::{Mesh, mesh_organ};
@@ -22,27 +21,13 @@ use surgforge_mesh::{Mesh, mesh_organ};
 use crate::geometry::{
     M3, V3, add, apply, axis_angle, dist, dot, mat_mul, mat_vec, rotation_between, scale, sub, transpose,
 };
+use crate::scene_json::VariantJson;
 use crate::{SceneError, SceneParams, ScenePlacement, inverse_affine, place, voxel_of};
 
 /// Draws per variant before giving up.
 pub const MAX_TRIES: u32 = 24;
 
-/// SplitMix64: small and stable across platforms and releases.
-pub struct SplitMix(pub u64);
-
-impl SplitMix {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+pub use surgforge_contract::SplitMix64 as SplitMix;
 
 /// A placed variant and what it was made from.
 pub struct Variant {
@@ -50,7 +35,7 @@ pub struct Variant {
     /// The organ meshes of the variant, CT world mm (kidney and tumour re-meshed, others as given).
     pub meshes: BTreeMap<String, Mesh>,
     /// scene.json's `variant` object.
-    pub info: Value,
+    pub info: VariantJson,
 }
 
 /// Back to CT world mm from the base scene frame.
@@ -209,17 +194,17 @@ pub fn make_variant(
                     ],
                     from,
                 );
-                let info = json!({
-                    "index": index,
-                    "seed": params.variant_seed,
-                    "attempt": attempt,
-                    "from_site_ct_mm": from.to_vec(),
-                    "to_site_ct_mm": t_world.to_vec(),
-                    "shift_mm": dist(from, to),
-                    "spin_deg": spin.to_degrees(),
-                    "rotation_xyzw": quat.to_vec(),
-                    "base_scene_id": base.scene_id,
-                });
+                let info = VariantJson {
+                    index,
+                    seed: params.variant_seed,
+                    attempt,
+                    from_site_ct_mm: from,
+                    to_site_ct_mm: t_world,
+                    shift_mm: dist(from, to),
+                    spin_deg: spin.to_degrees(),
+                    rotation_xyzw: quat,
+                    base_scene_id: base.scene_id.clone(),
+                };
                 return Ok(Variant { placement, meshes: vm, info });
             }
             Err(e) => last = e.to_string(),

@@ -19,6 +19,9 @@
 //! - [`weights`]: safetensors with nnU-Net's tensor names (PyTorch weights load as they are);
 //! - [`metrics`]: Dice and HD95.
 //!
+//! - [`stage`]: the segment stage's contract (provided labels passed on, or the U-Net's, with Dice and
+//!   HD95 against the provided ones).
+//!
 //! Backends: burn's `flex` CPU backend always; `wgpu` and `cuda` with the cargo features of those
 //! names (pick with [`Model::load`]'s device, e.g. `Device::cuda(0)`).
 
@@ -44,12 +47,9 @@ pub use metrics::{dice, hd95};
 pub use model::{LabelSpec, Model, ModelDescription, Normalization};
 pub use network::UNet;
 pub use postprocess::PostProcess;
-pub use segment::{InferenceOptions, SegmentMethod, SegmentParams, segment};
+pub use segment::{InferenceOptions, segment};
+pub use stage::{SegmentMethod, SegmentParams, VERSION};
 pub use train::{TrainConfig, TrainEvent, TrainSummary, train};
-
-/// The `segment` stage's version: bump it when the same inputs would give different labels.
-/// 2: CPU inference through [`cpu::CpuUNet`] (logits within 1e-5 of burn's, not bit-identical).
-pub const VERSION: u32 = 2;
 
 /// The CPU device every build has.
 pub fn cpu_device() -> Device {

@@ -6,12 +6,13 @@ use std::collections::VecDeque;
 
 /// What [`postprocess`] does. Defaults: at most two kidneys, each at least a tenth of the largest;
 /// lesions must touch a kidney; holes filled.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct PostProcess {
     /// Kidney components kept, largest first (0 keeps all).
     pub max_kidneys: usize,
     /// A kidney component smaller than this fraction of the largest one is dropped.
+    #[schemars(range(min = 0))]
     pub min_kidney_fraction: f64,
     /// Drop tumour / cyst components that share no face with a kept kidney.
     pub lesions_touch_kidney: bool,

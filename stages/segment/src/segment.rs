@@ -6,8 +6,6 @@ use crate::model::Model;
 use crate::postprocess::{PostProcess, postprocess};
 use crate::preprocess::{self, BODY_THRESHOLD_HU, kji};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
 use surgforge_ct::{LabelMap, Volume};
 
 /// How a CT is segmented at inference.
@@ -33,60 +31,6 @@ impl Default for InferenceOptions {
             postprocess: PostProcess::default(),
             require_kidney: true,
         }
-    }
-}
-
-/// Where the `segment` stage's label map comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum SegmentMethod {
-    /// Run the U-Net (`model` names it).
-    Unet,
-    /// Use the patient's provided label map: the default, because a model is a deliberate choice.
-    #[default]
-    Provided,
-}
-
-/// The `segment` stage's parameters (`[stages.segment]` in a manifest).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SegmentParams {
-    pub method: SegmentMethod,
-    /// The model directory (or its model.json), relative to the manifest. Needed by `unet`; with
-    /// `provided`, optional: the model then runs too, and the record compares it with the labels.
-    pub model: Option<PathBuf>,
-    /// Sliding-window overlap, 0 ≤ overlap < 1.
-    pub overlap: f64,
-    /// Mirroring test-time augmentation.
-    pub mirroring: bool,
-    pub postprocess: PostProcess,
-}
-
-impl Default for SegmentParams {
-    fn default() -> Self {
-        let o = InferenceOptions::default();
-        SegmentParams {
-            method: SegmentMethod::Provided,
-            model: None,
-            overlap: o.overlap,
-            mirroring: o.mirroring,
-            postprocess: o.postprocess,
-        }
-    }
-}
-
-impl SegmentParams {
-    /// The inference options these parameters ask for; checks their ranges.
-    pub fn inference_options(&self) -> Result<InferenceOptions, SegmentError> {
-        if !(0.0..1.0).contains(&self.overlap) {
-            return Err(SegmentError::invalid("overlap", format!("{} is not in [0, 1)", self.overlap)));
-        }
-        Ok(InferenceOptions {
-            overlap: self.overlap,
-            mirroring: self.mirroring,
-            postprocess: self.postprocess.clone(),
-            ..InferenceOptions::default()
-        })
     }
 }
 

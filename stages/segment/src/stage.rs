@@ -8,27 +8,140 @@
 
 use crate::error::SegmentError;
 use crate::model::Model;
-use crate::segment::{SegmentMethod, SegmentParams, segment};
+use crate::postprocess::PostProcess;
+use crate::segment::{InferenceOptions, segment};
 use crate::{cpu_device, dice, hd95};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use surgforge_contract::{Metrics, Patient, Stage, Upstream};
 use surgforge_ct::{LabelMap, nifti};
 
 /// The stage's name in manifests and the store.
 pub const NAME: &str = "segment";
+
+/// The `segment` stage's version: bump it when the same inputs would give different labels.
+/// 2: CPU inference through [`crate::cpu::CpuUNet`] (logits within 1e-5 of burn's, not bit-identical).
+pub const VERSION: u32 = 2;
+
+/// Where the `segment` stage's label map comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum SegmentMethod {
+    /// Run the U-Net (`model` names it).
+    Unet,
+    /// Use the patient's provided label map: the default, because a model is a deliberate choice.
+    #[default]
+    Provided,
+}
+
+/// The `segment` stage's parameters (`[stages.segment]` in a manifest).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct SegmentParams {
+    pub method: SegmentMethod,
+    /// The model directory (or its model.json), relative to the manifest. Needed by `unet`; with
+    /// `provided`, optional: the model then runs too, and the record compares it with the labels.
+    pub model: Option<PathBuf>,
+    /// Sliding-window overlap, 0 ≤ overlap < 1.
+    #[schemars(range(min = 0), extend("exclusiveMaximum" = 1))]
+    pub overlap: f64,
+    /// Mirroring test-time augmentation.
+    pub mirroring: bool,
+    pub postprocess: PostProcess,
+}
+
+impl Default for SegmentParams {
+    fn default() -> Self {
+        let o = InferenceOptions::default();
+        SegmentParams {
+            method: SegmentMethod::Provided,
+            model: None,
+            overlap: o.overlap,
+            mirroring: o.mirroring,
+            postprocess: o.postprocess,
+        }
+    }
+}
+
+impl SegmentParams {
+    /// The inference options these parameters ask for; checks their ranges.
+    pub fn inference_options(&self) -> Result<InferenceOptions, SegmentError> {
+        if !(0.0..1.0).contains(&self.overlap) {
+            return Err(SegmentError::invalid("overlap", format!("{} is not in [0, 1)", self.overlap)));
+        }
+        Ok(InferenceOptions {
+            overlap: self.overlap,
+            mirroring: self.mirroring,
+            postprocess: self.postprocess.clone(),
+            ..InferenceOptions::default()
+        })
+    }
+}
+
 /// The label map the stage writes (and mesh and scene read).
 pub const LABELS_FILE: &str = "labels.nii.gz";
 
 /// What the stage reads besides its parameters.
-pub struct SegmentInputs<'a> {
+pub struct SegmentInputs {
     /// The ct stage's result directory (`ct.nii.gz`, and `labels.nii.gz` when labels were provided).
-    pub ct_dir: &'a Path,
+    pub ct_dir: PathBuf,
     /// `params.model`, resolved against the manifest's directory.
-    pub model: Option<&'a Path>,
+    pub model: Option<PathBuf>,
     /// Organ name → label value, from the manifest's `[labels]`.
-    pub label_names: &'a BTreeMap<String, u8>,
+    pub label_names: BTreeMap<String, u8>,
+}
+
+/// The stage, for the pipeline's adapter.
+pub struct SegmentStage;
+
+impl Stage for SegmentStage {
+    const NAME: &'static str = NAME;
+    const VERSION: u32 = VERSION;
+    const DEPS: &'static [&'static str] = &[surgforge_ct::stage::NAME];
+    type Params = SegmentParams;
+    type Inputs = SegmentInputs;
+    type Error = SegmentError;
+
+    fn check(params: &SegmentParams) -> Result<(), String> {
+        params.inference_options().map_err(|e| e.to_string())?;
+        model_path(params, Path::new("")).map_err(|e| e.to_string())?;
+        Ok(())
+    }
+
+    fn key_params(params: &SegmentParams) -> serde_json::Value {
+        let mut p = serde_json::to_value(params).unwrap_or(serde_json::Value::Null);
+        if let Some(model) = p.get_mut("model")
+            && !model.is_null()
+        {
+            // The model's files are inputs; where they live is not part of what is built.
+            *model = serde_json::Value::Bool(true);
+        }
+        p
+    }
+
+    fn input_files(patient: &Patient, params: &SegmentParams) -> Vec<(String, PathBuf)> {
+        let Ok(Some(model)) = model_path(params, patient.base_dir) else { return Vec::new() };
+        model_files(&model)
+            .into_iter()
+            .enumerate()
+            .map(|(n, p)| (if n == 0 { "model".to_string() } else { "model weights".to_string() }, p))
+            .collect()
+    }
+
+    fn inputs(patient: &Patient, params: &SegmentParams, upstream: &Upstream) -> Result<SegmentInputs, SegmentError> {
+        let ct_dir = upstream.dir(surgforge_ct::stage::NAME).map_err(|e| SegmentError::invalid("inputs", e))?;
+        Ok(SegmentInputs {
+            ct_dir: ct_dir.to_path_buf(),
+            model: model_path(params, patient.base_dir)?,
+            label_names: patient.organs.clone(),
+        })
+    }
+
+    fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Result<Metrics, SegmentError> {
+        run(inputs, params, out_dir)
+    }
 }
 
 /// How a U-Net label agrees with the provided one.
@@ -94,7 +207,7 @@ pub fn model_files(model: &Path) -> Vec<PathBuf> {
 fn predict(model_path: &Path, params: &SegmentParams, inputs: &SegmentInputs) -> Result<Prediction, SegmentError> {
     let opts = params.inference_options()?;
     let model = Model::load(model_path, &cpu_device())?;
-    model.check_labels(inputs.label_names).map_err(|e| SegmentError::model(model_path, e.to_string()))?;
+    model.check_labels(&inputs.label_names).map_err(|e| SegmentError::model(model_path, e.to_string()))?;
     let ct_path = inputs.ct_dir.join(surgforge_ct::stage::CT_FILE);
     let ct = nifti::read_hu(&ct_path).map_err(|e| SegmentError::io(&e.path, e.problem))?;
     let started = Instant::now();
@@ -133,7 +246,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
     let provided = if provided_path.exists() { Some(read_labels(&provided_path)?) } else { None };
     let mut warnings = Vec::new();
     // The record's per-label statistics of the result, taken where the result is at hand.
-    let stats = |labels: &LabelMap| surgforge_ct::stage::label_stats(labels, inputs.label_names);
+    let stats = |labels: &LabelMap| surgforge_ct::stage::label_stats(labels, &inputs.label_names);
     let (result_stats, prediction) = match params.method {
         SegmentMethod::Provided => {
             let Some(provided) = &provided else {
@@ -144,7 +257,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
                 ));
             };
             std::fs::copy(&provided_path, &out).map_err(|e| SegmentError::io(&out, e))?;
-            let prediction = match inputs.model {
+            let prediction = match inputs.model.as_deref() {
                 None => None,
                 Some(m) => match predict(m, params, inputs) {
                     Ok(p) => Some(p),
@@ -160,6 +273,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
         SegmentMethod::Unet => {
             let model = inputs
                 .model
+                .as_deref()
                 .ok_or_else(|| SegmentError::invalid("model", "method = \"unet\" needs `model` in [stages.segment]"))?;
             let p = predict(model, params, inputs)?;
             nifti::write(&out, &p.labels).map_err(|e| SegmentError::io(&e.path, e.problem))?;
@@ -167,7 +281,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
         }
     };
     let evaluation = match (&prediction, &provided) {
-        (Some(p), Some(truth)) => serde_json::to_value(agreement(&p.labels, truth, inputs.label_names))
+        (Some(p), Some(truth)) => serde_json::to_value(agreement(&p.labels, truth, &inputs.label_names))
             .map_err(|e| SegmentError::io(&provided_path, e))?,
         _ => serde_json::Value::Null,
     };

@@ -8,7 +8,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::Result;
-use crate::release::read_manifest;
+use crate::files::read_manifest;
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct DatasetDiff {

@@ -23,6 +23,13 @@ pub enum ShardError {
     /// A release of this version exists and its content differs.
     #[error("{path}: a release of this version exists with different content ({reason}); bump the version")]
     ReleaseExists { path: PathBuf, reason: String },
+    /// The version was built without some of its manifest's patients.
+    #[error(
+        "{path}: this version leaves out {} patient(s): {}; release it anyway with --allow-missing",
+        patients.len(),
+        patients.join(", ")
+    )]
+    PatientsLeftOut { path: PathBuf, patients: Vec<String> },
 }
 
 pub type Result<T, E = ShardError> = std::result::Result<T, E>;

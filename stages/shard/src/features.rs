@@ -1,16 +1,19 @@
 //! The features of a frame row: one list that the parquet schema, the Hugging Face feature
 //! metadata, dataset.json and the dataset card all come from.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use surgforge_demos::STATE_NAMES;
 
 /// One column of the shards, as dataset.json describes it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FeatureSpec {
     pub name: String,
     /// `int64`, `float64`, `float32`, `string`, `image` (struct{bytes, path} with PNG bytes).
+    #[schemars(extend("enum" = ["int64", "float64", "float32", "string", "image"]))]
     pub dtype: String,
+    #[schemars(inner(range(min = 1)))]
     pub shape: Vec<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub names: Option<Vec<String>>,
@@ -21,21 +24,7 @@ pub struct FeatureSpec {
 
 /// Units of the 16 state elements, in `STATE_NAMES` order.
 pub fn state_units() -> Vec<String> {
-    STATE_NAMES
-        .iter()
-        .map(|n| {
-            if n.ends_with("_x") || n.ends_with("_y") || n.ends_with("_z") {
-                "mm"
-            } else if n.contains("_q") {
-                "quaternion"
-            } else if n.ends_with("_rad") {
-                "rad"
-            } else {
-                "0/1"
-            }
-        })
-        .map(str::to_string)
-        .collect()
+    surgforge_contract::STATE_UNITS.iter().map(|u| u.to_string()).collect()
 }
 
 fn f(name: &str, dtype: &str, shape: &[usize], unit: Option<&str>, description: &str) -> FeatureSpec {

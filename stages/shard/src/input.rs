@@ -8,8 +8,9 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
-use surgforge_demos::messages::CameraInfo;
-use surgforge_demos::{Episode, STATE_NAMES};
+use surgforge_contract::Pose;
+use surgforge_contract::{CameraIntrinsics, ToolState};
+use surgforge_demos::Episode;
 
 use crate::error::{Result, ShardError};
 
@@ -24,19 +25,12 @@ pub struct SceneMesh {
     pub rgba: [f32; 4],
 }
 
-/// A rigid pose in the scene frame: translation in millimetres, unit quaternion (x, y, z, w).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ScenePose {
-    pub translation_mm: [f64; 3],
-    pub rotation_xyzw: [f64; 4],
-}
-
 /// What a patient's scene contributes to the MCAP view: the organ meshes and the camera pose.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SceneGeometry {
     pub meshes: Vec<SceneMesh>,
     /// The camera (optical frame) in the scene frame; `None` publishes no camera transform.
-    pub camera_pose: Option<ScenePose>,
+    pub camera_pose: Option<Pose>,
 }
 
 /// Where an episode's frame images come from.
@@ -57,9 +51,9 @@ pub struct EpisodeInput {
     /// Camera clock, ns, one per frame, non-decreasing and ≥ 0.
     pub timestamps_ns: Vec<i64>,
     /// One per frame, see `surgforge_demos::STATE_NAMES`.
-    pub states: Vec<[f32; 16]>,
-    pub actions: Vec<[f32; 16]>,
-    pub camera_info: Option<CameraInfo>,
+    pub states: Vec<ToolState>,
+    pub actions: Vec<ToolState>,
+    pub camera_info: Option<CameraIntrinsics>,
     pub images: FrameImages,
     pub scene: Option<Arc<SceneGeometry>>,
 }
@@ -70,15 +64,6 @@ pub(crate) struct LoadedImages {
     pub depth: Option<Arc<Vec<Vec<u8>>>>,
 }
 
-#[derive(serde::Deserialize)]
-struct EpisodeJson {
-    id: String,
-    frames: usize,
-    has_depth: bool,
-    #[serde(default)]
-    depth_unit: Option<String>,
-}
-
 fn dir_err(path: &Path, reason: impl Into<String>) -> ShardError {
     ShardError::EpisodeDir { path: path.to_path_buf(), reason: reason.into() }
 }
@@ -87,70 +72,13 @@ fn read(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| dir_err(path, e.to_string()))
 }
 
-/// Timestamps (ns), states and actions of an episode's frames.
-pub(crate) type StateRows = (Vec<i64>, Vec<[f32; 16]>, Vec<[f32; 16]>);
-
-/// Parses `states.csv` (frame, timestamp_ns, 16 states, 16 `action_` columns).
-pub(crate) fn parse_states_csv(path: &Path, text: &str) -> Result<StateRows> {
-    let mut lines = text.lines();
-    let header = lines.next().ok_or_else(|| dir_err(path, "empty file"))?;
-    let cols: Vec<&str> = header.split(',').collect();
-    let mut want = vec!["frame".to_string(), "timestamp_ns".to_string()];
-    want.extend(STATE_NAMES.iter().map(|s| s.to_string()));
-    want.extend(STATE_NAMES.iter().map(|s| format!("action_{s}")));
-    if cols != want {
-        return Err(dir_err(
-            path,
-            format!("header is {header:?}, expected frame,timestamp_ns,<16 states>,<16 action_>"),
-        ));
-    }
-    let (mut ts, mut st, mut ac) = (Vec::new(), Vec::new(), Vec::new());
-    for (n, line) in lines.enumerate() {
-        let at = |reason: String| dir_err(path, format!("line {}: {reason}", n + 2));
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 34 {
-            return Err(at(format!("{} fields, expected 34", f.len())));
-        }
-        if f[0].parse::<usize>().ok() != Some(n) {
-            return Err(at(format!("frame {:?}, expected {n}", f[0])));
-        }
-        ts.push(f[1].parse::<i64>().map_err(|e| at(format!("timestamp_ns {:?}: {e}", f[1])))?);
-        let mut s = [0f32; 16];
-        let mut a = [0f32; 16];
-        for k in 0..16 {
-            s[k] = f[2 + k].parse().map_err(|e| at(format!("{} {:?}: {e}", STATE_NAMES[k], f[2 + k])))?;
-            a[k] = f[18 + k].parse().map_err(|e| at(format!("action_{} {:?}: {e}", STATE_NAMES[k], f[18 + k])))?;
-        }
-        st.push(s);
-        ac.push(a);
-    }
-    Ok((ts, st, ac))
-}
-
 impl EpisodeInput {
     /// Reads an episode directory written by `surgforge_demos::write_episode_dir`: episode.json,
     /// states.csv and camera_info.json now; the PNGs later, while the patient's shard is written.
     pub fn from_episode_dir(patient_id: &str, scene_id: &str, dir: &Path) -> Result<EpisodeInput> {
-        let meta_path = dir.join("episode.json");
-        let meta: EpisodeJson =
-            serde_json::from_slice(&read(&meta_path)?).map_err(|e| dir_err(&meta_path, e.to_string()))?;
-        if let Some(u) = &meta.depth_unit
-            && u != "mm"
-        {
-            return Err(dir_err(&meta_path, format!("depth_unit {u:?}; only \"mm\" is supported")));
-        }
-        let csv_path = dir.join("states.csv");
-        let text = String::from_utf8(read(&csv_path)?).map_err(|e| dir_err(&csv_path, e.to_string()))?;
-        let (timestamps_ns, states, actions) = parse_states_csv(&csv_path, &text)?;
-        if states.len() != meta.frames {
-            return Err(dir_err(&csv_path, format!("{} rows, episode.json says {} frames", states.len(), meta.frames)));
-        }
-        let ci_path = dir.join("camera_info.json");
-        let camera_info = if ci_path.exists() {
-            Some(serde_json::from_slice(&read(&ci_path)?).map_err(|e| dir_err(&ci_path, e.to_string()))?)
-        } else {
-            None
-        };
+        let read = surgforge_demos::episode::read_episode_dir(dir).map_err(|e| dir_err(dir, e.to_string()))?;
+        let (meta, timestamps_ns, states, actions, camera_info) =
+            (read.meta, read.timestamps_ns, read.states, read.actions, read.camera_info);
         Ok(EpisodeInput {
             patient_id: patient_id.to_string(),
             scene_id: scene_id.to_string(),
@@ -294,8 +222,20 @@ impl EpisodeInput {
             Some(d) => d.iter().for_each(|p| field(p)),
             None => field(b"no depth"),
         }
+        // The scene geometry by value, field by field (not its Debug text, which is no stable format).
         if let Some(s) = &self.scene {
-            field(format!("{:?}", s).as_bytes());
+            for m in &s.meshes {
+                field(m.name.as_bytes());
+                field(&m.positions_mm.iter().flatten().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>());
+                field(&m.triangles.iter().flatten().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>());
+                field(&m.rgba.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>());
+            }
+            match &s.camera_pose {
+                Some(p) => {
+                    field(&p.translation.iter().chain(&p.rotation).flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>())
+                }
+                None => field(b"no camera"),
+            }
         }
         h.finalize().to_hex().to_string()
     }
@@ -332,13 +272,13 @@ mod tests {
                 depth: Some(DepthImage { width: 2, height: 2, data: vec![1000 + i as u16; 4] }),
             })
             .collect();
-        let states: Vec<[f32; 16]> = (0..3).map(|i| [i as f32 * 0.1 + 1e-7; 16]).collect();
+        let states: Vec<ToolState> = (0..3).map(|i| ToolState([i as f32 * 0.1 + 1e-7; 16])).collect();
         let ep = Episode {
             id: "ep-1".into(),
             actions: surgforge_demos::episode::actions_from_states(&states),
             states,
             frames,
-            camera_info: Some(CameraInfo { width: 2, height: 2, ..Default::default() }),
+            camera_info: Some(CameraIntrinsics { width: 2, height: 2, ..Default::default() }),
             report: SyncReport::default(),
         };
         let tmp = tempfile::tempdir().unwrap();
@@ -357,18 +297,7 @@ mod tests {
     }
 
     #[test]
-    fn bad_csv_names_the_line() {
-        let p = Path::new("x/states.csv");
-        let mut text = String::from("frame,timestamp_ns");
-        for n in STATE_NAMES {
-            text += &format!(",{n}");
-        }
-        for n in STATE_NAMES {
-            text += &format!(",action_{n}");
-        }
-        text += "\n0,5";
-        let e = parse_states_csv(p, &text).unwrap_err().to_string();
-        assert!(e.contains("line 2") && e.contains("2 fields"), "{e}");
+    fn safe_ids() {
         assert!(!is_safe_id("../x") && !is_safe_id("") && is_safe_id("case_00001-2"));
     }
 }

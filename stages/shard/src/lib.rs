@@ -18,12 +18,15 @@
 //!
 //! Layers: [`features`] (the one list of columns), [`parquet_shard`] and [`mcap_episode`] (pure
 //! bytes from rows), [`split`] and [`stats`] (pure functions), [`manifest`] (dataset.json types),
-//! then [`write`], [`release`], [`verify`] and [`diff`], which do the file work.
+//! then [`write`], [`release`], [`verify`] and [`diff`], which do the file work; [`stage`] is the
+//! dataset stage's contract (every included patient's episodes and scene in, the version out).
 
 mod checksummed_file;
+pub mod croissant;
 pub mod diff;
 pub mod error;
 pub mod features;
+mod files;
 pub mod input;
 pub mod manifest;
 pub mod mcap_episode;
@@ -31,6 +34,7 @@ pub mod params;
 pub mod parquet_shard;
 pub mod release;
 pub mod split;
+pub mod stage;
 pub mod stats;
 pub mod synthetic;
 pub mod verify;
@@ -39,8 +43,8 @@ pub mod write;
 pub use diff::{DatasetDiff, diff};
 pub use error::{Result, ShardError};
 pub use features::FeatureSpec;
-pub use input::{EpisodeInput, FrameImages, SceneGeometry, SceneMesh, ScenePose};
-pub use manifest::{DatasetInfo, DatasetManifest, EpisodeEntry, FileEntry, Provenance, SCHEMA_VERSION};
+pub use input::{EpisodeInput, FrameImages, SceneGeometry, SceneMesh};
+pub use manifest::{DatasetInfo, DatasetManifest, EpisodeEntry, FileEntry, LeftOut, Provenance, SCHEMA_VERSION};
 pub use params::{ImageEncoding, ShardParams};
 pub use parquet_shard::frame_schema;
 pub use release::{ReleaseSummary, release};
@@ -49,10 +53,7 @@ pub use stats::FeatureStats;
 pub use verify::{Problem, verify};
 pub use write::{DatasetInputs, DatasetSummary, ExtraFile, write_dataset};
 
-/// Stage name in the pipeline.
-pub const STAGE: &str = "shard";
-/// Bumped whenever the same inputs and parameters would give different bytes.
-pub const VERSION: u32 = 1;
+pub use stage::{NAME, ShardInputs, ShardStage, VERSION};
 
 /// A serializable value as plain JSON (for comparisons that ignore formatting).
 pub(crate) fn manifest_value<T: serde::Serialize>(v: &T) -> serde_json::Value {

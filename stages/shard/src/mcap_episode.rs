@@ -258,7 +258,7 @@ pub(crate) fn write_episode_mcap<W: Write>(
             out.put_encoded(ch, t, &msg)?;
         }
         if let Some(cam) = ep.scene.as_ref().and_then(|s| s.camera_pose) {
-            out.put_encoded(tf, t, &transform(t, "camera", cam.translation_mm, cam.rotation_xyzw))?;
+            out.put_encoded(tf, t, &transform(t, "camera", cam.translation, cam.rotation))?;
         }
         let s = ep.states[f].map(f64::from);
         out.put_encoded(tf, t, &transform(t, "cauter", [s[0], s[1], s[2]], [s[3], s[4], s[5], s[6]]))?;

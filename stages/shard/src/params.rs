@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 /// How frames are stored in the parquet image columns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ImageEncoding {
     /// The PNG bytes of the episode directory, passed through without re-encoding (8-bit RGB
@@ -13,22 +13,27 @@ pub enum ImageEncoding {
 }
 
 /// Parameters of the dataset stage. Every field has a default; unknown keys are errors.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ShardParams {
     /// Rows (frames) per parquet row group. 128 frames of 224×224 RGB-D PNG are ~10–20 MB,
     /// near the Hugging Face `datasets` image default (100 rows).
+    #[schemars(range(min = 1))]
     pub row_group_rows: usize,
     /// Fraction of patients in `train`; `train + validation + test` must be 1.
+    #[schemars(range(min = 0, max = 1))]
     pub train_fraction: f64,
     /// Fraction of patients in `validation` (0 = no validation split).
+    #[schemars(range(min = 0, max = 1))]
     pub validation_fraction: f64,
     /// Fraction of patients in `test`.
+    #[schemars(range(min = 0, max = 1))]
     pub test_fraction: f64,
     /// Seed of the patient-level split (patients are ordered by sha256 of `seed:patient_id`).
     pub split_seed: u64,
     pub image_encoding: ImageEncoding,
     /// zstd level of the parquet columns.
+    #[schemars(range(min = 1, max = 22))]
     pub zstd_level: i32,
     /// Also zstd the PNG bytes of the image columns. Off by default: PNG is deflate-compressed
     /// already (zstd gains ~0.02 % on it) and zstd over the blobs is most of the writer's CPU time.
@@ -37,10 +42,12 @@ pub struct ShardParams {
     /// Write one MCAP per episode (for Foxglove and Rerun).
     pub write_mcap: bool,
     /// MCAP chunk size before zstd, bytes.
+    #[schemars(range(min = 1024))]
     pub mcap_chunk_bytes: u64,
     /// zstd level of MCAP chunks. Default 1: the chunks are almost all PNG bytes, which no level
     /// compresses (level 1 and 3 give the same size to 0.003 % on 224×224 RGB-D frames), and level
     /// 1 is ~1.5× faster than 3 over them.
+    #[schemars(range(min = 1, max = 22))]
     pub mcap_zstd_level: u32,
 }
 

@@ -8,6 +8,7 @@
 
 use std::collections::BTreeMap;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::input::sha256_hex;
@@ -16,12 +17,14 @@ use crate::params::ShardParams;
 pub const SPLIT_NAMES: [&str; 3] = ["train", "validation", "test"];
 
 /// `split name → sorted patient ids`, plus how they were made.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Splits {
     pub method: String,
     pub seed: u64,
+    #[schemars(extend("additionalProperties" = {"type": "number", "minimum": 0, "maximum": 1}))]
     pub fractions: BTreeMap<String, f64>,
+    #[schemars(extend("propertyNames" = {"enum": SPLIT_NAMES}))]
     pub patients: BTreeMap<String, Vec<String>>,
 }
 

@@ -1,18 +1,26 @@
 //! Per-feature statistics over every frame of the dataset: min, max, mean, std (population),
 //! count, q01 and q99 (linear interpolation between order statistics, as numpy's default).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Statistics of a vector feature, one value per element.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FeatureStats {
+    #[schemars(range(min = 1))]
     pub count: u64,
+    #[schemars(length(min = 1))]
     pub min: Vec<f64>,
+    #[schemars(length(min = 1))]
     pub max: Vec<f64>,
+    #[schemars(length(min = 1))]
     pub mean: Vec<f64>,
+    #[schemars(length(min = 1))]
     pub std: Vec<f64>,
+    #[schemars(length(min = 1))]
     pub q01: Vec<f64>,
+    #[schemars(length(min = 1))]
     pub q99: Vec<f64>,
 }
 

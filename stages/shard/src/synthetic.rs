@@ -3,12 +3,13 @@
 
 use std::sync::Arc;
 
+use surgforge_contract::CameraIntrinsics;
 use surgforge_demos::episode::actions_from_states;
-use surgforge_demos::messages::CameraInfo;
 use surgforge_demos::pixels::{DepthImage, RgbImage};
 use surgforge_demos::{Episode, Frame, SyncReport};
 
-use crate::input::{EpisodeInput, SceneGeometry, SceneMesh, ScenePose};
+use crate::input::{EpisodeInput, SceneGeometry, SceneMesh};
+use surgforge_contract::Pose;
 
 /// An episode of `frames` frames of `size`×`size` pixels; `variant` changes every value.
 pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Episode {
@@ -36,7 +37,7 @@ pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Ep
             }
         })
         .collect();
-    let states: Vec<[f32; 16]> = (0..frames)
+    let states: Vec<surgforge_contract::ToolState> = (0..frames)
         .map(|i| {
             let t = i as f32 / 30.0 + variant as f32;
             let (s, c) = ((0.5 * t).sin(), (0.5 * t).cos());
@@ -59,6 +60,7 @@ pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Ep
                 0.3 + 0.2 * s,
             ]
         })
+        .map(surgforge_contract::ToolState)
         .collect();
     let k = [size as f64, 0.0, size as f64 / 2.0, 0.0, size as f64, size as f64 / 2.0, 0.0, 0.0, 1.0];
     Episode {
@@ -66,7 +68,7 @@ pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Ep
         actions: actions_from_states(&states),
         states,
         frames: frames_v,
-        camera_info: Some(CameraInfo {
+        camera_info: Some(CameraIntrinsics {
             width: size,
             height: size,
             distortion_model: "plumb_bob".into(),
@@ -101,7 +103,7 @@ pub fn synthetic_scene() -> SceneGeometry {
                 rgba: [0.9, 0.8, 0.3, 1.0],
             },
         ],
-        camera_pose: Some(ScenePose { translation_mm: [0.0, 0.0, 100.0], rotation_xyzw: [1.0, 0.0, 0.0, 0.0] }),
+        camera_pose: Some(Pose { translation: [0.0, 0.0, 100.0], rotation: [1.0, 0.0, 0.0, 0.0] }),
     }
 }
 

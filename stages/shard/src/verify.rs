@@ -13,6 +13,7 @@ use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::Serialize;
 
+use crate::croissant::croissant;
 use crate::input::sha256_hex;
 use crate::manifest::{DatasetManifest, FORMAT, SCHEMA_VERSION};
 use crate::parquet_shard::frame_schema;
@@ -255,7 +256,7 @@ fn check_release_extras(dir: &Path, m: &DatasetManifest, dj: &[u8], pr: &mut Pro
         Ok(b) => match serde_json::from_slice::<serde_json::Value>(&b) {
             Err(e) => pr.add("croissant.json", format!("not JSON: {e}")),
             Ok(v) => {
-                if v != crate::manifest_value(&crate::release::croissant(m, &sha256_hex(dj))) {
+                if v != crate::manifest_value(&croissant(m, &sha256_hex(dj))) {
                     pr.add("croissant.json", "does not match dataset.json");
                 }
             }

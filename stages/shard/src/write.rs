@@ -21,6 +21,7 @@ use sha2::{Digest, Sha256};
 use crate::checksummed_file::{Checksum, ChecksummedFile};
 use crate::error::{Result, ShardError, io_err};
 use crate::features::frame_features;
+use crate::files::{replace_dir, sha256sums, write_file};
 use crate::input::{EpisodeInput, hex, is_safe_id, sha256_hex};
 use crate::manifest::{
     DatasetInfo, DatasetManifest, EpisodeEntry, FORMAT, FileEntry, Provenance, SCHEMA_VERSION, Totals, to_json_bytes,
@@ -45,6 +46,8 @@ pub struct DatasetInputs {
     pub provenance: Provenance,
     pub episodes: Vec<EpisodeInput>,
     pub extra_files: Vec<ExtraFile>,
+    /// Manifest patients left out of the version, and why (listed in dataset.json and the card).
+    pub left_out: Vec<crate::manifest::LeftOut>,
 }
 
 /// What [`write_dataset`] did (this is the stage's metrics record; timings are the caller's).
@@ -60,13 +63,6 @@ pub struct DatasetSummary {
     /// Paths reused byte for byte from the previous version.
     pub reused: Vec<String>,
     pub bytes: u64,
-}
-
-pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(io_err(parent))?;
-    }
-    std::fs::write(path, bytes).map_err(io_err(path))
 }
 
 fn entry(path: &str, kind: &str, bytes: &[u8]) -> FileEntry {
@@ -279,12 +275,6 @@ fn shard_patient(
     Ok(res)
 }
 
-/// The text of a SHA256SUMS file over `entries` (path, sha256), sorted by path.
-pub(crate) fn sha256sums(mut entries: Vec<(String, String)>) -> String {
-    entries.sort();
-    entries.iter().map(|(p, h)| format!("{h}  {p}\n")).collect()
-}
-
 /// Writes the dataset version `inputs` into `version_dir` (see the module doc); returns what was
 /// written and what was reused from `prev_version_dir`. Same inputs and parameters, same bytes.
 pub fn write_dataset(
@@ -356,7 +346,7 @@ pub fn write_dataset(
         }
         episodes.sort_by_key(|e| e.episode_index);
 
-        let f64_rows = |f: &dyn Fn(&EpisodeInput) -> &Vec<[f32; 16]>| -> Vec<[f64; 16]> {
+        let f64_rows = |f: &dyn Fn(&EpisodeInput) -> &Vec<surgforge_contract::ToolState>| -> Vec<[f64; 16]> {
             sorted.iter().flat_map(|e| f(e).iter().map(|r| r.map(f64::from))).collect()
         };
         let mut stats = BTreeMap::new();
@@ -411,6 +401,7 @@ pub fn write_dataset(
             totals: totals.clone(),
             files: files.clone(),
             episodes,
+            left_out: inputs.left_out.clone(),
         };
         let dj = to_json_bytes(&manifest);
         write_file(&tmp.join("dataset.json"), &dj)?;
@@ -432,7 +423,7 @@ pub fn write_dataset(
     })();
     match result {
         Ok(summary) => {
-            crate::release::replace_dir(&tmp, version_dir)?;
+            replace_dir(&tmp, version_dir)?;
             Ok(summary)
         }
         Err(e) => {

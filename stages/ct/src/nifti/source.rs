@@ -2,7 +2,7 @@
 //! pairs, either half gzipped), and streams over them that decompress gzip (multi-member too) on the
 //! fly. Everything here names the file it failed on; parsing the bytes is [`super::header`]'s job.
 
-use super::NiftiError;
+use super::error::NiftiError;
 use super::header::{self, Extension, HEADER2_LEN, HeaderError, NiftiHeader};
 use flate2::bufread::MultiGzDecoder;
 use std::fs::File;

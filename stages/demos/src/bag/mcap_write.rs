@@ -10,7 +10,7 @@ use crate::messages::{MsgKind, RosMessage, encode};
 use crate::wire::WireFormat;
 
 /// MCAP chunk compression.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ChunkCompression {
     None,

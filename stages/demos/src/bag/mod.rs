@@ -14,7 +14,10 @@ use std::sync::Arc;
 
 pub use mcap_write::{ChunkCompression, Ros2BagWriter};
 pub use ros1::{Ros1Record, parse_header_fields};
-pub use rosbag2::{Rosbag2Metadata, parse_metadata_yaml};
+pub use rosbag2::{
+    FileInformation, Nanoseconds, NanosecondsSinceEpoch, Rosbag2Metadata, TopicMetadata, TopicWithCount,
+    parse_metadata_yaml,
+};
 
 use crate::error::{DemoError, Result};
 use crate::wire::WireFormat;

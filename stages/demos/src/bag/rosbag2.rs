@@ -1,69 +1,100 @@
-//! rosbag2 directories: `metadata.yaml` names the storage plugin and the files, in order.
-//!
-//! The YAML is parsed minimally (the few keys we need, as rosbag2 and rosbags write them); a
-//! directory without it is read as its `*.mcap` files in name order.
+//! rosbag2 directories: `metadata.yaml` names the storage plugin and the files, in order. This module
+//! owns the file: [`Rosbag2Metadata`] is its typed form (rosbag2's `BagMetadata`, format version 9, as
+//! `ros2 bag` and rosbags write it), read and written through a YAML crate (serde_norway, the
+//! maintained fork of serde_yaml). A directory without it is read as its `*.mcap` files in name order.
 
 use std::path::{Path, PathBuf};
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{DemoError, Result, io_err};
 
-/// The parts of `metadata.yaml` that decide how to read the bag.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
+/// `metadata.yaml`: one top-level key around the bag's description.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rosbag2Document {
+    pub rosbag2_bagfile_information: Rosbag2Metadata,
+}
+
+/// rosbag2's `BagMetadata`. Readers need `storage_identifier`, `relative_file_paths` and the
+/// compression fields; the rest is optional on reading (older format versions lack some of it).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Rosbag2Metadata {
+    #[serde(default)]
+    pub version: u32,
     pub storage_identifier: String,
-    pub relative_file_paths: Vec<String>,
-    /// `""`, `FILE`, `MESSAGE` (rosbag2 compression outside the storage; not supported).
-    pub compression_mode: String,
+    #[serde(default)]
+    pub duration: Nanoseconds,
+    #[serde(default)]
+    pub starting_time: NanosecondsSinceEpoch,
+    #[serde(default)]
+    pub message_count: u64,
+    #[serde(default)]
+    pub topics_with_message_count: Vec<TopicWithCount>,
+    /// `""` or e.g. `zstd`.
+    #[serde(default)]
     pub compression_format: String,
+    /// `""`, `FILE`, `MESSAGE` (rosbag2 compression outside the storage; not supported).
+    #[serde(default)]
+    pub compression_mode: String,
+    #[serde(default)]
+    pub relative_file_paths: Vec<String>,
+    #[serde(default)]
+    pub files: Vec<FileInformation>,
+    #[serde(default)]
+    pub custom_data: Option<std::collections::BTreeMap<String, String>>,
+    #[serde(default)]
+    pub ros_distro: String,
 }
 
-fn unquote(v: &str) -> String {
-    let v = v.trim();
-    let v = v
-        .strip_prefix('"')
-        .and_then(|v| v.strip_suffix('"'))
-        .or_else(|| v.strip_prefix('\'').and_then(|v| v.strip_suffix('\'')))
-        .unwrap_or(v);
-    v.to_string()
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Nanoseconds {
+    pub nanoseconds: i64,
 }
 
-/// Reads the keys of [`Rosbag2Metadata`] from the text of a `metadata.yaml`.
-pub fn parse_metadata_yaml(text: &str) -> Rosbag2Metadata {
-    let mut m = Rosbag2Metadata::default();
-    let mut in_files: Option<usize> = None;
-    for line in text.lines() {
-        let indent = line.len() - line.trim_start().len();
-        let t = line.trim();
-        if let Some(files_indent) = in_files {
-            if let Some(item) = t.strip_prefix("- ")
-                && indent >= files_indent
-            {
-                m.relative_file_paths.push(unquote(item));
-                continue;
-            }
-            if !t.is_empty() {
-                in_files = None;
-            }
-        }
-        let Some((key, value)) = t.split_once(':') else {
-            continue;
-        };
-        match key {
-            "storage_identifier" => m.storage_identifier = unquote(value),
-            "compression_mode" => m.compression_mode = unquote(value),
-            "compression_format" => m.compression_format = unquote(value),
-            "relative_file_paths" => {
-                let v = value.trim();
-                if let Some(list) = v.strip_prefix('[').and_then(|v| v.strip_suffix(']')) {
-                    m.relative_file_paths.extend(list.split(',').map(unquote).filter(|s| !s.is_empty()));
-                } else {
-                    in_files = Some(indent);
-                }
-            }
-            _ => {}
-        }
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct NanosecondsSinceEpoch {
+    pub nanoseconds_since_epoch: i64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TopicWithCount {
+    pub topic_metadata: TopicMetadata,
+    pub message_count: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TopicMetadata {
+    pub name: String,
+    #[serde(rename = "type")]
+    pub type_name: String,
+    pub serialization_format: String,
+    /// rosbag2 writes QoS profiles as a YAML string or a list, depending on the version.
+    #[serde(default)]
+    pub offered_qos_profiles: serde_norway::Value,
+    #[serde(default)]
+    pub type_description_hash: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileInformation {
+    pub path: String,
+    pub starting_time: NanosecondsSinceEpoch,
+    pub duration: Nanoseconds,
+    pub message_count: u64,
+}
+
+impl Rosbag2Metadata {
+    /// The text of `metadata.yaml`.
+    pub fn to_yaml(&self) -> String {
+        let doc = Rosbag2Document { rosbag2_bagfile_information: self.clone() };
+        // Plain structs of strings and numbers always serialize.
+        serde_norway::to_string(&doc).unwrap_or_default()
     }
-    m
+}
+
+/// Parses the text of a `metadata.yaml`.
+pub fn parse_metadata_yaml(text: &str) -> std::result::Result<Rosbag2Metadata, String> {
+    serde_norway::from_str::<Rosbag2Document>(text).map(|d| d.rosbag2_bagfile_information).map_err(|e| e.to_string())
 }
 
 /// The MCAP files of the rosbag2 directory `dir`, in reading order.
@@ -83,7 +114,7 @@ pub(super) fn files(dir: &Path) -> Result<Vec<PathBuf>> {
         return Ok(files);
     }
     let text = std::fs::read_to_string(&meta_path).map_err(io_err(&meta_path))?;
-    let m = parse_metadata_yaml(&text);
+    let m = parse_metadata_yaml(&text).map_err(|e| DemoError::Container { path: meta_path.clone(), reason: e })?;
     if m.storage_identifier != "mcap" {
         return Err(err(format!(
             "storage {:?} is not supported, only mcap (convert with `ros2 bag convert`)",
@@ -109,12 +140,39 @@ mod tests {
     #[test]
     fn parses_rosbag2_metadata() {
         let text = "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n  duration:\n    nanoseconds: 5\n  relative_file_paths:\n  - demo_0.mcap\n  - 'demo_1.mcap'\n  starting_time:\n    nanoseconds_since_epoch: 1\n  compression_format: ''\n  compression_mode: ''\n";
-        let m = parse_metadata_yaml(text);
+        let m = parse_metadata_yaml(text).unwrap();
         assert_eq!(m.storage_identifier, "mcap");
         assert_eq!(m.relative_file_paths, vec!["demo_0.mcap", "demo_1.mcap"]);
         assert_eq!(m.compression_mode, "");
-        let inline = parse_metadata_yaml("  storage_identifier: \"sqlite3\"\n  relative_file_paths: [a.db3, b.db3]\n");
+        assert_eq!(m.duration.nanoseconds, 5);
+        let inline = parse_metadata_yaml(
+            "rosbag2_bagfile_information:\n  storage_identifier: \"sqlite3\"\n  relative_file_paths: [a.db3, b.db3]\n",
+        )
+        .unwrap();
         assert_eq!(inline.storage_identifier, "sqlite3");
         assert_eq!(inline.relative_file_paths, vec!["a.db3", "b.db3"]);
+        assert!(parse_metadata_yaml("storage_identifier: mcap\n").unwrap_err().contains("rosbag2_bagfile_information"));
+    }
+
+    #[test]
+    fn writes_what_it_reads() {
+        let m = Rosbag2Metadata {
+            version: 9,
+            storage_identifier: "mcap".into(),
+            message_count: 3,
+            relative_file_paths: vec!["x_0.mcap".into()],
+            topics_with_message_count: vec![TopicWithCount {
+                topic_metadata: TopicMetadata {
+                    name: "/tf".into(),
+                    type_name: "tf2_msgs/msg/TFMessage".into(),
+                    serialization_format: "cdr".into(),
+                    offered_qos_profiles: serde_norway::Value::Sequence(vec![]),
+                    type_description_hash: String::new(),
+                },
+                message_count: 3,
+            }],
+            ..Default::default()
+        };
+        assert_eq!(parse_metadata_yaml(&m.to_yaml()).unwrap(), m);
     }
 }

@@ -16,7 +16,7 @@ pub use ply::encode_ply;
 pub use stl::encode_stl;
 
 /// A mesh file format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum MeshFormat {
     /// Binary little-endian PLY: float32 x y z (+ nx ny nz), `list uchar uint vertex_indices`.

@@ -41,7 +41,8 @@ pub fn peer_frames(n: usize, patients: usize) -> Option<Vec<EpisodeInput>> {
     for p in 0..patients {
         for e in 0..10 {
             let r = (p * 10 + e) * per_ep..(p * 10 + e + 1) * per_ep;
-            let st: Vec<[f32; 16]> = r.clone().map(|i| std::array::from_fn(|k| states[i * 16 + k])).collect();
+            let st: Vec<surgforge_contract::ToolState> =
+                r.clone().map(|i| surgforge_contract::ToolState(std::array::from_fn(|k| states[i * 16 + k]))).collect();
             out.push(EpisodeInput {
                 patient_id: format!("case_{p:05}"),
                 scene_id: format!("case_{p:05}"),
@@ -102,6 +103,7 @@ pub fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
         provenance: Provenance::default(),
         episodes,
         extra_files: vec![],
+        left_out: Vec::new(),
     }
 }
 

@@ -8,9 +8,12 @@ use std::path::Path;
 /// Every problem found, one line each, naming the patient, the key or file, and what is wrong.
 pub fn validate(manifest: &Manifest) -> Vec<String> {
     let mut problems = Vec::new();
+    if let Err(e) = stages::dataset().params(manifest) {
+        problems.push(e);
+    }
     for patient in &manifest.patients {
         for stage in stages::all() {
-            if let Err(e) = stage.params(&manifest.stage_table(stage.name(), patient), patient) {
+            if let Err(e) = stage.params(manifest, patient) {
                 problems.push(format!("patient {}: [stages.{}]: {e}", patient.id, stage.name()));
             }
         }
@@ -40,4 +43,25 @@ pub fn validate(manifest: &Manifest) -> Vec<String> {
 /// Reads just the header of a NIfTI-1 or NIfTI-2 file (through gzip if need be) and checks it.
 fn check_nifti(path: &Path) -> Result<(), String> {
     surgforge_ct::nifti::read_header(path).map(|_| ()).map_err(|e| e.problem)
+}
+
+/// `pipeline validate`: exit 0 when nothing is wrong, 2 (a manifest problem) otherwise.
+pub fn command(manifest: &Path, json: bool) -> anyhow::Result<std::process::ExitCode> {
+    use super::load;
+    use std::process::ExitCode;
+    let manifest = load(manifest)?;
+    let problems = validate(&manifest);
+    if json {
+        let doc = serde_json::json!({
+            "manifest": manifest.path, "patients": manifest.patients.len(), "problems": problems,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else if problems.is_empty() {
+        println!("{}: ok, {} patients", manifest.path.display(), manifest.patients.len());
+    } else {
+        for p in &problems {
+            eprintln!("{}: {p}", manifest.path.display());
+        }
+    }
+    Ok(if problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(2) })
 }

@@ -1,14 +1,79 @@
-//! The scene stage's parameters (the manifest's `[stages.scene]`) and the materials they resolve to.
+//! The `scene` stage: the segment stage's label map and the mesh stage's organ surfaces in; the scene
+//! (scene.json, meshes in the scene frame, the SOFA scene, the variants) out, through
+//! [`crate::build_scene`]. Its parameters (the manifest's `[stages.scene]`) and the materials they
+//! resolve to.
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use surgforge_contract::{FileError, Metrics, Patient, Stage, Upstream};
 use surgforge_mesh::MeshParams;
 
 use crate::SceneError;
 
+/// The stage's name in manifests and the store.
+pub const NAME: &str = "scene";
+/// The stage's version: bump it whenever the same inputs and parameters would give other bytes.
+pub const VERSION: u32 = 1;
+
+/// The stage whose label map the scene reads (tumour and kidney components, contact).
+pub const LABELS_FROM: &str = "segment";
+/// The stage whose organ surfaces (`<organ>.ply`, CT world mm) the scene places.
+pub const MESHES_FROM: &str = surgforge_mesh::NAME;
+
+/// What the stage reads.
+pub struct SceneInputs {
+    /// The label map (the segment stage's `labels.nii.gz`).
+    pub labels: PathBuf,
+    /// The mesh stage's directory; `<organ>.ply` for each organ it meshed.
+    pub mesh_dir: PathBuf,
+    /// Organ name → label value: the manifest's `[labels]`.
+    pub organs: BTreeMap<String, u8>,
+}
+
+/// The stage, for the pipeline's adapter.
+pub struct SceneStage;
+
+impl Stage for SceneStage {
+    const NAME: &'static str = NAME;
+    const VERSION: u32 = VERSION;
+    const DEPS: &'static [&'static str] = &[LABELS_FROM, MESHES_FROM];
+    type Params = SceneParams;
+    type Inputs = SceneInputs;
+    type Error = FileError;
+
+    fn check(params: &SceneParams) -> Result<(), String> {
+        params.validate().map_err(|e| e.to_string())
+    }
+
+    fn inputs(patient: &Patient, _params: &SceneParams, upstream: &Upstream) -> Result<SceneInputs, FileError> {
+        let labels = upstream.dir(LABELS_FROM).map_err(|e| FileError::new("", e))?;
+        let meshes = upstream.dir(MESHES_FROM).map_err(|e| FileError::new("", e))?;
+        Ok(SceneInputs {
+            labels: labels.join(surgforge_ct::stage::LABELS_FILE),
+            mesh_dir: meshes.to_path_buf(),
+            organs: patient.organs.clone(),
+        })
+    }
+
+    fn run(inputs: &SceneInputs, params: &SceneParams, out_dir: &Path) -> Result<Metrics, FileError> {
+        let labels = surgforge_ct::stage::read_label_map(&inputs.labels)?;
+        let mut meshes = BTreeMap::new();
+        for organ in inputs.organs.keys() {
+            let path = inputs.mesh_dir.join(format!("{organ}.ply"));
+            if path.exists() {
+                let mesh = surgforge_mesh::read_mesh(&path).map_err(|e| FileError::new(&path, e))?;
+                meshes.insert(organ.clone(), mesh);
+            }
+        }
+        crate::build_scene(&labels, &meshes, &inputs.organs, params, out_dir)
+            .map_err(|e| FileError::new(&inputs.mesh_dir, e))
+    }
+}
+
 /// The length unit of the scene frame and of every file the stage writes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Units {
     /// Millimetres (the CT's unit).
@@ -34,7 +99,7 @@ impl Units {
 }
 
 /// What to do when the tumour label holds more than one connected component.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum MultipleTumours {
     /// The scene is built around the largest component that touches a kidney (ties: scan order);
@@ -47,29 +112,48 @@ pub enum MultipleTumours {
 
 /// One organ's mechanical and visual properties; every field optional, so that a manifest can
 /// override one value and keep the reference defaults for the rest.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct MaterialOverride {
     /// Young's modulus, pascals.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub youngs_modulus_pa: Option<f64>,
     /// Poisson's ratio (dimensionless).
+    #[schemars(extend("exclusiveMinimum" = -1, "exclusiveMaximum" = 0.5))]
     pub poisson_ratio: Option<f64>,
     /// Density, kg/m³.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub density_kg_m3: Option<f64>,
     /// Display colour, RGBA in [0, 1].
+    #[schemars(schema_with = "colour_schema")]
     pub colour_rgba: Option<[f64; 4]>,
 }
 
+/// `colour_rgba` of an override: four numbers in [0, 1].
+fn colour_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    schemars::json_schema!({
+        "type": "array",
+        "items": {"type": "number", "minimum": 0, "maximum": 1},
+        "minItems": 4,
+        "maxItems": 4
+    })
+}
+
 /// A resolved material, as written to scene.json and the SOFA scene.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[schemars(deny_unknown_fields)]
 pub struct Material {
     /// Young's modulus, pascals.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub youngs_modulus_pa: f64,
     /// Poisson's ratio (dimensionless).
+    #[schemars(extend("exclusiveMinimum" = -1, "exclusiveMaximum" = 0.5))]
     pub poisson_ratio: f64,
     /// Density, kg/m³.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub density_kg_m3: f64,
     /// RGBA in [0, 1].
+    #[schemars(inner(range(min = 0, max = 1)))]
     pub colour_rgba: [f64; 4],
     /// Where the mechanical values come from.
     pub source: String,
@@ -117,12 +201,14 @@ pub fn default_material(organ: &str) -> Material {
 
 /// The scene stage's parameters. Every field has a default; lengths are millimetres whatever
 /// `units` says (they are converted when written).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SceneParams {
     /// Organ name (key of the meshes and labels maps) of the kidney. Default "kidney".
+    #[schemars(length(min = 1))]
     pub kidney_organ: String,
     /// Organ name of the tumour. Default "tumor" (KiTS spelling).
+    #[schemars(length(min = 1))]
     pub tumour_organ: String,
     /// Unit of the scene frame and the written files: "mm" or "m". Default "mm".
     pub units: Units,
@@ -134,34 +220,47 @@ pub struct SceneParams {
     /// A tumour surface point lies in contact with the kidney when it is closer than this to the
     /// kidney surface (or inside the kidney's voxels), millimetres. Absent: half the largest voxel
     /// spacing. Default absent.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub contact_tolerance_mm: Option<f64>,
     /// Arc length between cutting-path samples, millimetres; adjusted (by less than half) so that
     /// a whole number of samples closes the loop. Default 1.0.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub path_spacing_mm: f64,
     /// Camera distance from the tumour centroid along the outward normal, millimetres. Default 150.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub camera_distance_mm: f64,
     /// Vertical field of view, degrees. Default 60.
+    #[schemars(extend("exclusiveMinimum" = 1, "exclusiveMaximum" = 179))]
     pub camera_fov_y_deg: f64,
     /// Image width, pixels. Default 640.
+    #[schemars(range(min = 1))]
     pub camera_width: u32,
     /// Image height, pixels. Default 480.
+    #[schemars(range(min = 1))]
     pub camera_height: u32,
     /// Near clip plane, millimetres. Default 10.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub camera_z_near_mm: f64,
     /// Far clip plane, millimetres. Default 1000.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub camera_z_far_mm: f64,
     /// Gap between the tumour's bounding radius and each tool's start position, sideways in the
     /// image, millimetres. Default 10.
+    #[schemars(range(min = 0))]
     pub tool_clearance_mm: f64,
     /// How far the tools start above the tumour centroid, toward the camera, millimetres. Default 20.
+    #[schemars(range(min = 0))]
     pub tool_height_mm: f64,
     /// Radius of each tool tip's collision sphere, millimetres. Default 2.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub tool_tip_radius_mm: f64,
     /// Per-organ overrides of [`default_material`]. Default none.
     pub materials: BTreeMap<String, MaterialOverride>,
     /// Hexahedra of the SOFA sparse grid along each axis. Default [10, 10, 10].
+    #[schemars(inner(range(min = 1)))]
     pub sofa_grid: [u32; 3],
     /// SOFA time step, seconds. Default 0.01.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub sofa_dt_s: f64,
     /// Gravity in the scene frame, m/s² (converted to the scene unit). Default [0, 0, 0]: the
     /// tumour is held by contact only.
@@ -171,8 +270,10 @@ pub struct SceneParams {
     /// Seed of the variants' random placement. Default 0.
     pub variant_seed: u64,
     /// Nearest a variant's tumour site may lie to the original site, millimetres. Default 8.
+    #[schemars(range(min = 0))]
     pub variant_min_shift_mm: f64,
     /// Farthest a variant's tumour site may lie from the original site, millimetres. Default 35.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub variant_max_shift_mm: f64,
     /// Spin each moved tumour by a random angle about the new surface normal. Default true.
     pub variant_spin: bool,

@@ -9,9 +9,11 @@ use crate::progress::Reporter;
 use crate::runner::{RunOptions, run};
 use crate::stages;
 use crate::store::PatientStore;
+use anyhow::Context;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use surgforge_ct::{LabelMap, Volume, nifti};
 use surgforge_segment::stage::{LabelAgreement, agreement};
 use surgforge_segment::{InferenceOptions, LabelSpec, Model, SegmentParams, TrainConfig, TrainEvent, cpu_device};
@@ -66,7 +68,7 @@ pub fn labelled_cases(manifest: &Manifest) -> anyhow::Result<Vec<(String, Volume
         .map(|p| {
             let dir = PatientStore::new(&manifest.out, &p.id).stage_dir(surgforge_ct::stage::NAME);
             let ct = nifti::read_hu(&dir.join(surgforge_ct::stage::CT_FILE))?;
-            let labels = stages::read_label_map(&dir.join(surgforge_ct::stage::LABELS_FILE))
+            let labels = surgforge_ct::stage::read_label_map(&dir.join(surgforge_ct::stage::LABELS_FILE))
                 .map_err(|e| anyhow::anyhow!("patient {}: {e}", p.id))?;
             Ok((p.id.clone(), ct, labels))
         })
@@ -194,4 +196,83 @@ pub fn evaluate(manifest: &Manifest, model_path: &Path, opts: &InferenceOptions)
         mean_dice,
         mean_hd95_mm,
     })
+}
+
+/// `pipeline segmenter train | eval`.
+pub fn command(command: super::SegmenterCommand) -> anyhow::Result<ExitCode> {
+    match command {
+        super::SegmenterCommand::Train {
+            manifest,
+            out,
+            config,
+            name,
+            epochs,
+            iterations_per_epoch,
+            time_limit_s,
+            json,
+        } => {
+            let manifest = super::load(&manifest)?;
+            let mut cfg: TrainConfig = match &config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                    toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+                }
+                None => TrainConfig::default(),
+            };
+            if let Some(n) = name {
+                cfg.name = n;
+            }
+            if let Some(e) = epochs {
+                cfg.epochs = e;
+            }
+            if let Some(i) = iterations_per_epoch {
+                cfg.iterations_per_epoch = i;
+            }
+            cfg.time_limit_s = time_limit_s.or(cfg.time_limit_s);
+            let out = out.unwrap_or_else(|| manifest.out.join("segmenter").join(&cfg.name));
+            match train(&manifest, cfg, &out, json) {
+                Ok(summary) => {
+                    if json {
+                        println!("{}", serde_json::json!({ "event": "finished", "summary": summary }));
+                    } else {
+                        println!("{}", serde_json::to_string_pretty(&summary)?);
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    Ok(ExitCode::from(1))
+                }
+            }
+        }
+        super::SegmenterCommand::Eval { manifest, model, inference, json } => {
+            let manifest = super::load(&manifest)?;
+            let model = eval_model(&manifest, model.as_deref())?;
+            let opts = inference.options()?;
+            let table = match evaluate(&manifest, &model, &opts) {
+                Ok(t) => t,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    return Ok(ExitCode::from(1));
+                }
+            };
+            if json {
+                println!("{}", serde_json::to_string_pretty(&table)?);
+                return Ok(ExitCode::SUCCESS);
+            }
+            let names: Vec<&String> = manifest.labels.keys().collect();
+            let head: Vec<String> = names.iter().map(|n| format!("{n} Dice  HD95 mm")).collect();
+            println!("model {} ({})", table.model, table.model_path.display());
+            println!("{:<16} {}", "patient", head.join("  "));
+            let cell =
+                |d: f64, h: Option<f64>| format!("{d:>6.4} {:>8}", h.map_or("-".to_string(), |h| format!("{h:.2}")));
+            for r in &table.rows {
+                let cells: Vec<String> = names.iter().map(|n| cell(r.labels[*n].dice, r.labels[*n].hd95_mm)).collect();
+                println!("{:<16} {}", r.patient, cells.join("  "));
+            }
+            let means: Vec<String> = names.iter().map(|n| cell(table.mean_dice[*n], table.mean_hd95_mm[*n])).collect();
+            println!("{:<16} {}", "mean", means.join("  "));
+            Ok(ExitCode::SUCCESS)
+        }
+    }
 }

@@ -1,58 +1,152 @@
-//! The expert stage's parameters: one serde struct, every field defaulted (the manifest's
-//! `[stages.expert]` and what the artifact key hashes).
+//! The `expert` stage: the scene stage's directory in; when the patient asks for synthetic
+//! demonstrations (`demos = { synthetic = { episodes, seed } }`), that many scripted demonstrations
+//! out as rosbag2 directories under `bags/` (otherwise nothing). Its parameters: one serde struct,
+//! every field defaulted (the manifest's `[stages.expert]` and what the artifact key hashes).
+
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use surgforge_contract::{Metrics, Patient, Stage, SyntheticDemos, Upstream};
 use surgforge_demos::bag::ChunkCompression;
 
 use crate::ExpertError;
 
-/// How the scripted expert moves, what the camera records and how bags are written.
+/// The stage's name in manifests and the store.
+pub const NAME: &str = "expert";
+/// Bump whenever the same inputs and parameters would give other bytes.
+pub const VERSION: u32 = 1;
+/// The stage whose scene is demonstrated.
+pub const SCENE_FROM: &str = "scene";
+/// Where the bags go inside the stage directory (one rosbag2 folder per episode; the demos stage
+/// reads them from there).
+pub const BAGS_DIR: &str = surgforge_demos::stage::EXPERT_BAGS_DIR;
+
+/// What the key hashes: the parameters and the patient's request (none: the stage writes nothing).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertStageParams {
+    pub expert: ExpertParams,
+    pub synthetic: Option<SyntheticDemos>,
+}
+
+/// What the stage reads.
+pub struct ExpertInputs {
+    /// The scene stage's directory.
+    pub scene_dir: PathBuf,
+}
+
+/// The stage, for the pipeline's adapter.
+pub struct ExpertStage;
+
+impl Stage for ExpertStage {
+    const NAME: &'static str = NAME;
+    const VERSION: u32 = VERSION;
+    const DEPS: &'static [&'static str] = &[SCENE_FROM];
+    type Params = ExpertStageParams;
+    type Inputs = ExpertInputs;
+    type Error = ExpertError;
+
+    fn params(table: surgforge_contract::toml::Table, patient: &Patient) -> Result<ExpertStageParams, String> {
+        let expert: ExpertParams =
+            table.try_into().map_err(|e: surgforge_contract::toml::de::Error| e.to_string().trim().to_string())?;
+        expert.validate().map_err(|e| e.to_string())?;
+        Ok(ExpertStageParams { expert, synthetic: patient.synthetic })
+    }
+
+    fn inputs(
+        _patient: &Patient,
+        _params: &ExpertStageParams,
+        upstream: &Upstream,
+    ) -> Result<ExpertInputs, ExpertError> {
+        let dir = upstream.dir(SCENE_FROM).map_err(ExpertError::BadScene)?;
+        Ok(ExpertInputs { scene_dir: dir.to_path_buf() })
+    }
+
+    fn run(inputs: &ExpertInputs, params: &ExpertStageParams, out_dir: &Path) -> Result<Metrics, ExpertError> {
+        let Some(spec) = &params.synthetic else {
+            return Ok(serde_json::json!({ "episodes": [] }));
+        };
+        let bags = out_dir.join(BAGS_DIR);
+        std::fs::create_dir_all(&bags).map_err(|source| ExpertError::Io { path: bags.clone(), source })?;
+        let made = crate::synth_demos(&inputs.scene_dir, spec.episodes, spec.seed, &params.expert, &bags)?;
+        let episodes: Vec<serde_json::Value> = made
+            .iter()
+            .map(|e| serde_json::json!({ "id": e.id, "frames": e.frames, "messages": e.messages, "bytes": e.bytes }))
+            .collect();
+        Ok(serde_json::json!({ "episodes": episodes }))
+    }
+}
+
+/// How the scripted expert moves, what the camera records and how bags are written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExpertParams {
     /// Cauter speed along the cutting path, mm/s (reached after `speed_ramp_s`).
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub cut_speed_mm_s: f64,
     /// Peak speed of the free moves (approach, retreat, lift), mm/s; each is a minimum-jerk
     /// segment whose peak speed is this.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub move_speed_mm_s: f64,
     /// Time to reach (and leave) the cutting speed, s.
+    #[schemars(range(min = 0))]
     pub speed_ramp_s: f64,
     /// Camera rate, Hz.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub camera_hz: f64,
     /// Tool pose, jaw and cutting flag rate, Hz.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub tool_hz: f64,
     /// Image size, pixels. K keeps the scene camera's vertical field of view (or `fov_y_deg`)
     /// with square pixels and the principal point at the image centre.
+    #[schemars(range(min = 1, max = 8192))]
     pub width: u32,
+    #[schemars(range(min = 1, max = 8192))]
     pub height: u32,
     /// Vertical field of view, degrees; the scene camera's when absent.
+    #[schemars(extend("exclusiveMinimum" = 1, "exclusiveMaximum" = 170))]
     pub fov_y_deg: Option<f64>,
     /// Human-like tremor: RMS of the smooth positional noise per axis, mm (0 = none).
+    #[schemars(range(min = 0))]
     pub noise_mm: f64,
     /// RMS of the smooth orientation noise, degrees.
+    #[schemars(range(min = 0))]
     pub noise_deg: f64,
     /// Each episode's speeds are scaled by a seeded factor in [1 − j, 1 + j].
+    #[schemars(range(min = 0), extend("exclusiveMaximum" = 0.5))]
     pub speed_jitter: f64,
     /// The grasper starts its approach when the cauter has covered this fraction of the path
     /// (and has passed the path's rightmost image point); must be in (0.5, 0.95].
+    #[schemars(range(max = 0.95), extend("exclusiveMinimum" = 0.5))]
     pub grasper_start_fraction: f64,
     /// Jaw opening while approaching, radians.
+    #[schemars(extend("exclusiveMinimum" = 0, "exclusiveMaximum" = std::f64::consts::PI))]
     pub jaw_open_rad: f64,
     /// Jaw opening when gripping the tumour, radians.
+    #[schemars(range(min = 0))]
     pub jaw_closed_rad: f64,
     /// Duration of the jaw closing, s.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub jaw_close_s: f64,
     /// How far the grasper lifts the tumour along the kidney's outward normal, mm.
+    #[schemars(range(min = 0))]
     pub lift_height_mm: f64,
     /// Still time at the start and at the end, s.
+    #[schemars(range(min = 0))]
     pub hold_s: f64,
     /// Tool geometry, mm.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub shaft_radius_mm: f64,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub shaft_length_mm: f64,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub tip_length_mm: f64,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub jaw_length_mm: f64,
     /// Render clip depths along the optical axis, mm.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub z_near_mm: f64,
+    #[schemars(range(max = 65535), extend("exclusiveMinimum" = 0))]
     pub z_far_mm: f64,
     /// MCAP chunk compression.
     pub compression: ChunkCompression,

@@ -1,10 +1,13 @@
 //! The runner: for each selected patient (in parallel, `--jobs` at a time) take the patient's lock,
-//! plan its stages, and run the ones whose key has no committed result.
+//! plan its stages, and run the ones whose key has no committed result. [`dataset`] runs the dataset
+//! stage after them.
+
+pub mod dataset;
 
 use crate::manifest::{Manifest, Patient};
 use crate::plan::{Planned, plan_patient};
 use crate::progress::{Event, Reporter};
-use crate::stages::{Stage, StageContext};
+use crate::stages::{PatientStage, StageContext};
 use crate::store::{FingerprintCache, Lock, LockOutcome, PatientStore, Record};
 use std::collections::BTreeMap;
 use std::sync::Mutex;
@@ -13,7 +16,7 @@ use std::time::Instant;
 
 /// How a run was asked for.
 pub struct RunOptions {
-    pub stages: Vec<&'static dyn Stage>,
+    pub stages: Vec<&'static dyn PatientStage>,
     pub jobs: usize,
     pub force: bool,
     pub keep_going: bool,
@@ -183,7 +186,7 @@ fn run_stage(
         Ok(m) => m,
         Err(e) => {
             let _ = std::fs::remove_dir_all(&tmp);
-            return Err(format!("{e:#}"));
+            return Err(e);
         }
     };
     let seconds = started.elapsed().as_secs_f64();

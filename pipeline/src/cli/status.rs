@@ -3,7 +3,7 @@
 
 use crate::manifest::{Manifest, Patient};
 use crate::plan::plan_patient;
-use crate::stages::Stage;
+use crate::stages::{DatasetStageDyn, PatientStage};
 use crate::store::{FingerprintCache, PatientStore, Record};
 use serde::Serialize;
 
@@ -17,7 +17,7 @@ pub struct StageStatus {
     pub reasons: Vec<String>,
 }
 
-pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn Stage]) -> Vec<StageStatus> {
+pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn PatientStage]) -> Vec<StageStatus> {
     let mut out = Vec::new();
     for patient in patients {
         let store = PatientStore::new(&manifest.out, &patient.id);
@@ -48,6 +48,36 @@ pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn
         }
     }
     out
+}
+
+/// The dataset stage's row (patient `(dataset)`): stale when a patient stage it reads is not fresh in
+/// `patient_rows` (its upstream will change), else fresh when its record has the key it would run with
+/// now, stale (why) when the record differs, missing when there is none, failed when it cannot plan.
+pub fn dataset_status(manifest: &Manifest, stage: &dyn DatasetStageDyn, patient_rows: &[StageStatus]) -> StageStatus {
+    let row = |state, reasons| StageStatus {
+        patient: "(dataset)".to_string(),
+        stage: stage.name().to_string(),
+        state,
+        reasons,
+    };
+    let plan = match crate::runner::dataset::plan(manifest, stage) {
+        Ok(p) => p,
+        Err(e) => return row("failed", vec![e]),
+    };
+    let exists = crate::runner::dataset::version_dir(manifest).join("dataset.json").exists();
+    let upstream: Vec<String> = patient_rows
+        .iter()
+        .filter(|r| r.state != "fresh" && stage.deps().contains(&r.stage.as_str()))
+        .map(|r| format!("upstream {} of {} is {}", r.stage, r.patient, r.state))
+        .collect();
+    if exists && !upstream.is_empty() {
+        return row("stale", upstream);
+    }
+    match crate::runner::dataset::record(manifest) {
+        Some(r) if exists && r.key == plan.key => row("fresh", vec![]),
+        Some(r) if exists => row("stale", why_stale(&r, stage.version(), &plan.params, &plan.inputs)),
+        _ => row("missing", vec![]),
+    }
 }
 
 fn why_stale(
@@ -83,4 +113,27 @@ fn why_stale(
         why.push("key changed".into());
     }
     why
+}
+
+/// `pipeline status`: one row per patient and stage, then the dataset stage's (unless `--patient`).
+pub fn command(manifest: &std::path::Path, patients: &[String], json: bool) -> anyhow::Result<std::process::ExitCode> {
+    use super::{load, select};
+    use std::process::ExitCode;
+    let manifest = load(manifest)?;
+    let selected = select(&manifest, patients)?;
+    let mut rows = status(&manifest, &selected, &crate::stages::all());
+    if patients.is_empty() {
+        let dataset = dataset_status(&manifest, crate::stages::dataset(), &rows);
+        rows.push(dataset);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        for r in &rows {
+            let why = if r.reasons.is_empty() { String::new() } else { format!("  ({})", r.reasons.join("; ")) };
+            println!("{:<20} {:<8} {:<8}{why}", r.patient, r.stage, r.state);
+        }
+    }
+    let failed = rows.iter().any(|r| r.state == "failed");
+    Ok(if failed { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }

@@ -1,0 +1,130 @@
+//! The `demos` stage: the patient's recordings (ROS 2 bags in MCAP, rosbag2 folders, ROS 1 bags,
+//! recording folders, JIGSAWS trials) and the expert stage's bags in; episodes on the camera clock
+//! out, one directory each under `episodes/` (the layout [`crate::episode`] owns). A recording that
+//! cannot be ingested is a warning naming it and the others go on; failing to write the stage's own
+//! output fails the stage.
+
+use std::path::{Path, PathBuf};
+
+use surgforge_contract::{FileError, Metrics, Patient, Stage, Upstream};
+
+use crate::error::DemoError;
+use crate::ingest::ingest_to_dir_as;
+
+/// The stage's name in manifests and the store.
+pub const NAME: &str = "demos";
+/// The demos stage's version: bump it whenever the same inputs would give different episodes.
+/// 2: split episodes are numbered among the pieces kept (ids were `p-1`, `p-5` when a gap showed on
+/// several streams).
+pub const VERSION: u32 = 2;
+/// The stage whose bags (when it made any) are ingested after the patient's own recordings.
+pub const EXPERT_FROM: &str = "expert";
+/// Where the expert stage writes its bags (one rosbag2 folder per episode) inside its directory.
+pub const EXPERT_BAGS_DIR: &str = "bags";
+/// Where the episodes go inside the stage directory.
+pub const EPISODES_DIR: &str = "episodes";
+
+pub use crate::params::DemoParams;
+
+/// What the stage reads: the recordings, in order (the patient's, then the expert's bags).
+pub struct DemosInputs {
+    pub patient_id: String,
+    pub sources: Vec<PathBuf>,
+    /// The manifest's directory: recordings are recorded relative to it.
+    pub base_dir: PathBuf,
+}
+
+/// The stage, for the pipeline's adapter.
+pub struct DemosStage;
+
+impl Stage for DemosStage {
+    const NAME: &'static str = NAME;
+    const VERSION: u32 = VERSION;
+    const DEPS: &'static [&'static str] = &[EXPERT_FROM];
+    type Params = DemoParams;
+    type Inputs = DemosInputs;
+    type Error = FileError;
+
+    fn check(params: &DemoParams) -> Result<(), String> {
+        params.resolved_mapping().map(|_| ())
+    }
+
+    fn input_files(patient: &Patient, _params: &DemoParams) -> Vec<(String, PathBuf)> {
+        patient.demos.iter().enumerate().map(|(n, p)| (format!("demo:{n:04}"), p.clone())).collect()
+    }
+
+    fn inputs(patient: &Patient, _params: &DemoParams, upstream: &Upstream) -> Result<DemosInputs, FileError> {
+        let expert = upstream.dir(EXPERT_FROM).map_err(|e| FileError::new("", e))?;
+        let mut sources = patient.demos.to_vec();
+        sources.extend(expert_bags(expert).map_err(|e| FileError::new(expert, e))?);
+        Ok(DemosInputs { patient_id: patient.id.to_string(), sources, base_dir: patient.base_dir.to_path_buf() })
+    }
+
+    fn run(inputs: &DemosInputs, params: &DemoParams, out_dir: &Path) -> Result<Metrics, FileError> {
+        let episodes_dir = out_dir.join(EPISODES_DIR);
+        std::fs::create_dir_all(&episodes_dir).map_err(|e| FileError::new(&episodes_dir, e))?;
+        let scene_id = format!("{}_base", inputs.patient_id);
+        let mut episodes = Vec::new();
+        let mut failed = Vec::new();
+        let mut warnings = Vec::new();
+        for source in &inputs.sources {
+            // Straight into episodes/ (PNG encoding overlaps the reading), all or nothing per recording.
+            let id = format!("{}_{}", inputs.patient_id, crate::ingest::recording_id(source));
+            match ingest_to_dir_as(source, params, &episodes_dir, &id) {
+                Ok(written) => {
+                    for ep in written {
+                        episodes.push(serde_json::json!({
+                            "id": ep.id,
+                            "source": source,
+                            "scene_id": scene_id,
+                            "frames": ep.timestamps_ns.len(),
+                            "report": ep.report,
+                        }));
+                    }
+                }
+                // Writing our own output failed (disk full, ...): that is the stage failing, not the recording.
+                Err(DemoError::Io { path, source: err }) if path.starts_with(&episodes_dir) => {
+                    return Err(FileError::new(path, format!("cannot write: {err}")));
+                }
+                Err(e) => {
+                    warnings.push(format!("recording not ingested: {e}"));
+                    failed.push(serde_json::json!({ "source": source, "error": e.to_string() }));
+                }
+            }
+        }
+        if inputs.sources.is_empty() {
+            warnings.push("no demonstrations listed for this patient (`demos` in the manifest)".to_string());
+        }
+        Ok(serde_json::json!({ "episodes": episodes, "failed": failed, "warnings": warnings }))
+    }
+}
+
+/// The episode ids a committed demos stage lists in its metrics, in order, and their directories.
+pub fn committed_episodes(demos_dir: &Path, metrics: &Metrics) -> Result<Vec<(String, PathBuf)>, FileError> {
+    let record = demos_dir.join("record.json");
+    let list =
+        metrics["episodes"].as_array().ok_or_else(|| FileError::new(&record, "metrics have no `episodes` list"))?;
+    let mut out = Vec::with_capacity(list.len());
+    for (i, ep) in list.iter().enumerate() {
+        let id = ep["id"].as_str().ok_or_else(|| FileError::new(&record, format!("episodes[{i}] has no id")))?;
+        out.push((id.to_string(), demos_dir.join(EPISODES_DIR).join(id)));
+    }
+    Ok(out)
+}
+
+/// The rosbag2 folders the expert stage wrote (its `bags/`), sorted.
+fn expert_bags(expert_dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let bags = expert_dir.join(EXPERT_BAGS_DIR);
+    if !bags.exists() {
+        return Ok(Vec::new());
+    }
+    let mut v = Vec::new();
+    for entry in std::fs::read_dir(&bags)? {
+        let path = entry?.path();
+        if path.is_dir() {
+            v.push(path);
+        }
+    }
+    v.sort();
+    Ok(v)
+}

@@ -1,0 +1,47 @@
+//! Small file helpers shared by [`crate::write`], [`crate::release`] and [`crate::diff`]: writing a
+//! file with its parent directories, swapping a directory in by renames, the SHA256SUMS text and
+//! reading a version's dataset.json. The lowest layer of the file work: it uses no other module
+//! that writes or checks datasets.
+
+use std::path::Path;
+
+use crate::error::{Result, ShardError, io_err};
+use crate::manifest::DatasetManifest;
+
+/// Writes `bytes` to `path`, creating its parent directories.
+pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    }
+    std::fs::write(path, bytes).map_err(io_err(path))
+}
+
+/// Replaces `dest` by `tmp` with renames (the old one is removed afterwards).
+pub(crate) fn replace_dir(tmp: &Path, dest: &Path) -> Result<()> {
+    if dest.exists() {
+        let base = dest.file_name().and_then(|s| s.to_str()).unwrap_or("dir");
+        let old = dest.with_file_name(format!(".{base}.old-{}", std::process::id()));
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
+        }
+        std::fs::rename(dest, &old).map_err(io_err(dest))?;
+        std::fs::rename(tmp, dest).map_err(io_err(dest))?;
+        std::fs::remove_dir_all(&old).map_err(io_err(&old))
+    } else {
+        std::fs::rename(tmp, dest).map_err(io_err(dest))
+    }
+}
+
+/// The text of a SHA256SUMS file over `entries` (path, sha256), sorted by path.
+pub(crate) fn sha256sums(mut entries: Vec<(String, String)>) -> String {
+    entries.sort();
+    entries.iter().map(|(p, h)| format!("{h}  {p}\n")).collect()
+}
+
+/// The raw bytes and the parsed manifest of `dir/dataset.json`.
+pub(crate) fn read_manifest(dir: &Path) -> Result<(Vec<u8>, DatasetManifest)> {
+    let p = dir.join("dataset.json");
+    let bytes = std::fs::read(&p).map_err(io_err(&p))?;
+    let m = serde_json::from_slice(&bytes).map_err(|e| ShardError::Json { path: p.clone(), reason: e.to_string() })?;
+    Ok((bytes, m))
+}

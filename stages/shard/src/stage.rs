@@ -1,0 +1,156 @@
+//! The dataset stage (`shard`): after the patients, every included patient's episodes (the demos
+//! stage's directories) and scene (the scene stage's directory) in; `dataset/<version>/` out through
+//! [`write_dataset`], reusing the unchanged shards of the previous (or same) version byte for byte.
+//!
+//! Which scene files travel with the dataset follows the scene's own organ names (scene.json's
+//! `kidney.organ` and `tumour.organ`), so renaming organs in `[labels]` keeps their meshes in the
+//! dataset. A scene or episode that cannot be read fails the stage naming the file.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use surgforge_contract::{DatasetContext, DatasetStage, FileError, Metrics, Pose};
+use surgforge_scene::SceneJson;
+
+use crate::manifest::LeftOut;
+use crate::params::ShardParams;
+use crate::{DatasetInfo, DatasetInputs, EpisodeInput, ExtraFile, Provenance, SceneGeometry, SceneMesh, write_dataset};
+
+/// The stage's name in manifests (`[stages.shard]`) and in the dataset's provenance.
+pub const NAME: &str = "shard";
+/// Bumped whenever the same inputs and parameters would give different bytes.
+/// 2: an episode's content hash takes the scene geometry field by field instead of its Debug text
+/// (which changed with the shared `Pose` type and is no stable format); dataset.json's `content_hash`
+/// and `content_key` values change, every data file stays the same.
+pub const VERSION: u32 = 2;
+/// The patient stages the dataset is made of.
+pub const EPISODES_FROM: &str = surgforge_demos::NAME;
+pub const SCENE_FROM: &str = surgforge_scene::NAME;
+
+/// What [`write_dataset`] is handed, and where unchanged files may be reused from.
+pub struct ShardInputs {
+    pub dataset: DatasetInputs,
+    pub previous: Option<PathBuf>,
+}
+
+/// The stage, for the pipeline's adapter.
+pub struct ShardStage;
+
+impl DatasetStage for ShardStage {
+    const NAME: &'static str = NAME;
+    const VERSION: u32 = VERSION;
+    const DEPS: &'static [&'static str] = &[EPISODES_FROM, SCENE_FROM];
+    type Params = ShardParams;
+    type Inputs = ShardInputs;
+    type Error = FileError;
+
+    fn params(table: surgforge_contract::toml::Table) -> Result<ShardParams, String> {
+        let p: ShardParams =
+            table.try_into().map_err(|e: surgforge_contract::toml::de::Error| e.to_string().trim().to_string())?;
+        p.validate()?;
+        Ok(p)
+    }
+
+    fn inputs(ctx: &DatasetContext, _params: &ShardParams) -> Result<ShardInputs, FileError> {
+        let info = DatasetInfo {
+            name: ctx.name.to_string(),
+            version: ctx.version.to_string(),
+            description: ctx.description.to_string(),
+            license: ctx.license.to_string(),
+            creators: Vec::new(),
+            url: None,
+        };
+        let mut episodes = Vec::new();
+        let mut extra_files = Vec::new();
+        let mut stage_parameters: BTreeMap<String, BTreeMap<String, serde_json::Value>> = BTreeMap::new();
+        for patient in &ctx.patients {
+            let (demos, scene) = (&patient.stages[EPISODES_FROM], &patient.stages[SCENE_FROM]);
+            for (stage, committed) in [(EPISODES_FROM, demos), (SCENE_FROM, scene)] {
+                stage_parameters
+                    .entry(stage.to_string())
+                    .or_default()
+                    .insert(patient.id.clone(), committed.params.clone());
+            }
+            let doc = SceneJson::read(&scene.dir).map_err(|e| FileError::new(&e.path, e.problem))?;
+            let geometry = Arc::new(scene_geometry(&scene.dir, &doc)?);
+            let scene_id = format!("{}_base", patient.id);
+            for (id, dir) in surgforge_demos::stage::committed_episodes(&demos.dir, &demos.metrics)? {
+                let mut input = EpisodeInput::from_episode_dir(&patient.id, &scene_id, &dir)
+                    .map_err(|e| FileError::new(&dir, format!("episode {id}: {e}")))?;
+                input.scene = Some(geometry.clone());
+                episodes.push(input);
+            }
+            for name in scene_files(&doc) {
+                let source = scene.dir.join(&name);
+                if !source.exists() {
+                    return Err(FileError::new(&source, "listed by scene.json but missing"));
+                }
+                extra_files.push(ExtraFile { dest: format!("scenes/{}/{name}", patient.id), source });
+            }
+        }
+        let provenance = Provenance {
+            manifest_hash: ctx.manifest_hash.to_string(),
+            code_version: env!("CARGO_PKG_VERSION").to_string(),
+            stage_versions: ctx.stage_versions.clone(),
+            stage_parameters: stage_parameters
+                .into_iter()
+                .map(|(k, v)| (k, serde_json::to_value(v).unwrap_or_default()))
+                .collect(),
+        };
+        Ok(ShardInputs {
+            dataset: DatasetInputs {
+                info,
+                provenance,
+                episodes,
+                extra_files,
+                left_out: ctx
+                    .left_out
+                    .iter()
+                    .map(|(patient, reason)| LeftOut { patient: patient.clone(), reason: reason.clone() })
+                    .collect(),
+            },
+            previous: ctx.previous.clone(),
+        })
+    }
+
+    fn run(inputs: &ShardInputs, params: &ShardParams, out_dir: &Path) -> Result<Metrics, FileError> {
+        let summary = write_dataset(&inputs.dataset, params, inputs.previous.as_deref(), out_dir)
+            .map_err(|e| FileError::new(out_dir, e))?;
+        serde_json::to_value(summary).map_err(|e| FileError::new(out_dir, e))
+    }
+}
+
+/// The scene files a dataset carries per patient: scene.json, the SOFA scene, and the simulated
+/// kidney's and tumour's OBJ and STL, named after the scene's organs.
+fn scene_files(doc: &SceneJson) -> Vec<String> {
+    let mut names = vec![surgforge_scene::SCENE_FILE.to_string(), "scene.scn".to_string()];
+    let (kidney, tumour) = (doc.kidney_target(), doc.tumour_target());
+    for ext in ["obj", "stl"] {
+        for stem in [&kidney, &tumour] {
+            names.push(format!("{stem}.{ext}"));
+        }
+    }
+    // The order the dataset has always listed them in: scene.json, scene.scn, kidney/tumour OBJ, STL.
+    names
+}
+
+/// The kidney and tumour of a scene and its camera, for the episode MCAPs' SceneUpdate.
+fn scene_geometry(scene_dir: &Path, doc: &SceneJson) -> Result<SceneGeometry, FileError> {
+    let mut meshes = Vec::new();
+    for (organ, stem, rgba) in [
+        (&doc.kidney.organ, doc.kidney_target(), [0.62, 0.25, 0.22, 1.0]),
+        (&doc.tumour.organ, doc.tumour_target(), [0.85, 0.78, 0.45, 1.0]),
+    ] {
+        let path = scene_dir.join(format!("{stem}.ply"));
+        let mesh = surgforge_mesh::read_mesh(&path).map_err(|e| FileError::new(&path, e))?;
+        meshes.push(SceneMesh {
+            name: organ.clone(),
+            positions_mm: mesh.vertices.iter().map(|v| [v[0] as f32, v[1] as f32, v[2] as f32]).collect(),
+            triangles: mesh.triangles.clone(),
+            rgba,
+        });
+    }
+    let camera_pose = Some(Pose { translation: doc.camera.position, rotation: doc.camera.orientation_xyzw });
+    Ok(SceneGeometry { meshes, camera_pose })
+}
