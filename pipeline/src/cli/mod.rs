@@ -9,6 +9,7 @@ pub mod mesh;
 pub mod run;
 pub mod segmenter;
 pub mod status;
+pub mod submit;
 pub mod synth;
 pub mod validate;
 
@@ -79,6 +80,31 @@ pub enum Command {
         /// Wait for another run holding the dataset lock instead of failing.
         #[arg(long)]
         wait: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Submit the patients that are not up to date to Slurm as one job array (each task runs
+    /// `pipeline run --patient <id>`), and a dependent job (`afterany`) that runs `pipeline dataset`.
+    /// Scripts go to <out>/slurm/, job logs to <out>/logs/; `pipeline status` then shows each task's
+    /// state. Submits nothing when everything is up to date or still queued.
+    Submit {
+        #[arg(long)]
+        manifest: PathBuf,
+        /// Slurm partition for both jobs.
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit of each array task and of the dataset job, in Slurm's syntax (e.g. 2:00:00).
+        #[arg(long)]
+        time: Option<String>,
+        /// At most this many array tasks at once.
+        #[arg(long, value_name = "N")]
+        array_parallel: Option<usize>,
+        /// CPUs of each array task.
+        #[arg(long, value_name = "N")]
+        cpus_per_task: Option<usize>,
+        /// Write the scripts and say what would be submitted, without calling sbatch.
+        #[arg(long)]
+        dry_run: bool,
         #[arg(long)]
         json: bool,
     },
@@ -276,6 +302,10 @@ pub fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             let manifest = load(&manifest)?;
             run::check_dataset_params(&manifest)?;
             Ok(run::run_dataset(&manifest, wait, force, json))
+        }
+        Command::Submit { manifest, partition, time, array_parallel, cpus_per_task, dry_run, json } => {
+            let opts = crate::runner::slurm::SubmitOptions { partition, time, array_parallel, cpus_per_task, dry_run };
+            submit::command(&manifest, &opts, json)
         }
         Command::Verify { dir, json } => dataset::verify(&dir, json),
         Command::Diff { a, b, json } => dataset::diff(&a, &b, json),

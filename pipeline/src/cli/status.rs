@@ -15,6 +15,10 @@ pub struct StageStatus {
     pub state: &'static str,
     /// Why it is stale or failed; empty when fresh.
     pub reasons: Vec<String>,
+    /// The Slurm task of the latest `pipeline submit` that runs this patient (or the dataset job),
+    /// with its state from the queue.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub job: Option<crate::runner::slurm::JobState>,
 }
 
 pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn PatientStage]) -> Vec<StageStatus> {
@@ -27,6 +31,7 @@ pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn
             stage: stage.to_string(),
             state,
             reasons,
+            job: None,
         };
         let plan = match plan_patient(manifest, patient, stages, &mut cache) {
             Ok(p) => p,
@@ -59,6 +64,7 @@ pub fn dataset_status(manifest: &Manifest, stage: &dyn DatasetStageDyn, patient_
         stage: stage.name().to_string(),
         state,
         reasons,
+        job: None,
     };
     let plan = match crate::runner::dataset::plan(manifest, stage) {
         Ok(p) => p,
@@ -126,14 +132,41 @@ pub fn command(manifest: &std::path::Path, patients: &[String], json: bool) -> a
         let dataset = dataset_status(&manifest, crate::stages::dataset(), &rows);
         rows.push(dataset);
     }
+    let queue_note = annotate_jobs(&manifest, &mut rows);
     if json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
         for r in &rows {
             let why = if r.reasons.is_empty() { String::new() } else { format!("  ({})", r.reasons.join("; ")) };
-            println!("{:<20} {:<8} {:<8}{why}", r.patient, r.stage, r.state);
+            let job = r.job.as_ref().map_or(String::new(), |j| format!("  [slurm {} {}]", j.id, j.state));
+            println!("{:<20} {:<8} {:<8}{why}{job}", r.patient, r.stage, r.state);
         }
+    }
+    if let Some(note) = queue_note {
+        eprintln!("{note}");
     }
     let failed = rows.iter().any(|r| r.state == "failed");
     Ok(if failed { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+/// Adds the latest submission's task states to the rows of the patients (and the dataset) it runs;
+/// a note when there is a submission but the queue cannot be asked.
+fn annotate_jobs(manifest: &Manifest, rows: &mut [StageStatus]) -> Option<String> {
+    let sub = match crate::runner::slurm::latest(&manifest.out) {
+        Ok(Some(sub)) => sub,
+        Ok(None) => return None,
+        Err(e) => return Some(format!("slurm: {e}")),
+    };
+    let states = match crate::runner::slurm::query(&sub) {
+        Ok(s) => s,
+        Err(e) => return Some(format!("slurm: the jobs of the last submission are unknown: {e}")),
+    };
+    for r in rows.iter_mut() {
+        if r.patient == "(dataset)" {
+            r.job = states.dataset.clone();
+        } else if let Some(i) = sub.patients.iter().position(|p| *p == r.patient) {
+            r.job = states.tasks.get(&i).cloned();
+        }
+    }
+    None
 }

@@ -3,6 +3,7 @@
 //! stage after them.
 
 pub mod dataset;
+pub mod slurm;
 
 use crate::manifest::{Manifest, Patient};
 use crate::plan::{Planned, plan_patient};
