@@ -145,6 +145,33 @@ struct RawPatientSet {
     id_from: String,
     /// The label map beside each CT: `{dir}` is the CT's folder, `{parent}` and `{stem}` as in id_from.
     labels: Option<String>,
+    /// What to do with a CT whose `labels` file does not exist: `fail` (the default: the ct stage fails
+    /// for it), `skip` (leave the case out of the manifest) or `unet` (no labels; the segment stage
+    /// runs `method = "unet"` for it, with `[stages.segment] model`).
+    #[serde(default)]
+    without_labels: WithoutLabels,
+    /// Each patient's demonstrations, as for `[[patients]]`; paths and globs are templates where `{id}`
+    /// is the patient id and `{dir}`, `{parent}`, `{stem}` are as in `labels`.
+    #[serde(default)]
+    demos: RawDemos,
+    /// Patient ids (as `id_from` gives them) to leave out.
+    #[serde(default)]
+    exclude: Vec<String>,
+    /// Overrides of `[stages.<stage>]` for every patient of the set, key by key (a `[[patients]]`
+    /// entry's own overrides are the way to change one patient).
+    #[serde(default)]
+    #[allow(dead_code)]
+    stages: RawStages,
+}
+
+/// `without_labels` of a patient set.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+enum WithoutLabels {
+    #[default]
+    Fail,
+    Skip,
+    Unet,
 }
 
 fn default_id_from() -> String {
@@ -265,6 +292,7 @@ impl Manifest {
                 origin: at(p.id.span()),
             });
         }
+        let raw_set_tables = table.get("patient_sets").and_then(|v| v.as_array()).cloned().unwrap_or_default();
         for (n, set) in raw.patient_sets.iter().enumerate() {
             let pattern = resolve(set.glob.get_ref());
             let where_ = format!("patient_sets[{n}] ({})", at(set.glob.span()));
@@ -272,20 +300,48 @@ impl Manifest {
                 .map_err(|e| fail(format!("{where_}: key `glob` = {:?}: {e}", set.glob.get_ref())))?;
             let mut cts: Vec<PathBuf> = entries.filter_map(Result::ok).collect();
             cts.sort();
+            let set_overrides = raw_stages(raw_set_tables.get(n).and_then(|t| t.get("stages")));
+            let mut excluded: BTreeSet<&str> = set.exclude.iter().map(String::as_str).collect();
             for ct in cts {
                 let id = expand(&set.id_from, &ct);
                 check_id(&id)
                     .map_err(|e| fail(format!("{where_}: key `id_from` gives {id:?} for {}: {e}", ct.display())))?;
-                let labels = set.labels.as_ref().map(|l| PathBuf::from(expand(l, &ct)));
+                if excluded.remove(id.as_str()) {
+                    continue;
+                }
+                let mut overrides = set_overrides.clone();
+                let labels = set.labels.as_ref().map(|l| {
+                    let l = PathBuf::from(expand(l, &ct));
+                    if l.is_absolute() { l } else { resolve(&l.to_string_lossy()) }
+                });
+                let labels = match labels {
+                    Some(l) if !l.exists() && set.without_labels == WithoutLabels::Skip => continue,
+                    Some(l) if !l.exists() && set.without_labels == WithoutLabels::Unet => {
+                        overrides
+                            .entry("segment".to_string())
+                            .or_default()
+                            .insert("method".into(), toml::Value::String("unet".into()));
+                        None
+                    }
+                    other => other,
+                };
+                let demo_template = |t: &String| expand(&t.replace("{id}", &id), &ct);
+                let (paths, synthetic) = match &set.demos {
+                    RawDemos::Paths(v) => (v.iter().map(demo_template).collect::<Vec<_>>(), None),
+                    RawDemos::Spec(spec) => (spec.paths.iter().map(demo_template).collect(), spec.synthetic.clone()),
+                };
                 patients.push(Patient {
+                    demos: expand_demos(&paths, &resolve).map_err(|e| fail(format!("{where_}: demos of {id}: {e}")))?,
                     id,
-                    labels: labels.map(|l| if l.is_absolute() { l } else { resolve(&l.to_string_lossy()) }),
+                    labels,
                     ct,
-                    demos: Vec::new(),
-                    synthetic: None,
-                    overrides: BTreeMap::new(),
+                    synthetic,
+                    overrides,
                     origin: where_.clone(),
                 });
+            }
+            if let Some(id) = excluded.first() {
+                return Err(fail(format!("{where_}: key `exclude` names {id:?}, which the glob does not give")));
             }
         }
         for p in &patients {
@@ -484,5 +540,52 @@ mod tests {
         let ids: Vec<_> = m.patients.iter().map(|p| p.id.as_str()).collect();
         assert_eq!(ids, ["case_00001", "case_00002"]);
         assert!(m.patients[0].labels.as_ref().unwrap().ends_with("case_00001/segmentation.nii.gz"));
+    }
+
+    #[test]
+    fn patient_sets_carry_demos_overrides_exclusions_and_unlabelled_cases() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        for case in ["case_00000", "case_00001", "case_00002", "case_00003"] {
+            std::fs::create_dir_all(d.join("kits").join(case)).unwrap();
+            std::fs::write(d.join("kits").join(case).join("imaging.nii.gz"), b"x").unwrap();
+            std::fs::create_dir_all(d.join("rec").join(case)).unwrap();
+            std::fs::write(d.join("rec").join(case).join("a.mcap"), b"x").unwrap();
+        }
+        for case in ["case_00000", "case_00001", "case_00002"] {
+            std::fs::write(d.join("kits").join(case).join("segmentation.nii.gz"), b"x").unwrap();
+        }
+        let set = "[[patient_sets]]\nglob = \"kits/case_*/imaging.nii.gz\"\nlabels = \"{dir}/segmentation.nii.gz\"\n";
+        let write = |extra: &str| {
+            let p = d.join("m.toml");
+            std::fs::write(&p, format!("{HEAD}{set}{extra}")).unwrap();
+            Manifest::load(&p)
+        };
+        let m = write(
+            "demos = [\"rec/{id}/*.mcap\"]\nexclude = [\"case_00001\"]\nwithout_labels = \"unet\"\n\
+             [patient_sets.stages.mesh]\ndecimate_ratio = 0.3\n",
+        )
+        .unwrap();
+        let ids: Vec<_> = m.patients.iter().map(|p| p.id.as_str()).collect();
+        assert_eq!(ids, ["case_00000", "case_00002", "case_00003"]);
+        assert!(m.patients[1].demos == [d.join("rec/case_00002/a.mcap")], "{:?}", m.patients[1].demos);
+        assert_eq!(m.stage_table("mesh", &m.patients[0])["decimate_ratio"].as_float(), Some(0.3));
+        let unlabelled = &m.patients[2];
+        assert!(unlabelled.labels.is_none());
+        assert_eq!(m.stage_table("segment", unlabelled)["method"].as_str(), Some("unet"));
+        assert!(m.stage_table("segment", &m.patients[0]).get("method").is_none());
+
+        let m = write("without_labels = \"skip\"\ndemos = { synthetic = { episodes = 2, seed = 5 } }\n").unwrap();
+        assert_eq!(m.patients.len(), 3);
+        assert_eq!(m.patients[0].synthetic.as_ref().map(|s| s.episodes), Some(2));
+        let m = write("").unwrap();
+        assert!(m.patients[3].labels.as_ref().is_some_and(|l| !l.exists()), "fail (the default) keeps the case");
+
+        let e = write("exclude = [\"case_09999\"]\n").unwrap_err().to_string();
+        assert!(e.contains("case_09999") && e.contains("exclude"), "{e}");
+        let e = write("without_labels = \"maybe\"\n").unwrap_err().to_string();
+        assert!(e.contains("maybe"), "{e}");
+        let e = write("[patient_sets.stages.mesh]\ndecimate_ratioo = 0.3\n").unwrap_err().to_string();
+        assert!(e.contains("decimate_ratioo"), "{e}");
     }
 }

@@ -47,7 +47,8 @@ fn submit(manifest: &Path, extra_env: &[(&str, &str)]) -> serde_json::Value {
 
 fn status(manifest: &Path) -> Vec<serde_json::Value> {
     let o = pipeline(&["status", "--manifest", &manifest.to_string_lossy(), "--json"]);
-    serde_json::from_slice::<Vec<serde_json::Value>>(&o.stdout).unwrap_or_else(|e| panic!("status --json: {e}: {}", text(&o)))
+    serde_json::from_slice::<Vec<serde_json::Value>>(&o.stdout)
+        .unwrap_or_else(|e| panic!("status --json: {e}: {}", text(&o)))
 }
 
 /// Waits until every job of the latest submission has ended (per `pipeline status`).
@@ -55,9 +56,9 @@ fn wait_for_jobs(manifest: &Path) -> Vec<serde_json::Value> {
     let deadline = Instant::now() + Duration::from_secs(600);
     loop {
         let rows = status(manifest);
-        let live = rows.iter().any(|r| {
-            matches!(r["job"]["state"].as_str(), Some("PENDING" | "RUNNING" | "CONFIGURING" | "COMPLETING"))
-        });
+        let live = rows
+            .iter()
+            .any(|r| matches!(r["job"]["state"].as_str(), Some("PENDING" | "RUNNING" | "CONFIGURING" | "COMPLETING")));
         if !live {
             return rows;
         }
@@ -151,7 +152,9 @@ fn submitted_array_gives_the_bytes_of_a_local_run() {
 /// A stage of `patient` finished but not yet committed (the pause before commit).
 fn pending_stage(work: &Path) -> bool {
     std::fs::read_dir(work).is_ok_and(|entries| {
-        entries.flatten().any(|e| e.file_name().to_string_lossy().contains(".tmp-") && e.path().join("record.json").exists())
+        entries
+            .flatten()
+            .any(|e| e.file_name().to_string_lossy().contains(".tmp-") && e.path().join("record.json").exists())
     })
 }
 
@@ -181,7 +184,8 @@ fn cancelled_task_leaves_its_patient_out_and_reruns_alone() {
     assert_eq!(row("(dataset)", "shard")["job"]["state"], "COMPLETED", "the dataset job runs after any end: {rows:?}");
     let dataset: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("out/dataset/0.1.0/dataset.json")).unwrap()).unwrap();
-    let left: Vec<&str> = dataset["left_out"].as_array().unwrap().iter().map(|l| l["patient"].as_str().unwrap()).collect();
+    let left: Vec<&str> =
+        dataset["left_out"].as_array().unwrap().iter().map(|l| l["patient"].as_str().unwrap()).collect();
     assert_eq!(left, ["case_00001"], "{}", dataset["left_out"]);
 
     // The others' records stay as they are: only the cancelled patient reruns.

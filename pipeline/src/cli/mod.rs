@@ -4,6 +4,7 @@
 //! Exit codes: 0 all done, 1 some patients (or the one file) failed, 2 bad usage or manifest.
 
 pub mod dataset;
+pub mod init;
 pub mod inspect;
 pub mod mesh;
 pub mod run;
@@ -201,6 +202,38 @@ pub enum Command {
         #[command(subcommand)]
         command: SegmenterCommand,
     },
+    /// Write a manifest over a folder of KiTS-style cases (KiTS23 `dataset/case_*`, KiTS19 `data/case_*`,
+    /// or `case_*` directly): one patient set with labels, synthetic demonstrations per case, and what
+    /// to do with cases that have no labels.
+    Init {
+        /// The KiTS checkout (or a folder of case_NNNNN/ folders).
+        #[arg(long, value_name = "DIR")]
+        kits: PathBuf,
+        /// The manifest to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Dataset name (default: the folder's name).
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(long, default_value = "0.1.0")]
+        version: String,
+        /// Cases without segmentation.nii.gz: skip (leave them out) or unet (segment them with --model).
+        #[arg(long, default_value = "skip", value_parser = ["skip", "unet"])]
+        without_labels: String,
+        /// The U-Net model for `[stages.segment]`.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Scripted-expert episodes per case.
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Replace an existing manifest.
+        #[arg(long)]
+        force: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Write phantom abdominal CTs with labels in the KiTS23 case layout.
     SynthCt {
         /// Directory that receives case_NNNNN/ folders.
@@ -322,6 +355,10 @@ pub fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Segmenter { command } => segmenter::command(command),
         Command::Mesh { labels, label, out, set, json } => mesh::mesh_one(&labels, label, &out, &set, json),
+        Command::Init { kits, out, name, version, without_labels, model, episodes, seed, force, json } => {
+            let opts = init::InitOptions { kits, out, name, version, without_labels, model, episodes, seed, force };
+            init::command(&opts, json)
+        }
         Command::SynthCt { out, cases, first, seed, shape, spacing, cyst, noise, json } => {
             synth::synth_ct_command(&out, cases, first, seed, shape, spacing, cyst, noise, json)
         }
