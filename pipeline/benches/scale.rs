@@ -1,5 +1,5 @@
 //! What a manifest of many patients costs outside the stages themselves, as a function of the
-//! patient count (100 to 2,000 tiny phantom patients, one small synthetic demonstration each):
+//! patient count (100 to 2,000 tiny phantom patients of 48 × 40 × 16 voxels, one small synthetic demonstration each):
 //!
 //! - `submit --dry-run` on a store where nothing is built yet: planning every patient and writing
 //!   the job array's scripts (what `pipeline submit` does before `sbatch`);
@@ -18,8 +18,8 @@ use std::time::Instant;
 
 fn make_patients(dir: &Path, n: usize) {
     let params = surgforge_ct::phantom::PhantomParams {
-        shape: [8, 8, 4],
-        spacing: [40.0, 40.0, 60.0],
+        shape: [48, 40, 16],
+        spacing: [4.0, 4.0, 6.0],
         seed: 0,
         cyst: false,
         noise_hu: 20.0,
@@ -38,8 +38,10 @@ fn make_patients(dir: &Path, n: usize) {
 
 fn pipeline(args: &[&str], manifest: &Path) -> (f64, String) {
     let t = Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_pipeline")).args(args).arg("--manifest").arg(manifest).output().expect("run");
-    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_pipeline")).args(args).arg("--manifest").arg(manifest).output().expect("run");
+    // `status` exits 1 when a patient failed (the few phantoms the scene stage rejects).
+    assert!(out.status.code().is_some_and(|c| c <= 1), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
     (t.elapsed().as_secs_f64(), String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
@@ -55,7 +57,7 @@ fn dataset_rss(manifest: &Path) -> Option<f64> {
         .arg(manifest)
         .output()
         .ok()?;
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.code().is_some_and(|c| c <= 1), "{}", String::from_utf8_lossy(&out.stderr));
     let err = String::from_utf8_lossy(&out.stderr);
     let kb: f64 = err.lines().find_map(|l| l.strip_prefix("maxrss_kb="))?.trim().parse().ok()?;
     Some(kb / 1024.0)
@@ -80,7 +82,16 @@ fn main() {
         make_patients(dir.path(), n);
         let m = dir.path().join("m.toml");
         let fresh = dir.path().join("fresh.toml");
-        let (build, _) = pipeline(&["run"], &m);
+        // A few coarse phantoms have a tumour that does not touch the kidney: their scene stage fails
+        // and the dataset leaves them out.
+        let t = Instant::now();
+        let built = Command::new(env!("CARGO_BIN_EXE_pipeline"))
+            .args(["run", "--keep-going", "--manifest"])
+            .arg(&m)
+            .output()
+            .expect("run");
+        assert!(built.status.code().is_some_and(|c| c <= 1), "{}", String::from_utf8_lossy(&built.stderr));
+        let build = t.elapsed().as_secs_f64();
         let dry = median((0..5).map(|_| pipeline(&["submit", "--dry-run"], &fresh).0).collect());
         let submit = if slurm {
             let (t, out) = pipeline(&["submit", "--json"], &fresh);
@@ -97,9 +108,10 @@ fn main() {
         };
         let status = median((0..5).map(|_| pipeline(&["status"], &m).0).collect());
         let rss = dataset_rss(&m).map_or("(no time)".to_string(), |r| format!("{r:.1}"));
-        let ds: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.path().join("out/dataset/0.1.0/dataset.json")).expect("dataset.json"))
-                .expect("dataset.json");
+        let ds: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(dir.path().join("out/dataset/0.1.0/dataset.json")).expect("dataset.json"),
+        )
+        .expect("dataset.json");
         let episodes = ds["episodes"].as_array().map_or(0, Vec::len);
         println!("{n:>8} {build:>10.2} {dry:>14.3} {submit:>12} {status:>12.3} {rss:>14} {episodes:>10}");
     }
