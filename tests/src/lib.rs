@@ -39,6 +39,16 @@ pub fn pipeline(args: &[&str]) -> Output {
     Command::new(pipeline_bin()).args(args).output().expect("run pipeline")
 }
 
+/// The names in `dir` that a commit leaves behind when it is interrupted (`.tmp-`, `.old-`).
+pub fn leftovers(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp-") || n.contains(".old-"))
+        .collect()
+}
+
 pub fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }

@@ -64,13 +64,8 @@ fn sigkill_mid_stage_then_rerun_is_byte_identical_to_a_clean_run() {
             assert!(a == b, "{case}/{f} differs from the uninterrupted run");
         }
     }
-    let leftovers: Vec<_> = std::fs::read_dir(&work)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.contains(".tmp-") || n.contains(".old-"))
-        .collect();
-    assert!(leftovers.is_empty(), "garbage left: {leftovers:?}");
+    let garbage = leftovers(&work);
+    assert!(garbage.is_empty(), "garbage left: {garbage:?}");
 }
 
 #[test]

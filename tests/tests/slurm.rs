@@ -200,11 +200,6 @@ fn cancelled_task_leaves_its_patient_out_and_reruns_alone() {
     let dataset: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("out/dataset/0.1.0/dataset.json")).unwrap()).unwrap();
     assert!(dataset.get("left_out").is_none(), "{}", dataset["left_out"]);
-    let leftovers: Vec<_> = std::fs::read_dir(&work)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.contains(".tmp-") || n.contains(".old-"))
-        .collect();
-    assert!(leftovers.is_empty(), "garbage left in {}: {leftovers:?}", work.display());
+    let garbage = leftovers(&work);
+    assert!(garbage.is_empty(), "garbage left in {}: {garbage:?}", work.display());
 }
