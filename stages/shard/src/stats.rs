@@ -32,20 +32,23 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// Statistics of `rows` (each `dims` wide). `None` when there are no rows.
-pub fn feature_stats<'a>(rows: impl Iterator<Item = &'a [f64]>, dims: usize) -> Option<FeatureStats> {
-    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); dims];
-    for r in rows {
-        for (c, v) in cols.iter_mut().zip(r) {
-            c.push(*v);
-        }
-    }
-    let n = cols.first().map_or(0, Vec::len);
-    if n == 0 {
-        return None;
-    }
+pub fn feature_stats<'a>(rows: impl Iterator<Item = &'a [f64]> + Clone, dims: usize) -> Option<FeatureStats> {
+    column_stats(dims, |d| rows.clone().map(|r| r[d]).collect())
+}
+
+/// Statistics of a `dims`-wide feature whose element `d` over every frame, in frame order, is
+/// `column(d)`. Only one column is in memory at a time (a dataset's frames × 8 bytes), not the
+/// whole table.
+pub fn column_stats(dims: usize, column: impl Fn(usize) -> Vec<f64>) -> Option<FeatureStats> {
     let mut s =
-        FeatureStats { count: n as u64, min: vec![], max: vec![], mean: vec![], std: vec![], q01: vec![], q99: vec![] };
-    for mut c in cols {
+        FeatureStats { count: 0, min: vec![], max: vec![], mean: vec![], std: vec![], q01: vec![], q99: vec![] };
+    for d in 0..dims {
+        let mut c = column(d);
+        let n = c.len();
+        if n == 0 {
+            return None;
+        }
+        s.count = n as u64;
         // Kahan-free two-pass mean/variance in f64 is exact enough for f32 inputs.
         let mean = c.iter().sum::<f64>() / n as f64;
         let var = c.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
@@ -57,7 +60,7 @@ pub fn feature_stats<'a>(rows: impl Iterator<Item = &'a [f64]>, dims: usize) -> 
         s.q01.push(quantile(&c, 0.01));
         s.q99.push(quantile(&c, 0.99));
     }
-    Some(s)
+    (dims > 0).then_some(s)
 }
 
 #[cfg(test)]

@@ -29,7 +29,7 @@ use crate::manifest::{
 use crate::params::ShardParams;
 use crate::parquet_shard::{ShardEpisode, write_shard};
 use crate::split::assign_splits;
-use crate::stats::feature_stats;
+use crate::stats::column_stats;
 
 /// A file copied into the version as is (scene files, meshes …).
 #[derive(Debug, Clone, PartialEq)]
@@ -346,20 +346,19 @@ pub fn write_dataset(
         }
         episodes.sort_by_key(|e| e.episode_index);
 
-        let f64_rows = |f: &dyn Fn(&EpisodeInput) -> &Vec<surgforge_contract::ToolState>| -> Vec<[f64; 16]> {
-            sorted.iter().flat_map(|e| f(e).iter().map(|r| r.map(f64::from))).collect()
-        };
+        // Column by column: one feature element over every frame is in memory at a time.
+        type Pick = fn(&EpisodeInput) -> &Vec<surgforge_contract::ToolState>;
         let mut stats = BTreeMap::new();
-        for (name, rows) in [("observation.state", f64_rows(&|e| &e.states)), ("action", f64_rows(&|e| &e.actions))] {
-            if let Some(s) = feature_stats(rows.iter().map(|r| &r[..]), 16) {
+        for (name, pick) in [("observation.state", (|e| &e.states) as Pick), ("action", |e| &e.actions)] {
+            let column = |d: usize| sorted.iter().flat_map(|e| pick(e).iter().map(move |r| f64::from(r[d]))).collect();
+            if let Some(s) = column_stats(16, column) {
                 stats.insert(name.to_string(), s);
             }
         }
-        let t: Vec<[f64; 1]> = sorted
-            .iter()
-            .flat_map(|e| e.timestamps_ns.iter().map(|t| [(t - e.timestamps_ns[0]) as f64 * 1e-9]))
-            .collect();
-        if let Some(s) = feature_stats(t.iter().map(|r| &r[..]), 1) {
+        let timestamps = |_: usize| {
+            sorted.iter().flat_map(|e| e.timestamps_ns.iter().map(|t| (t - e.timestamps_ns[0]) as f64 * 1e-9)).collect()
+        };
+        if let Some(s) = column_stats(1, timestamps) {
             stats.insert("timestamp".to_string(), s);
         }
 
