@@ -187,6 +187,7 @@ pub fn submit(
     // Patients whose task of the latest submission has not ended are not submitted again.
     let mut queued = Vec::new();
     let mut to_run: Vec<String> = to_run.to_vec();
+    let mut dataset_queued = false;
     let previous = latest(out)?;
     if let Some(prev) = &previous {
         if let Ok(states) = query(prev) {
@@ -204,13 +205,10 @@ pub fn submit(
                 }
                 !is_live
             });
-            let dataset_live = states.dataset.as_ref().is_some_and(JobState::is_live);
-            if to_run.is_empty() && (dataset_live || dataset_fresh) {
-                return Ok(SubmitOutcome { submission: None, queued, dry_run: opts.dry_run });
-            }
+            dataset_queued = states.dataset.as_ref().is_some_and(JobState::is_live);
         }
     }
-    if to_run.is_empty() && dataset_fresh {
+    if to_run.is_empty() && (dataset_fresh || dataset_queued) {
         return Ok(SubmitOutcome { submission: None, queued, dry_run: opts.dry_run });
     }
     let bin = std::env::current_exe().map_err(|e| format!("the path of this program: {e}"))?;

@@ -31,11 +31,6 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
-/// Statistics of `rows` (each `dims` wide). `None` when there are no rows.
-pub fn feature_stats<'a>(rows: impl Iterator<Item = &'a [f64]> + Clone, dims: usize) -> Option<FeatureStats> {
-    column_stats(dims, |d| rows.clone().map(|r| r[d]).collect())
-}
-
 /// Statistics of a `dims`-wide feature whose element `d` over every frame, in frame order, is
 /// `column(d)`. Only one column is in memory at a time (a dataset's frames × 8 bytes), not the
 /// whole table.
@@ -70,12 +65,12 @@ mod tests {
     #[test]
     fn matches_numpy_conventions() {
         let rows: Vec<[f64; 2]> = (0..101).map(|i| [i as f64, 1.0]).collect();
-        let s = feature_stats(rows.iter().map(|r| &r[..]), 2).unwrap();
+        let s = column_stats(2, |d| rows.iter().map(|r| r[d]).collect()).unwrap();
         assert_eq!(s.count, 101);
         assert_eq!((s.min[0], s.max[0], s.mean[0]), (0.0, 100.0, 50.0));
         assert!((s.q01[0] - 1.0).abs() < 1e-12 && (s.q99[0] - 99.0).abs() < 1e-12);
         assert!((s.std[0] - 29.154759474226502).abs() < 1e-9); // np.std(np.arange(101))
         assert_eq!(s.std[1], 0.0);
-        assert!(feature_stats(std::iter::empty(), 2).is_none());
+        assert!(column_stats(2, |_| Vec::new()).is_none());
     }
 }
