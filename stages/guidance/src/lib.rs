@@ -16,7 +16,15 @@ pub mod gmm;
 pub mod gmr;
 mod kernel;
 mod kmeans;
+pub mod mat;
+pub mod mat_write;
+pub mod model;
+pub mod select;
+pub mod study;
 pub mod synthetic;
 
 pub use gmm::{Fit, FitParams, FitStats, Gmm, GmmError, fit};
 pub use gmr::{GmrError, Regression};
+pub use model::{ModelFile, read_model, write_model};
+pub use select::{SelectParams, Selection, select};
+pub use study::{StudyRecording, TASK_ORIGIN_MM, TUPLE_NAMES, decode_study, read_study};
