@@ -63,6 +63,71 @@ fn main() {
                     "threads": rayon::current_num_threads()})
             );
         }
+        Some("select") => {
+            let (x, n, d) = read_npy(&a[2]);
+            let p = surgforge_guidance::SelectParams {
+                min_components: a[3].parse().expect("lo"),
+                max_components: a[4].parse().expect("hi"),
+                subsample: Some(a[5].parse().expect("subsample")),
+                ..Default::default()
+            };
+            let t = Instant::now();
+            let sel = surgforge_guidance::select(&x, d, &p).expect("select");
+            let s = t.elapsed().as_secs_f64();
+            if let Some(svg) = a.get(6) {
+                surgforge_guidance::select::write_curve_svg(std::path::Path::new(svg), &sel).expect("svg");
+            }
+            println!(
+                "{}",
+                serde_json::json!({"impl": "surgforge-select", "n": n, "subsample": sel.n_samples, "seconds": s,
+                    "chosen": sel.chosen, "best_aic": sel.best_aic,
+                    "iterations": sel.curve.iter().map(|c| c.iterations).collect::<Vec<_>>()})
+            );
+        }
+        Some("fit-model") => {
+            // fit-model SAMPLES.npy K OUT.json: fit and write the model file
+            let (x, _, d) = read_npy(&a[2]);
+            let p = surgforge_guidance::FitParams { n_components: a[3].parse().expect("k"), ..Default::default() };
+            let f = surgforge_guidance::fit(&x, d, &p).expect("fit");
+            let m = surgforge_guidance::ModelFile::from_fit(&f, &p, &surgforge_guidance::TUPLE_NAMES, "mm");
+            surgforge_guidance::write_model(std::path::Path::new(&a[4]), &m).expect("write");
+        }
+        Some("gmr") => {
+            let m = surgforge_guidance::read_model(std::path::Path::new(&a[2])).expect("model");
+            let r = surgforge_guidance::Regression::new(&m.gmm().expect("gmm"), &[0, 1, 2, 3, 4, 5], &[6, 7, 8])
+                .expect("gmr");
+            let (q, n, _) = read_npy(&a[3]);
+            let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+            let mut batch = Vec::new();
+            let mut y = Vec::new();
+            for _ in 0..5 {
+                let t = Instant::now();
+                y = one.install(|| r.predict_batch(&q)).expect("batch");
+                batch.push(t.elapsed().as_secs_f64());
+            }
+            let t = Instant::now();
+            let yp = r.predict_batch(&q).expect("batch");
+            let parallel = t.elapsed().as_secs_f64();
+            assert_eq!(y, yp);
+            let mut single = Vec::new();
+            for row in q.chunks_exact(6).take(20_000) {
+                let t = Instant::now();
+                std::hint::black_box(r.predict(std::hint::black_box(row)).expect("one"));
+                single.push(t.elapsed().as_secs_f64());
+            }
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            write_npy(&a[4], &y, n, 3);
+            let b = med(&mut batch);
+            println!(
+                "{}",
+                serde_json::json!({"impl": "surgforge-gmr", "queries": n, "batch_seconds_median_one_thread": b,
+                    "predictions_per_second_one_thread": n as f64 / b, "batch_seconds_all_threads": parallel,
+                    "single_query_seconds_median": med(&mut single)})
+            );
+        }
         _ => eprintln!("usage: see the file's documentation"),
     }
 }

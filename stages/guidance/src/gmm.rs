@@ -177,7 +177,7 @@ impl Gmm {
 }
 
 fn check_samples(samples: &[f64], dim: usize) -> Result<(), GmmError> {
-    if dim == 0 || dim > MAX_DIM || samples.len() % dim != 0 {
+    if dim == 0 || dim > MAX_DIM || !samples.len().is_multiple_of(dim) {
         return Err(GmmError::Shape { len: samples.len(), dim });
     }
     if let Some(i) = samples.iter().position(|v| !v.is_finite()) {
@@ -191,10 +191,10 @@ fn check_params(p: &FitParams) -> Result<(), GmmError> {
     if p.n_components == 0 {
         return bad("n_components must be ≥ 1");
     }
-    if !(p.tol >= 0.0) || !p.tol.is_finite() {
+    if !(p.tol.is_finite() && p.tol >= 0.0) {
         return bad("tol must be finite and ≥ 0");
     }
-    if !(p.reg_covar >= 0.0) || !p.reg_covar.is_finite() {
+    if !(p.reg_covar.is_finite() && p.reg_covar >= 0.0) {
         return bad("reg_covar must be finite and ≥ 0");
     }
     if p.max_iter == 0 || p.n_init == 0 {
@@ -300,9 +300,9 @@ pub fn fit(samples: &[f64], dim: usize, params: &FitParams) -> Result<Fit, GmmEr
     let Some((restart, mut r)) = best else {
         return Err(GmmError::Params("n_init must be ≥ 1".into()));
     };
-    for c in 0..params.n_components {
-        for i in 0..dim {
-            r.gmm.means[c * dim + i] += center[i];
+    for mean in r.gmm.means.chunks_exact_mut(dim) {
+        for (m, c) in mean.iter_mut().zip(&center) {
+            *m += c;
         }
     }
     let p = n_parameters(params.n_components, dim) as f64;

@@ -220,7 +220,7 @@ impl Regression {
 
     fn check(&self, x: &[f64]) -> Result<usize, GmrError> {
         let di = self.inputs.len();
-        if x.len() % di != 0 {
+        if !x.len().is_multiple_of(di) {
             return Err(GmrError::Shape { len: x.len(), inputs: di });
         }
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {

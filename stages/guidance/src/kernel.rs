@@ -89,8 +89,8 @@ pub struct PassResult {
 pub fn exp_nonpositive(x: f64) -> f64 {
     const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²: adding it rounds to an integer
     const LOG2E: f64 = std::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     let xc = if x < -708.0 { -708.0 } else { x };
     let t = xc * LOG2E + MAGIC;
     let kf = t - MAGIC;
@@ -209,6 +209,7 @@ fn chunk_pass(m: &Prepared, data: &Blocked, blocks: std::ops::Range<usize>, with
     PassResult { log_likelihood_sum: ll_sum, stats }
 }
 
+#[allow(clippy::needless_range_loop)] // w, x and a are indexed by the same dimension
 /// Adds one block's weighted moments (weights `r`) to the lane accumulators `a` (`stats_len × LANES`).
 #[inline(always)]
 pub fn accumulate(d: usize, x: &[f64], r: &[f64; LANES], a: &mut [f64]) {
@@ -287,7 +288,7 @@ mod tests {
         assert_eq!(b.n_blocks(), 2);
         assert_eq!(b.valid(1), 2);
         // sample 9 = (18, 19) → block 1, lane 1
-        assert_eq!(b.data[(2 + 0) * LANES + 1], 17.0);
+        assert_eq!(b.data[2 * LANES + 1], 17.0);
         assert_eq!(b.data[(2 + 1) * LANES + 1], 17.0);
         assert_eq!(b.data[(2 + 1) * LANES + 2], 0.0);
     }

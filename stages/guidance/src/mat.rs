@@ -194,7 +194,7 @@ fn numbers(e: &Element, what: &str) -> Result<Vec<f64>, MatError> {
     let size = type_size(e.ty)
         .filter(|_| !matches!(e.ty, MI_UTF8 | MI_UTF16 | MI_UTF32))
         .ok_or_else(|| MatError::Malformed(format!("{what}: data type {} is not numeric", e.ty)))?;
-    if e.data.len() % size != 0 {
+    if !e.data.len().is_multiple_of(size) {
         return Err(MatError::Malformed(format!("{what}: {} bytes are not whole values of {size}", e.data.len())));
     }
     let c = e.data.chunks_exact(size);
@@ -230,7 +230,7 @@ fn text(e: &Element, dims: &[usize], what: &str) -> Result<String, MatError> {
         t => return Err(MatError::Malformed(format!("{what}: char data of type {t}"))),
     };
     let rows = dims.first().copied().unwrap_or(1);
-    if rows <= 1 || chars.len() % rows != 0 {
+    if rows <= 1 || !chars.len().is_multiple_of(rows) {
         return Ok(chars.into_iter().collect());
     }
     let cols = chars.len() / rows;

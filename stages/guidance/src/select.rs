@@ -77,7 +77,7 @@ pub fn select(samples: &[f64], dim: usize, params: &SelectParams) -> Result<Sele
     if lo == 0 || hi < lo {
         return Err(GmmError::Params(format!("component range {lo}..={hi} is empty or starts at 0")));
     }
-    if dim == 0 || samples.len() % dim != 0 {
+    if dim == 0 || !samples.len().is_multiple_of(dim) {
         return Err(GmmError::Shape { len: samples.len(), dim });
     }
     let n = samples.len() / dim;
@@ -130,7 +130,7 @@ pub fn curve_svg(sel: &Selection) -> String {
     let (x0, x1) = (xs[0], xs[xs.len() - 1].max(xs[0] + 1.0));
     let vals = sel.curve.iter().flat_map(|p| [p.bic, p.aic]).filter(|v| v.is_finite());
     let (mut y0, mut y1) = vals.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-    if !(y1 > y0) {
+    if y1.partial_cmp(&y0) != Some(std::cmp::Ordering::Greater) {
         (y0, y1) = (y0 - 1.0, y0 + 1.0);
     }
     let step = tick_step(y1 - y0);
