@@ -6,6 +6,7 @@ use crate::store::{FingerprintCache, stage_key};
 use std::collections::BTreeMap;
 
 /// A stage as it would run for one patient.
+#[derive(Clone)]
 pub struct Planned {
     pub stage: &'static dyn PatientStage,
     pub params: serde_json::Value,

@@ -76,8 +76,13 @@ impl PatientStore {
     }
 
     /// The committed record of `stage`, if there is one and it can be read.
+    /// Where a committed stage's record is.
+    pub fn record_path(&self, stage: &str) -> PathBuf {
+        self.stage_dir(stage).join("record.json")
+    }
+
     pub fn record(&self, stage: &str) -> Option<Record> {
-        let text = std::fs::read(self.stage_dir(stage).join("record.json")).ok()?;
+        let text = std::fs::read(self.record_path(stage)).ok()?;
         serde_json::from_slice(&text).ok()
     }
 

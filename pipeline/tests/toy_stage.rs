@@ -101,14 +101,14 @@ fn a_toy_stage_runs_through_the_one_adapter() {
     // Unchanged: cached. Status says fresh.
     let again = run(&m, &patients, &opts, &quiet());
     assert_eq!((again.ran, again.cached), (0, 1));
-    let rows = pipeline::cli::status::status(&m, &patients, &stages);
+    let (rows, _) = pipeline::cli::status::status(&m, &patients, &stages);
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0].state, "fresh");
 
     // A parameter change makes it stale, naming the parameter, and reruns it.
     let m = manifest(dir.path(), 5);
     let patients: Vec<_> = m.patients.iter().collect();
-    let rows = pipeline::cli::status::status(&m, &patients, &stages);
+    let (rows, _) = pipeline::cli::status::status(&m, &patients, &stages);
     assert_eq!(rows[0].state, "stale");
     assert!(rows[0].reasons[0].contains("parameter factor"), "{:?}", rows[0].reasons);
     let third = run(&m, &patients, &opts, &quiet());

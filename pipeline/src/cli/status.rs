@@ -3,6 +3,7 @@
 
 use crate::manifest::{Manifest, Patient};
 use crate::plan::plan_patient;
+use crate::runner::dataset::PatientPlans;
 use crate::stages::{DatasetStageDyn, PatientStage};
 use crate::store::{FingerprintCache, PatientStore, Record};
 use serde::Serialize;
@@ -21,8 +22,14 @@ pub struct StageStatus {
     pub job: Option<crate::runner::slurm::JobState>,
 }
 
-pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn PatientStage]) -> Vec<StageStatus> {
+/// The rows of `patients`, and each one's plan (what the dataset stage's status plans from).
+pub fn status(
+    manifest: &Manifest,
+    patients: &[&Patient],
+    stages: &[&'static dyn PatientStage],
+) -> (Vec<StageStatus>, PatientPlans) {
     let mut out = Vec::new();
+    let mut plans = PatientPlans::new();
     for patient in patients {
         let store = PatientStore::new(&manifest.out, &patient.id);
         let mut cache = FingerprintCache::load(store.dir.join("fingerprints.json"));
@@ -36,6 +43,7 @@ pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn
         let plan = match plan_patient(manifest, patient, stages, &mut cache) {
             Ok(p) => p,
             Err((stage, error)) => {
+                plans.insert(patient.id.clone(), Err(format!("{stage}: {error}")));
                 out.push(row(&stage, "failed", vec![error]));
                 continue;
             }
@@ -51,14 +59,21 @@ pub fn status(manifest: &Manifest, patients: &[&Patient], stages: &[&'static dyn
                 (None, None) => out.push(row(name, "missing", vec![])),
             }
         }
+        plans.insert(patient.id.clone(), Ok(plan));
     }
-    out
+    (out, plans)
 }
 
 /// The dataset stage's row (patient `(dataset)`): stale when a patient stage it reads is not fresh in
 /// `patient_rows` (its upstream will change), else fresh when its record has the key it would run with
 /// now, stale (why) when the record differs, missing when there is none, failed when it cannot plan.
-pub fn dataset_status(manifest: &Manifest, stage: &dyn DatasetStageDyn, patient_rows: &[StageStatus]) -> StageStatus {
+/// `plans` holds every manifest patient's plan, as [`status`] made them.
+pub fn dataset_status(
+    manifest: &Manifest,
+    stage: &dyn DatasetStageDyn,
+    patient_rows: &[StageStatus],
+    plans: &PatientPlans,
+) -> StageStatus {
     let row = |state, reasons| StageStatus {
         patient: "(dataset)".to_string(),
         stage: stage.name().to_string(),
@@ -66,7 +81,7 @@ pub fn dataset_status(manifest: &Manifest, stage: &dyn DatasetStageDyn, patient_
         reasons,
         job: None,
     };
-    let plan = match crate::runner::dataset::plan(manifest, stage) {
+    let plan = match crate::runner::dataset::plan_from(manifest, stage, plans) {
         Ok(p) => p,
         Err(e) => return row("failed", vec![e]),
     };
@@ -127,9 +142,9 @@ pub fn command(manifest: &std::path::Path, patients: &[String], json: bool) -> a
     use std::process::ExitCode;
     let manifest = load(manifest)?;
     let selected = select(&manifest, patients)?;
-    let mut rows = status(&manifest, &selected, &crate::stages::all());
+    let (mut rows, plans) = status(&manifest, &selected, &crate::stages::all());
     if patients.is_empty() {
-        let dataset = dataset_status(&manifest, crate::stages::dataset(), &rows);
+        let dataset = dataset_status(&manifest, crate::stages::dataset(), &rows, &plans);
         rows.push(dataset);
     }
     let queue_note = annotate_jobs(&manifest, &mut rows);

@@ -10,15 +10,12 @@ pub fn command(manifest_path: &Path, opts: &SubmitOptions, json: bool) -> anyhow
     let manifest = load(manifest_path)?;
     super::run::check_dataset_params(&manifest)?;
     let patients: Vec<_> = manifest.patients.iter().collect();
-    let rows = status::status(&manifest, &patients, &crate::stages::all());
-    let dataset = status::dataset_status(&manifest, crate::stages::dataset(), &rows);
+    let (rows, plans) = status::status(&manifest, &patients, &crate::stages::all());
+    let dataset = status::dataset_status(&manifest, crate::stages::dataset(), &rows, &plans);
     // Manifest order, each patient once.
-    let mut to_run: Vec<String> = Vec::new();
-    for r in rows.iter().filter(|r| r.state != "fresh") {
-        if !to_run.contains(&r.patient) {
-            to_run.push(r.patient.clone());
-        }
-    }
+    let mut seen = std::collections::BTreeSet::new();
+    let to_run: Vec<String> =
+        rows.iter().filter(|r| r.state != "fresh" && seen.insert(&r.patient)).map(|r| r.patient.clone()).collect();
     std::fs::create_dir_all(&manifest.out)?;
     let outcome = match slurm::submit(
         &manifest.path,

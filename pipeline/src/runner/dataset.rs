@@ -6,7 +6,7 @@
 //! shows it fresh, stale (why) or missing. Never run by `--patient` runs of the per-patient stages.
 
 use crate::manifest::Manifest;
-use crate::plan::plan_patient;
+use crate::plan::{Planned, plan_patient};
 use crate::stages::DatasetStageDyn;
 use crate::store::{FingerprintCache, Lock, LockOutcome, PatientStore, Record, stage_key, write_atomic};
 use std::collections::BTreeMap;
@@ -47,17 +47,45 @@ pub fn record(manifest: &Manifest) -> Option<Record> {
     serde_json::from_slice(&text).ok()
 }
 
+/// Each patient's plan of the per-patient stages, or why it cannot be made (`<stage>: <error>`), for
+/// callers that planned them already (`pipeline status`), so no patient is planned twice.
+pub type PatientPlans = BTreeMap<String, Result<Vec<Planned>, String>>;
+
 /// Plans the dataset stage: which patients it includes (those whose results of every stage it reads
 /// are committed and fresh; the others are left out, with why) and its key.
 pub fn plan<'m>(manifest: &'m Manifest, stage: &dyn DatasetStageDyn) -> Result<DatasetPlan<'m>, String> {
+    let all = crate::stages::all();
+    plan_with(manifest, stage, |patient, store| {
+        let mut cache = FingerprintCache::load(store.dir.join("fingerprints.json"));
+        plan_patient(manifest, patient, &all, &mut cache).map_err(|(stage, e)| format!("{stage}: {e}"))
+    })
+}
+
+/// [`plan`] from patient plans made already (every manifest patient's, in `plans`).
+pub fn plan_from<'m>(
+    manifest: &'m Manifest,
+    stage: &dyn DatasetStageDyn,
+    plans: &PatientPlans,
+) -> Result<DatasetPlan<'m>, String> {
+    plan_with(manifest, stage, |patient, _| match plans.get(&patient.id) {
+        Some(Ok(p)) => Ok(p.clone()),
+        Some(Err(e)) => Err(e.clone()),
+        None => Err("not planned".to_string()),
+    })
+}
+
+fn plan_with<'m>(
+    manifest: &'m Manifest,
+    stage: &dyn DatasetStageDyn,
+    mut plan_of: impl FnMut(&crate::manifest::Patient, &PatientStore) -> Result<Vec<Planned>, String>,
+) -> Result<DatasetPlan<'m>, String> {
     let params = stage.params(manifest)?;
     let mut patients = Vec::new();
     let mut left_out = Vec::new();
     let mut inputs = BTreeMap::new();
-    let all = crate::stages::all();
     for patient in &manifest.patients {
         let store = PatientStore::new(&manifest.out, &patient.id);
-        match fresh_results(manifest, patient, &store, &all, stage.deps()) {
+        match plan_of(patient, &store).and_then(|plan| fresh_results(&plan, &store, stage.deps())) {
             Ok(stages) => {
                 for (dep, committed) in &stages {
                     inputs.insert(format!("{}:{dep}", patient.id), committed.key.clone());
@@ -94,18 +122,14 @@ pub fn plan<'m>(manifest: &'m Manifest, stage: &dyn DatasetStageDyn) -> Result<D
     Ok(DatasetPlan { params, inputs, key, context })
 }
 
-/// The committed results of `deps` for `patient` when each is fresh (its key is the one the patient's
-/// stages would run with now), or why the patient is left out: a failed stage with its error, a stale
-/// or missing result, or a plan that cannot be made (an input that cannot be read).
+/// The committed results of `deps` for a patient whose stages would run as `plan` now, when each is
+/// fresh (its key is the planned one), or why the patient is left out: a failed stage with its error,
+/// a stale or missing result.
 fn fresh_results(
-    manifest: &Manifest,
-    patient: &crate::manifest::Patient,
+    plan: &[Planned],
     store: &PatientStore,
-    stages: &[&'static dyn crate::stages::PatientStage],
     deps: &[&str],
 ) -> Result<BTreeMap<String, CommittedStage>, String> {
-    let mut cache = FingerprintCache::load(store.dir.join("fingerprints.json"));
-    let plan = plan_patient(manifest, patient, stages, &mut cache).map_err(|(stage, e)| format!("{stage}: {e}"))?;
     // The earliest stage that is not fresh, up to the last one the dataset reads, names the reason
     // (a failed ct explains a missing scene).
     let last = deps.iter().filter_map(|d| plan.iter().position(|q| q.stage.name() == *d)).max().unwrap_or(0);
@@ -128,7 +152,7 @@ fn fresh_results(
         let r = store.record(dep).ok_or_else(|| format!("stage {dep} has not run"))?;
         out.insert(
             dep.to_string(),
-            CommittedStage { dir: store.stage_dir(dep), key: r.key, params: r.params, metrics: r.metrics },
+            CommittedStage { dir: store.stage_dir(dep), key: r.key, params: r.params, record: store.record_path(dep) },
         );
     }
     Ok(out)

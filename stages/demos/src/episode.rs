@@ -98,15 +98,22 @@ fn bad(path: &Path, reason: impl Into<String>) -> DemoError {
     DemoError::Container { path: path.to_path_buf(), reason: reason.into() }
 }
 
-/// Reads an episode directory that [`write_episode_dir`] (or the demos stage) wrote: episode.json,
-/// states.csv and camera_info.json. Errors name the file (and line) and what is wrong.
-pub fn read_episode_dir(dir: &Path) -> Result<EpisodeDir> {
+/// Reads an episode directory's episode.json alone (id, frame count, depth): what a reader that
+/// loads the frames later needs to plan.
+pub fn read_episode_json(dir: &Path) -> Result<EpisodeJson> {
     let meta_path = dir.join("episode.json");
     let bytes = std::fs::read(&meta_path).map_err(io_err(&meta_path))?;
     let meta: EpisodeJson = serde_json::from_slice(&bytes).map_err(|e| bad(&meta_path, e.to_string()))?;
     if meta.depth_unit != "mm" {
         return Err(bad(&meta_path, format!("depth_unit {:?}; only \"mm\" is supported", meta.depth_unit)));
     }
+    Ok(meta)
+}
+
+/// Reads an episode directory that [`write_episode_dir`] (or the demos stage) wrote: episode.json,
+/// states.csv and camera_info.json. Errors name the file (and line) and what is wrong.
+pub fn read_episode_dir(dir: &Path) -> Result<EpisodeDir> {
+    let meta = read_episode_json(dir)?;
     let csv_path = dir.join("states.csv");
     let text = std::fs::read(&csv_path).map_err(io_err(&csv_path))?;
     let text = String::from_utf8(text).map_err(|e| bad(&csv_path, e.to_string()))?;

@@ -76,7 +76,7 @@ fn run(args: &[String]) -> Result<i32, String> {
                     stage_versions: [("shard".to_string(), surgforge_shard::VERSION)].into_iter().collect(),
                     stage_parameters,
                 },
-                episodes,
+                patients: surgforge_shard::PatientEpisodes::group(episodes),
                 extra_files: vec![],
                 left_out: Vec::new(),
             };

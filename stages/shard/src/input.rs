@@ -58,6 +58,112 @@ pub struct EpisodeInput {
     pub scene: Option<Arc<SceneGeometry>>,
 }
 
+/// One patient's episodes as [`crate::write_dataset`] takes them: in memory, or episode directories
+/// read while that patient's shard is written (and re-read, states only, for the dataset's
+/// statistics), so the writer holds a few patients at a time, never the whole dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatientEpisodes {
+    pub patient_id: String,
+    pub source: EpisodeSource,
+}
+
+/// Where a patient's episodes come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EpisodeSource {
+    /// Built already (tests, in-process callers); each episode's `patient_id` is the patient's.
+    Memory(Vec<EpisodeInput>),
+    /// Directories written by `surgforge_demos::write_episode_dir`, with the scene stage's directory
+    /// whose kidney and tumour every episode's MCAP shows (`None`: no scene geometry).
+    Dirs { scene_id: String, episode_dirs: Vec<PathBuf>, scene_dir: Option<PathBuf> },
+}
+
+/// An episode's id and length, known before its frames are read.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct EpisodeMeta {
+    pub episode_id: String,
+    pub frames: usize,
+}
+
+impl PatientEpisodes {
+    /// Groups in-memory episodes by patient (first-seen order).
+    pub fn group(episodes: Vec<EpisodeInput>) -> Vec<PatientEpisodes> {
+        let mut out: Vec<PatientEpisodes> = Vec::new();
+        for e in episodes {
+            match out.iter_mut().find(|p| p.patient_id == e.patient_id) {
+                Some(PatientEpisodes { source: EpisodeSource::Memory(v), .. }) => v.push(e),
+                _ => out
+                    .push(PatientEpisodes { patient_id: e.patient_id.clone(), source: EpisodeSource::Memory(vec![e]) }),
+            }
+        }
+        out
+    }
+
+    /// Ids and lengths of the episodes (reads episode.json files only).
+    pub(crate) fn meta(&self) -> Result<Vec<EpisodeMeta>> {
+        match &self.source {
+            EpisodeSource::Memory(eps) => {
+                Ok(eps.iter().map(|e| EpisodeMeta { episode_id: e.episode_id.clone(), frames: e.frames() }).collect())
+            }
+            EpisodeSource::Dirs { episode_dirs, .. } => episode_dirs
+                .iter()
+                .map(|dir| {
+                    let m =
+                        surgforge_demos::episode::read_episode_json(dir).map_err(|e| dir_err(dir, e.to_string()))?;
+                    Ok(EpisodeMeta { episode_id: m.id, frames: m.frames })
+                })
+                .collect(),
+        }
+    }
+
+    /// The episodes, sorted by id, each checked against `meta` (what the plan was made from); with
+    /// the scene geometry when `with_scene`.
+    pub(crate) fn load(&self, with_scene: bool) -> Result<Vec<EpisodeInput>> {
+        let mut eps = match &self.source {
+            EpisodeSource::Memory(eps) => eps.clone(),
+            EpisodeSource::Dirs { scene_id, episode_dirs, scene_dir } => {
+                let scene = match scene_dir {
+                    Some(d) if with_scene => Some(Arc::new(SceneGeometry::read(d)?)),
+                    _ => None,
+                };
+                episode_dirs
+                    .iter()
+                    .map(|dir| {
+                        let mut e = EpisodeInput::from_episode_dir(&self.patient_id, scene_id, dir)?;
+                        e.scene = scene.clone();
+                        Ok(e)
+                    })
+                    .collect::<Result<Vec<_>>>()?
+            }
+        };
+        eps.sort_by(|a, b| a.episode_id.cmp(&b.episode_id));
+        Ok(eps)
+    }
+}
+
+impl SceneGeometry {
+    /// The kidney and tumour of a scene directory (the scene stage's) and its camera: scene.json's
+    /// organs, their simulated meshes `<organ target>.ply`.
+    pub fn read(scene_dir: &Path) -> Result<SceneGeometry> {
+        let doc = surgforge_scene::SceneJson::read(scene_dir).map_err(|e| dir_err(&e.path, e.problem))?;
+        let mut meshes = Vec::new();
+        for (organ, stem, rgba) in [
+            (&doc.kidney.organ, doc.kidney_target(), [0.62, 0.25, 0.22, 1.0]),
+            (&doc.tumour.organ, doc.tumour_target(), [0.85, 0.78, 0.45, 1.0]),
+        ] {
+            let path = scene_dir.join(format!("{stem}.ply"));
+            let mesh = surgforge_mesh::read_mesh(&path).map_err(|e| dir_err(&path, e.to_string()))?;
+            meshes.push(SceneMesh {
+                name: organ.clone(),
+                positions_mm: mesh.vertices.iter().map(|v| [v[0] as f32, v[1] as f32, v[2] as f32]).collect(),
+                triangles: mesh.triangles.clone(),
+                rgba,
+            });
+        }
+        let camera_pose = Some(Pose { translation: doc.camera.position, rotation: doc.camera.orientation_xyzw });
+        Ok(SceneGeometry { meshes, camera_pose })
+    }
+}
+
 /// An episode's PNG bytes, loaded (shared, not copied, when they were in memory already).
 pub(crate) struct LoadedImages {
     pub color: Arc<Vec<Vec<u8>>>,

@@ -1,8 +1,8 @@
 //! `shard`: episodes → a versioned dataset: parquet shards (one per patient, whole episodes), one
 //! MCAP per episode, dataset.json, splits and stats; releases, verification and diffs.
 //!
-//! Takes [`EpisodeInput`]s (episode directories written by `surgforge_demos::write_episode_dir`,
-//! or in-memory `surgforge_demos::Episode`s), a [`DatasetInfo`], a [`Provenance`] and
+//! Takes each patient's episodes ([`PatientEpisodes`]: episode directories written by
+//! `surgforge_demos::write_episode_dir`, read patient by patient, or in-memory [`EpisodeInput`]s), a [`DatasetInfo`], a [`Provenance`] and
 //! [`ShardParams`]. Gives `dataset/<version>/` ([`write_dataset`]), `releases/<name>-<version>/`
 //! ([`release`]), the problems of either ([`verify`]) and the changes between two versions
 //! ([`diff`]).
@@ -43,7 +43,7 @@ pub mod write;
 pub use diff::{DatasetDiff, diff};
 pub use error::{Result, ShardError};
 pub use features::FeatureSpec;
-pub use input::{EpisodeInput, FrameImages, SceneGeometry, SceneMesh};
+pub use input::{EpisodeInput, EpisodeSource, FrameImages, PatientEpisodes, SceneGeometry, SceneMesh};
 pub use manifest::{DatasetInfo, DatasetManifest, EpisodeEntry, FileEntry, LeftOut, Provenance, SCHEMA_VERSION};
 pub use params::{ImageEncoding, ShardParams};
 pub use parquet_shard::frame_schema;

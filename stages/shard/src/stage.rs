@@ -8,14 +8,14 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use surgforge_contract::{DatasetContext, DatasetStage, FileError, Metrics, Pose};
+use surgforge_contract::{DatasetContext, DatasetStage, FileError, Metrics};
 use surgforge_scene::SceneJson;
 
+use crate::input::{EpisodeSource, PatientEpisodes};
 use crate::manifest::LeftOut;
 use crate::params::ShardParams;
-use crate::{DatasetInfo, DatasetInputs, EpisodeInput, ExtraFile, Provenance, SceneGeometry, SceneMesh, write_dataset};
+use crate::{DatasetInfo, DatasetInputs, ExtraFile, Provenance, write_dataset};
 
 /// The stage's name in manifests (`[stages.shard]`) and in the dataset's provenance.
 pub const NAME: &str = "shard";
@@ -23,7 +23,10 @@ pub const NAME: &str = "shard";
 /// 2: an episode's content hash takes the scene geometry field by field instead of its Debug text
 /// (which changed with the shared `Pose` type and is no stable format); dataset.json's `content_hash`
 /// and `content_key` values change, every data file stays the same.
-pub const VERSION: u32 = 2;
+/// 3: the dataset is written patient by patient in bounded memory; the statistics' mean and std are
+/// summed per patient and then in patient order (last digits change), and the version number in
+/// every shard and MCAP follows.
+pub const VERSION: u32 = 3;
 /// The patient stages the dataset is made of.
 pub const EPISODES_FROM: &str = surgforge_demos::NAME;
 pub const SCENE_FROM: &str = surgforge_scene::NAME;
@@ -61,7 +64,7 @@ impl DatasetStage for ShardStage {
             creators: Vec::new(),
             url: None,
         };
-        let mut episodes = Vec::new();
+        let mut patients = Vec::new();
         let mut extra_files = Vec::new();
         let mut stage_parameters: BTreeMap<String, BTreeMap<String, serde_json::Value>> = BTreeMap::new();
         for patient in &ctx.patients {
@@ -73,14 +76,19 @@ impl DatasetStage for ShardStage {
                     .insert(patient.id.clone(), committed.params.clone());
             }
             let doc = SceneJson::read(&scene.dir).map_err(|e| FileError::new(&e.path, e.problem))?;
-            let geometry = Arc::new(scene_geometry(&scene.dir, &doc)?);
-            let scene_id = format!("{}_base", patient.id);
-            for (id, dir) in surgforge_demos::stage::committed_episodes(&demos.dir, &demos.metrics)? {
-                let mut input = EpisodeInput::from_episode_dir(&patient.id, &scene_id, &dir)
-                    .map_err(|e| FileError::new(&dir, format!("episode {id}: {e}")))?;
-                input.scene = Some(geometry.clone());
-                episodes.push(input);
-            }
+            // Episodes and meshes are read while this patient's shard is written, not here.
+            let episode_dirs = surgforge_demos::stage::committed_episodes(&demos.dir, &demos.metrics()?)?
+                .into_iter()
+                .map(|(_, dir)| dir)
+                .collect();
+            patients.push(PatientEpisodes {
+                patient_id: patient.id.clone(),
+                source: EpisodeSource::Dirs {
+                    scene_id: format!("{}_base", patient.id),
+                    episode_dirs,
+                    scene_dir: Some(scene.dir.clone()),
+                },
+            });
             for name in scene_files(&doc) {
                 let source = scene.dir.join(&name);
                 if !source.exists() {
@@ -102,7 +110,7 @@ impl DatasetStage for ShardStage {
             dataset: DatasetInputs {
                 info,
                 provenance,
-                episodes,
+                patients,
                 extra_files,
                 left_out: ctx
                     .left_out
@@ -133,24 +141,4 @@ fn scene_files(doc: &SceneJson) -> Vec<String> {
     }
     // The order the dataset has always listed them in: scene.json, scene.scn, kidney/tumour OBJ, STL.
     names
-}
-
-/// The kidney and tumour of a scene and its camera, for the episode MCAPs' SceneUpdate.
-fn scene_geometry(scene_dir: &Path, doc: &SceneJson) -> Result<SceneGeometry, FileError> {
-    let mut meshes = Vec::new();
-    for (organ, stem, rgba) in [
-        (&doc.kidney.organ, doc.kidney_target(), [0.62, 0.25, 0.22, 1.0]),
-        (&doc.tumour.organ, doc.tumour_target(), [0.85, 0.78, 0.45, 1.0]),
-    ] {
-        let path = scene_dir.join(format!("{stem}.ply"));
-        let mesh = surgforge_mesh::read_mesh(&path).map_err(|e| FileError::new(&path, e))?;
-        meshes.push(SceneMesh {
-            name: organ.clone(),
-            positions_mm: mesh.vertices.iter().map(|v| [v[0] as f32, v[1] as f32, v[2] as f32]).collect(),
-            triangles: mesh.triangles.clone(),
-            rgba,
-        });
-    }
-    let camera_pose = Some(Pose { translation: doc.camera.position, rotation: doc.camera.orientation_xyzw });
-    Ok(SceneGeometry { meshes, camera_pose })
 }

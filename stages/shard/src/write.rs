@@ -12,7 +12,8 @@
 //! The directory is written beside its final place and renamed in; a previous version (which may
 //! be the same directory) lends every shard and MCAP whose content key is unchanged, byte for byte.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -22,14 +23,14 @@ use crate::checksummed_file::{Checksum, ChecksummedFile};
 use crate::error::{Result, ShardError, io_err};
 use crate::features::frame_features;
 use crate::files::{replace_dir, sha256sums, write_file};
-use crate::input::{EpisodeInput, hex, is_safe_id, sha256_hex};
+use crate::input::{EpisodeInput, EpisodeMeta, PatientEpisodes, hex, is_safe_id, sha256_hex};
 use crate::manifest::{
     DatasetInfo, DatasetManifest, EpisodeEntry, FORMAT, FileEntry, Provenance, SCHEMA_VERSION, Totals, to_json_bytes,
 };
 use crate::params::ShardParams;
 use crate::parquet_shard::{ShardEpisode, write_shard};
 use crate::split::assign_splits;
-use crate::stats::column_stats;
+use crate::stats::{Moments, QuantileSearch};
 
 /// A file copied into the version as is (scene files, meshes …).
 #[derive(Debug, Clone, PartialEq)]
@@ -44,7 +45,8 @@ pub struct ExtraFile {
 pub struct DatasetInputs {
     pub info: DatasetInfo,
     pub provenance: Provenance,
-    pub episodes: Vec<EpisodeInput>,
+    /// Each patient once; episodes are read patient by patient while the version is written.
+    pub patients: Vec<PatientEpisodes>,
     pub extra_files: Vec<ExtraFile>,
     /// Manifest patients left out of the version, and why (listed in dataset.json and the card).
     pub left_out: Vec<crate::manifest::LeftOut>,
@@ -83,20 +85,40 @@ fn entry_of(path: &str, kind: &str, sum: Checksum) -> FileEntry {
     }
 }
 
-/// Reads the previous version's manifest, if there is a readable one.
-fn read_prev(dir: Option<&Path>) -> Option<(PathBuf, DatasetManifest)> {
+/// What a new version takes from the previous one: its files, to reuse those whose content key is
+/// unchanged, and its episodes, to keep their ids. The rest of its dataset.json (provenance, stats)
+/// is not read, so memory does not carry a second copy of the index.
+struct PreviousVersion {
+    dir: PathBuf,
+    files: BTreeMap<String, FileEntry>,
+    episodes: Vec<EpisodeEntry>,
+}
+
+#[derive(serde::Deserialize)]
+struct PreviousIndex {
+    files: Vec<FileEntry>,
+    episodes: Vec<EpisodeEntry>,
+}
+
+/// Reads the previous version's index, if there is a readable one.
+fn read_prev(dir: Option<&Path>) -> Option<PreviousVersion> {
     let dir = dir?;
-    let bytes = std::fs::read(dir.join("dataset.json")).ok()?;
-    Some((dir.to_path_buf(), serde_json::from_slice(&bytes).ok()?))
+    let file = std::fs::File::open(dir.join("dataset.json")).ok()?;
+    let index: PreviousIndex = serde_json::from_reader(std::io::BufReader::new(file)).ok()?;
+    Some(PreviousVersion {
+        dir: dir.to_path_buf(),
+        files: index.files.into_iter().map(|f| (f.path.clone(), f)).collect(),
+        episodes: index.episodes,
+    })
 }
 
 /// Copies the previous version's `path` to `dest` when it was made from the same `key` and is
 /// intact (its sha256 is checked on the copy's bytes as they are written); `None` otherwise,
 /// leaving no file at `dest`.
-fn reuse(prev: Option<&(PathBuf, DatasetManifest)>, path: &str, key: &str, dest: &Path) -> Option<Checksum> {
-    let (dir, m) = prev?;
-    let e = m.files.iter().find(|f| f.path == path && f.content_key.as_deref() == Some(key))?;
-    let mut src = std::fs::File::open(dir.join(path)).ok()?;
+fn reuse(prev: Option<&PreviousVersion>, path: &str, key: &str, dest: &Path) -> Option<Checksum> {
+    let prev = prev?;
+    let e = prev.files.get(path).filter(|f| f.content_key.as_deref() == Some(key))?;
+    let mut src = std::fs::File::open(prev.dir.join(path)).ok()?;
     let copied = ChecksummedFile::create(dest).ok().and_then(|mut out| {
         std::io::copy(&mut src, &mut out).ok()?;
         out.finish().ok()
@@ -122,9 +144,10 @@ fn key_of(parts: &[&[u8]]) -> String {
 /// An episode's MCAP: path, content key, checksum, whether reused; `None` without MCAPs.
 type McapOut = Option<(String, String, Checksum, bool)>;
 /// A patient's episodes with their (episode_index, index_start).
-type PatientEpisodes<'a> = Vec<(&'a EpisodeInput, (i64, i64))>;
+type EpisodesWithIds<'a> = Vec<(&'a EpisodeInput, (i64, i64))>;
 
 struct PatientResult {
+    moments: Moments,
     files: Vec<FileEntry>,
     episodes: Vec<EpisodeEntry>,
     written: Vec<String>,
@@ -134,21 +157,21 @@ struct PatientResult {
 /// Stable ids: an episode that keeps its key and length keeps its `episode_index` and `index`
 /// range from the previous version; others are numbered after the previous maximum. In a fresh
 /// build they are contiguous in (patient, episode) order.
-fn allocate_ids(sorted: &[&EpisodeInput], prev: Option<&DatasetManifest>) -> Vec<(i64, i64)> {
+fn allocate_ids(sorted: &[(&str, &EpisodeMeta)], prev: Option<&PreviousVersion>) -> Vec<(i64, i64)> {
     let old: BTreeMap<&str, &EpisodeEntry> =
         prev.map(|m| m.episodes.iter().map(|e| (e.key.as_str(), e)).collect()).unwrap_or_default();
     let mut next_ep = old.values().map(|e| e.episode_index + 1).max().unwrap_or(0);
     let mut next_ix = old.values().map(|e| e.index_start + e.length as i64).max().unwrap_or(0);
     sorted
         .iter()
-        .map(|ep| {
-            let key = format!("{}/{}", ep.patient_id, ep.episode_id);
+        .map(|(patient, ep)| {
+            let key = format!("{patient}/{}", ep.episode_id);
             match old.get(key.as_str()) {
-                Some(e) if e.length == ep.frames() as u64 => (e.episode_index, e.index_start),
+                Some(e) if e.length == ep.frames as u64 => (e.episode_index, e.index_start),
                 _ => {
                     let ids = (next_ep, next_ix);
                     next_ep += 1;
-                    next_ix += ep.frames() as i64;
+                    next_ix += ep.frames as i64;
                     ids
                 }
             }
@@ -161,9 +184,10 @@ fn shard_patient(
     split: &str,
     eps: &[(&EpisodeInput, (i64, i64))],
     params: &ShardParams,
-    prev: Option<&(PathBuf, DatasetManifest)>,
+    prev: Option<&PreviousVersion>,
     tmp: &Path,
 ) -> Result<PatientResult> {
+    let moments = Moments::of(eps.iter().map(|(e, _)| *e));
     let loaded: Vec<_> = eps.iter().map(|(e, _)| e.load_images()).collect::<Result<_>>()?;
     let hashes: Vec<String> = eps.par_iter().zip(&loaded).map(|((e, _), im)| e.content_hash(im)).collect();
     let version = crate::VERSION.to_le_bytes();
@@ -177,7 +201,7 @@ fn shard_patient(
     }
     let shard_key = key_of(&parts.iter().map(Vec::as_slice).collect::<Vec<_>>());
     let shard_path = format!("data/{split}/{patient}.parquet");
-    let mut res = PatientResult { files: vec![], episodes: vec![], written: vec![], reused: vec![] };
+    let mut res = PatientResult { moments, files: vec![], episodes: vec![], written: vec![], reused: vec![] };
 
     // The shard and each MCAP are written (and hashed on the way) by their own task, so files of
     // one patient are encoded side by side; no file is held whole in memory.
@@ -275,6 +299,27 @@ fn shard_patient(
     Ok(res)
 }
 
+/// A patient's episodes, read now, checked against the ids and lengths the version was planned
+/// from (a directory that changed in between fails the write rather than mislabel rows).
+fn load_as_planned(p: &PatientEpisodes, meta: &[EpisodeMeta], with_scene: bool) -> Result<Vec<EpisodeInput>> {
+    let eps = p.load(with_scene)?;
+    let same = eps.len() == meta.len()
+        && eps.iter().zip(meta).all(|(e, m)| e.episode_id == m.episode_id && e.frames() == m.frames);
+    if !same {
+        return Err(ShardError::Params(format!(
+            "the episodes of patient {} changed while the dataset was written",
+            p.patient_id
+        )));
+    }
+    for e in &eps {
+        if e.patient_id != p.patient_id {
+            return Err(e.err(format!("episode given under patient {}", p.patient_id)));
+        }
+        e.check()?;
+    }
+    Ok(eps)
+}
+
 /// Writes the dataset version `inputs` into `version_dir` (see the module doc); returns what was
 /// written and what was reused from `prev_version_dir`. Same inputs and parameters, same bytes.
 pub fn write_dataset(
@@ -284,11 +329,10 @@ pub fn write_dataset(
     version_dir: &Path,
 ) -> Result<DatasetSummary> {
     params.validate().map_err(ShardError::Params)?;
-    let mut seen = BTreeSet::new();
-    for ep in &inputs.episodes {
-        ep.check()?;
-        if !seen.insert((ep.patient_id.as_str(), ep.episode_id.as_str())) {
-            return Err(ep.err("episode id appears twice for this patient"));
+    // Episodes in memory are checked before anything is written; directories as they are read.
+    for p in &inputs.patients {
+        if let crate::input::EpisodeSource::Memory(eps) = &p.source {
+            eps.iter().try_for_each(EpisodeInput::check)?;
         }
     }
     for x in &inputs.extra_files {
@@ -303,13 +347,35 @@ pub fn write_dataset(
             )));
         }
     }
-    let mut sorted: Vec<&EpisodeInput> = inputs.episodes.iter().collect();
-    sorted.sort_by(|a, b| (&a.patient_id, &a.episode_id).cmp(&(&b.patient_id, &b.episode_id)));
-    let patients: Vec<String> =
-        sorted.iter().map(|e| e.patient_id.clone()).collect::<BTreeSet<_>>().into_iter().collect();
-    let splits = assign_splits(&patients, params);
+    // The plan comes from the episodes' ids and lengths (episode.json files), not their frames.
+    let mut patients: Vec<&PatientEpisodes> = inputs.patients.iter().collect();
+    patients.sort_by(|a, b| a.patient_id.cmp(&b.patient_id));
+    if let Some(w) = patients.windows(2).find(|w| w[0].patient_id == w[1].patient_id) {
+        return Err(ShardError::Params(format!("patient {} is given twice", w[0].patient_id)));
+    }
+    let metas: Vec<Vec<EpisodeMeta>> = patients
+        .par_iter()
+        .map(|p| {
+            let mut m = p.meta()?;
+            m.sort_by(|a, b| a.episode_id.cmp(&b.episode_id));
+            if let Some(w) = m.windows(2).find(|w| w[0].episode_id == w[1].episode_id) {
+                return Err(ShardError::Input {
+                    patient: p.patient_id.clone(),
+                    episode: w[0].episode_id.clone(),
+                    reason: "episode id appears twice for this patient".into(),
+                });
+            }
+            Ok(m)
+        })
+        .collect::<Result<_>>()?;
+    let work: Vec<(&PatientEpisodes, &[EpisodeMeta])> =
+        patients.iter().zip(&metas).filter(|(_, m)| !m.is_empty()).map(|(p, m)| (*p, m.as_slice())).collect();
+    let patient_ids: Vec<String> = work.iter().map(|(p, _)| p.patient_id.clone()).collect();
+    let splits = assign_splits(&patient_ids, params);
     let prev = read_prev(prev_version_dir);
-    let ids = allocate_ids(&sorted, prev.as_ref().map(|(_, m)| m));
+    let flat: Vec<(&str, &EpisodeMeta)> =
+        work.iter().flat_map(|(p, m)| m.iter().map(move |e| (p.patient_id.as_str(), e))).collect();
+    let ids = allocate_ids(&flat, prev.as_ref());
 
     let parent = version_dir.parent().unwrap_or(Path::new("."));
     let base = version_dir.file_name().and_then(|s| s.to_str()).unwrap_or("dataset");
@@ -319,17 +385,47 @@ pub fn write_dataset(
     }
     std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
     let result = (|| -> Result<DatasetSummary> {
-        let mut by_patient: BTreeMap<&str, PatientEpisodes> = BTreeMap::new();
-        for (e, id) in sorted.iter().zip(&ids) {
-            by_patient.entry(e.patient_id.as_str()).or_default().push((e, *id));
+        let mut starts = Vec::with_capacity(work.len());
+        let mut at = 0;
+        for (_, m) in &work {
+            starts.push(at);
+            at += m.len();
         }
-        let results: Vec<PatientResult> = by_patient
+        // A few patients' frames are in memory at a time: each is read, written and let go.
+        let results: Vec<PatientResult> = work
             .par_iter()
-            .map(|(p, eps)| {
-                let split = splits.split_of(p).unwrap_or("train");
-                shard_patient(p, split, eps, params, prev.as_ref(), &tmp)
+            .zip(&starts)
+            .map(|((p, meta), &start)| {
+                let eps = load_as_planned(p, meta, true)?;
+                let split = splits.split_of(&p.patient_id).unwrap_or("train");
+                let with_ids: EpisodesWithIds =
+                    eps.iter().zip(ids[start..start + meta.len()].iter().copied()).collect();
+                shard_patient(&p.patient_id, split, &with_ids, params, prev.as_ref(), &tmp)
             })
             .collect::<Result<_>>()?;
+
+        // Statistics: the moments from the shards' pass, then passes over the states (read again,
+        // patient by patient) until every order statistic is exact.
+        let mut search = QuantileSearch::new(Moments::merge(results.iter().map(|r| &r.moments)));
+        while search.wants_pass() {
+            // One tally per thread, over a contiguous run of patients each.
+            let chunk = work.len().div_ceil(rayon::current_num_threads().max(1)).max(1);
+            let tallies: Vec<_> = work
+                .par_chunks(chunk)
+                .enumerate()
+                .map(|(c, part)| {
+                    let mut t = search.empty_tally();
+                    for (j, (p, meta)) in part.iter().enumerate() {
+                        search.tally(&mut t, c * chunk + j, &load_as_planned(p, meta, false)?);
+                    }
+                    Ok(t)
+                })
+                .collect::<Result<_>>()?;
+            let tally = tallies.into_iter().reduce(QuantileSearch::merge_tallies);
+            search.finish_pass(tally.unwrap_or_else(|| search.empty_tally()));
+        }
+        let stats = search.stats();
+
         let mut files = vec![];
         let mut episodes = vec![];
         let (mut written, mut reused) = (vec![], vec![]);
@@ -346,28 +442,12 @@ pub fn write_dataset(
         }
         episodes.sort_by_key(|e| e.episode_index);
 
-        // Column by column: one feature element over every frame is in memory at a time.
-        type Pick = fn(&EpisodeInput) -> &Vec<surgforge_contract::ToolState>;
-        let mut stats = BTreeMap::new();
-        for (name, pick) in [("observation.state", (|e| &e.states) as Pick), ("action", |e| &e.actions)] {
-            let column = |d: usize| sorted.iter().flat_map(|e| pick(e).iter().map(move |r| f64::from(r[d]))).collect();
-            if let Some(s) = column_stats(16, column) {
-                stats.insert(name.to_string(), s);
-            }
-        }
-        let timestamps = |_: usize| {
-            sorted.iter().flat_map(|e| e.timestamps_ns.iter().map(|t| (t - e.timestamps_ns[0]) as f64 * 1e-9)).collect()
-        };
-        if let Some(s) = column_stats(1, timestamps) {
-            stats.insert("timestamp".to_string(), s);
-        }
-
         let mut frames_per_split = BTreeMap::new();
         for e in &episodes {
             *frames_per_split.entry(e.split.clone()).or_insert(0) += e.length;
         }
         let totals = Totals {
-            patients: patients.len() as u64,
+            patients: patient_ids.len() as u64,
             episodes: episodes.len() as u64,
             frames: episodes.iter().map(|e| e.length).sum(),
             frames_per_split,
@@ -398,14 +478,21 @@ pub fn write_dataset(
             splits,
             stats,
             totals: totals.clone(),
-            files: files.clone(),
+            files,
             episodes,
             left_out: inputs.left_out.clone(),
         };
-        let dj = to_json_bytes(&manifest);
-        write_file(&tmp.join("dataset.json"), &dj)?;
+        // Streamed into the file and hashed on the way (the same bytes as `to_json_bytes`).
+        let dj_path = tmp.join("dataset.json");
+        let mut out = std::io::BufWriter::new(ChecksummedFile::create(&dj_path)?);
+        serde_json::to_writer_pretty(&mut out, &manifest)
+            .map_err(std::io::Error::from)
+            .and_then(|()| out.write_all(b"\n"))
+            .map_err(io_err(&dj_path))?;
+        let dj = out.into_inner().map_err(|e| io_err(&dj_path)(e.into_error()))?.finish()?;
+        let files = manifest.files;
         let mut sums: Vec<(String, String)> = files.iter().map(|f| (f.path.clone(), f.sha256.clone())).collect();
-        sums.push(("dataset.json".into(), sha256_hex(&dj)));
+        sums.push(("dataset.json".into(), dj.sha256));
         write_file(&tmp.join("SHA256SUMS"), sha256sums(sums).as_bytes())?;
         written.sort();
         reused.sort();
@@ -417,7 +504,7 @@ pub fn write_dataset(
             frames: totals.frames,
             written,
             reused,
-            bytes: files.iter().map(|f| f.size).sum::<u64>() + dj.len() as u64,
+            bytes: files.iter().map(|f| f.size).sum::<u64>() + dj.size,
         })
     })();
     match result {

@@ -19,7 +19,7 @@ fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
             url: None,
         },
         provenance: Provenance { manifest_hash: "m".into(), code_version: "c".into(), ..Default::default() },
-        episodes,
+        patients: surgforge_shard::PatientEpisodes::group(episodes),
         extra_files: vec![],
         left_out: Vec::new(),
     }
@@ -74,7 +74,11 @@ fn deterministic_incremental_verified_and_diffed() {
 
     // Patient 1 gets longer episodes: only its shard and MCAPs are rewritten.
     let mut changed = data.clone();
-    for ep in changed.episodes.iter_mut().filter(|e| e.patient_id == "case_00001") {
+    let episodes = changed.patients.iter_mut().flat_map(|p| match &mut p.source {
+        surgforge_shard::EpisodeSource::Memory(eps) => eps.iter_mut(),
+        _ => unreachable!("in-memory inputs"),
+    });
+    for ep in episodes.filter(|e| e.patient_id == "case_00001") {
         let scene = ep.scene.clone();
         *ep = EpisodeInput::from_episode("case_00001", "case_00001", &synthetic_episode(&ep.episode_id, 7, 16, 99))
             .unwrap();

@@ -122,13 +122,30 @@ pub trait Stage: 'static {
     fn run(inputs: &Self::Inputs, params: &Self::Params, out_dir: &Path) -> Result<Metrics, Self::Error>;
 }
 
-/// One patient stage's committed result, as the dataset stage reads it.
+/// One patient stage's committed result, as the dataset stage reads it. Its metrics stay in the
+/// record file until [`CommittedStage::metrics`] reads them, so a dataset over thousands of patients
+/// does not hold every record at once.
 #[derive(Debug, Clone)]
 pub struct CommittedStage {
     pub dir: PathBuf,
     pub key: String,
     pub params: serde_json::Value,
-    pub metrics: Metrics,
+    /// The stage's record (a JSON object with `key` and `metrics`).
+    pub record: PathBuf,
+}
+
+impl CommittedStage {
+    /// The stage's metrics, read from its record now; an error when the record cannot be read or
+    /// was replaced by another run since it was planned (its key differs).
+    pub fn metrics(&self) -> Result<Metrics, FileError> {
+        let bytes = std::fs::read(&self.record).map_err(|e| FileError::new(&self.record, e))?;
+        let mut record: serde_json::Value =
+            serde_json::from_slice(&bytes).map_err(|e| FileError::new(&self.record, e))?;
+        if record["key"].as_str() != Some(self.key.as_str()) {
+            return Err(FileError::new(&self.record, "replaced by another run since the dataset was planned"));
+        }
+        Ok(record["metrics"].take())
+    }
 }
 
 /// A patient's committed results of the stages a [`DatasetStage`] reads.

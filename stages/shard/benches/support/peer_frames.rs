@@ -101,7 +101,7 @@ pub fn inputs(episodes: Vec<EpisodeInput>) -> DatasetInputs {
             url: None,
         },
         provenance: Provenance::default(),
-        episodes,
+        patients: surgforge_shard::PatientEpisodes::group(episodes),
         extra_files: vec![],
         left_out: Vec::new(),
     }
