@@ -4,6 +4,7 @@
 //! Exit codes: 0 all done, 1 some patients (or the one file) failed, 2 bad usage or manifest.
 
 pub mod dataset;
+pub mod guidance;
 pub mod init;
 pub mod inspect;
 pub mod mesh;
@@ -261,6 +262,13 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Camera guidance from demonstrations: synthetic study .mat files, a Gaussian mixture fitted to
+    /// their 9-D tuples (tools and camera, mm), the camera predicted from the tools by Gaussian
+    /// mixture regression, and its error on held-out recordings.
+    Guidance {
+        #[command(subcommand)]
+        command: guidance::GuidanceCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -362,6 +370,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         Command::SynthCt { out, cases, first, seed, shape, spacing, cyst, noise, json } => {
             synth::synth_ct_command(&out, cases, first, seed, shape, spacing, cyst, noise, json)
         }
+        Command::Guidance { command } => guidance::command(command),
     }
 }
 

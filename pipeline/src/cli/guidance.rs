@@ -1,0 +1,815 @@
+//! `pipeline guidance synth | fit | predict | eval`: camera guidance from demonstrations on the
+//! command line, over the study's MAT v5 files (`surgforge-guidance` does the work).
+//!
+//! Samples are the study's 9-D tuples (left tool, right tool, camera; mm in the task frame, 125 Hz;
+//! [`TUPLE_NAMES`]). `fit` fits a Gaussian mixture over the `--inputs` and `--outputs` dimensions
+//! (in that order; the model file lists them as its `dimensions`); `predict` and `eval` condition
+//! it on the inputs by Gaussian mixture regression. The model file does not record which
+//! dimensions are inputs, so `predict` and `eval` take the same `--inputs`/`--outputs` (same
+//! defaults: the six tool coordinates → the three camera coordinates).
+//!
+//! Exit codes: 0 done; 1 an input file, the model file or the fit failed (`error: <file>: <what>` on
+//! stderr); 2 bad usage.
+
+use anyhow::{Context, bail};
+use clap::Subcommand;
+use rayon::prelude::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+use surgforge_guidance::synthetic::{GuidanceRule, RATE_HZ, guided_demonstration};
+use surgforge_guidance::{FitParams, ModelFile, Regression, SelectParams, TUPLE_NAMES, mat_write, study};
+
+const DEFAULT_INPUTS: &str = "left_x,left_y,left_z,right_x,right_y,right_z";
+const DEFAULT_OUTPUTS: &str = "camera_x,camera_y,camera_z";
+
+#[derive(Subcommand)]
+pub enum GuidanceCommand {
+    /// Write synthetic guided demonstrations in the study's MAT v5 layout: OUT/recording_000.mat, …
+    /// (a 9×3 cell `data`; positions N×3 in metres in the recording frame, i.e. the task origin
+    /// O = (784, 102, −436) mm added back, so reading them gives the synthetic mm tuples). Two tools
+    /// on seeded sinusoids; the camera at their midpoint raised by 80 mm + 0.6 × their spread, with a
+    /// 0.4 s first-order lag and 0.5 mm noise per axis; 125 Hz. Recording i uses seed S + i; the
+    /// same arguments give the same bytes.
+    Synth {
+        /// Directory that receives the files (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Number of recordings.
+        #[arg(long, value_name = "N", default_value_t = 4)]
+        recordings: usize,
+        /// Samples per recording (125 per second).
+        #[arg(long, value_name = "N", default_value_t = 12_500)]
+        samples: usize,
+        #[arg(long, value_name = "S", default_value_t = 0)]
+        seed: u64,
+        /// Write each variable zlib-compressed (miCOMPRESSED), as MATLAB's default -v7 does.
+        #[arg(long)]
+        compress: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Fit a Gaussian mixture (full covariances, EM with k-means++ initialisation) to the tuples of
+    /// study .mat files (mm, task frame). With `--components A..B` every N from A to B (inclusive) is
+    /// fitted on a subsample, the lowest BIC chosen, and that N refitted on all samples. The model
+    /// file (JSON, format `surgforge-guidance-gmm`) is written to a temporary name, then renamed.
+    Fit {
+        /// .mat files, or folders whose *.mat files are all read (sorted by path).
+        #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
+        from: Vec<PathBuf>,
+        /// Dimensions conditioned on, by name or tuple index (0–8), comma-separated.
+        #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_INPUTS)]
+        inputs: Vec<String>,
+        /// Dimensions predicted, by name or tuple index (0–8), comma-separated.
+        #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_OUTPUTS)]
+        outputs: Vec<String>,
+        /// Number of components N, or a range A..B (inclusive) to choose N from by BIC.
+        #[arg(long, value_name = "N|A..B", default_value = "20", value_parser = parse_components)]
+        components: Components,
+        /// Samples each fit of a `--components` sweep uses (seeded, without replacement), or `all`.
+        #[arg(long, value_name = "N|all", default_value = "50000", value_parser = parse_subsample)]
+        subsample: Subsample,
+        /// Stop when the mean log-likelihood per sample changes by less than this (nats).
+        #[arg(long, default_value_t = FitParams::default().tol)]
+        tol: f64,
+        /// Iteration cap of each restart.
+        #[arg(long, default_value_t = FitParams::default().max_iter)]
+        max_iter: usize,
+        /// Added to every covariance's diagonal (mm²).
+        #[arg(long, default_value_t = FitParams::default().reg_covar)]
+        reg_covar: f64,
+        /// Restarts from different seeds; the best final log-likelihood is kept.
+        #[arg(long, default_value_t = FitParams::default().n_init)]
+        n_init: usize,
+        #[arg(long, default_value_t = FitParams::default().seed)]
+        seed: u64,
+        /// The model file to write (JSON).
+        #[arg(long, value_name = "MODEL")]
+        out: PathBuf,
+        /// With a range of components: write the BIC/AIC curve as this SVG, and its numbers as JSON
+        /// next to it (same name, .json).
+        #[arg(long, value_name = "SVG")]
+        curve: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Predict the outputs (the camera position, mm in the task frame) from the inputs (the tools)
+    /// by Gaussian mixture regression: the conditional mean, and with `--covariance` the conditional
+    /// covariance (mm², row-major). Reads study .mat files (their tuples, in sorted path order) or a
+    /// CSV whose header names the inputs (other columns are ignored). Writes a CSV: a header, then
+    /// one row per sample, numbers as the shortest text that reads back to the same f64.
+    Predict {
+        /// The model file `pipeline guidance fit` wrote.
+        #[arg(long, value_name = "MODEL")]
+        model: PathBuf,
+        /// .mat files, folders of them, or one .csv with a header row of input names.
+        #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
+        from: Vec<PathBuf>,
+        /// The model's dimensions conditioned on, by name or model index, comma-separated.
+        #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_INPUTS)]
+        inputs: Vec<String>,
+        /// The model's dimensions predicted, by name or model index, comma-separated.
+        #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_OUTPUTS)]
+        outputs: Vec<String>,
+        /// The CSV to write.
+        #[arg(long, value_name = "CSV")]
+        out: PathBuf,
+        /// Also write the conditional covariance (outputs × outputs values per row,
+        /// columns `cov_<a>_<b>`).
+        #[arg(long)]
+        covariance: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Evaluate a model on held-out study .mat files: the camera position error (Euclidean, mm:
+    /// mean, median, 95th percentile, max), the error of always predicting the model's mean camera
+    /// position (a baseline), and the camera-to-tools distance (camera to the midpoint of the two
+    /// tools, mm; the study compares zoom this way) of the prediction and of the demonstration: the
+    /// mean of each and the mean absolute difference. One row per file and a total.
+    Eval {
+        #[arg(long, value_name = "MODEL")]
+        model: PathBuf,
+        /// Held-out .mat files, or folders of them.
+        #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
+        from: Vec<PathBuf>,
+        /// The model's dimensions conditioned on, by name or model index, comma-separated.
+        #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_INPUTS)]
+        inputs: Vec<String>,
+        /// The camera's dimensions in the model (three, x y z).
+        #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_OUTPUTS)]
+        outputs: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `--components`: one N, or an inclusive range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Components {
+    One(usize),
+    Range(usize, usize),
+}
+
+fn parse_components(s: &str) -> Result<Components, String> {
+    let num = |t: &str| t.trim().parse::<usize>().map_err(|_| format!("{t:?} is not a number of components"));
+    let c = match s.split_once("..") {
+        Some((a, b)) => Components::Range(num(a)?, num(b.trim_start_matches('='))?),
+        None => Components::One(num(s)?),
+    };
+    match c {
+        Components::One(0) => Err("need at least 1 component".into()),
+        Components::Range(a, b) if a == 0 || b < a => Err(format!("range {a}..{b} is empty or starts at 0")),
+        c => Ok(c),
+    }
+}
+
+/// `--subsample`: a sample count, or `all` (`None`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Subsample(pub Option<usize>);
+
+fn parse_subsample(s: &str) -> Result<Subsample, String> {
+    if s.eq_ignore_ascii_case("all") {
+        return Ok(Subsample(None));
+    }
+    match s.parse::<usize>() {
+        Ok(0) | Err(_) => Err(format!("{s:?} is neither a positive number of samples nor `all`")),
+        Ok(n) => Ok(Subsample(Some(n))),
+    }
+}
+
+/// A problem with an input file, the model file or the data (exit 1), as opposed to bad usage
+/// (exit 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct InputFailed(String);
+
+fn failed(msg: impl std::fmt::Display) -> anyhow::Error {
+    InputFailed(msg.to_string()).into()
+}
+
+/// Runs one `pipeline guidance` command.
+pub fn command(command: GuidanceCommand) -> anyhow::Result<ExitCode> {
+    let result = match command {
+        GuidanceCommand::Synth { out, recordings, samples, seed, compress, json } => {
+            synth(&out, recordings, samples, seed, compress, json)
+        }
+        GuidanceCommand::Fit {
+            from,
+            inputs,
+            outputs,
+            components,
+            subsample,
+            tol,
+            max_iter,
+            reg_covar,
+            n_init,
+            seed,
+            out,
+            curve,
+            json,
+        } => {
+            let params = FitParams { tol, max_iter, reg_covar, n_init, seed, ..FitParams::default() };
+            fit(&FitArgs { from, inputs, outputs, components, subsample, params, out, curve, json })
+        }
+        GuidanceCommand::Predict { model, from, inputs, outputs, out, covariance, json } => {
+            predict(&model, &from, &inputs, &outputs, &out, covariance, json)
+        }
+        GuidanceCommand::Eval { model, from, inputs, outputs, json } => eval(&model, &from, &inputs, &outputs, json),
+    };
+    match result {
+        Err(e) if e.chain().any(|c| c.is::<InputFailed>()) => {
+            eprintln!("error: {e:#}");
+            Ok(ExitCode::from(1))
+        }
+        other => other,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// synth
+
+/// Tool speed by backward difference (m/s; 0 for the first sample): what the synthetic files hold
+/// as `leftTool velocity` / `rightTool velocity`.
+fn tool_speed(tuples: &[f64], offset: usize) -> Vec<f64> {
+    let rows: Vec<&[f64]> = tuples.chunks_exact(9).collect();
+    (0..rows.len())
+        .map(|i| {
+            if i == 0 {
+                return 0.0;
+            }
+            let d2: f64 = (0..3).map(|a| (rows[i][offset + a] - rows[i - 1][offset + a]).powi(2)).sum();
+            d2.sqrt() / 1000.0 * RATE_HZ
+        })
+        .collect()
+}
+
+fn synth(
+    out: &Path,
+    recordings: usize,
+    samples: usize,
+    seed: u64,
+    compress: bool,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let rule = GuidanceRule::default();
+    let mut made = Vec::new();
+    for r in 0..recordings {
+        let s = seed.wrapping_add(r as u64);
+        let tuples = guided_demonstration(samples, &rule, s);
+        let (lv, rv) = (tool_speed(&tuples, 0), tool_speed(&tuples, 3));
+        let buttons = vec![0u8; samples];
+        let bytes = mat_write::encode(&study::to_mat(&tuples, [&lv, &rv], [&buttons, &buttons]), compress);
+        let path = out.join(format!("recording_{r:03}.mat"));
+        crate::store::write_atomic(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+        made.push(json!({ "file": path, "samples": samples, "seed": s, "bytes": bytes.len() }));
+    }
+    if json {
+        println!(
+            "{}",
+            json!({ "out": out, "recordings": made, "rate_hz": RATE_HZ, "rule": rule, "compressed": compress })
+        );
+    } else {
+        println!("wrote {recordings} recordings of {samples} samples into {}", out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+// ---------------------------------------------------------------------------------------------
+// reading recordings
+
+/// The .mat files named or inside the named folders, sorted and without duplicates.
+fn mat_files(from: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for p in from {
+        if p.is_dir() {
+            let entries = std::fs::read_dir(p).map_err(|e| failed(format!("{}: {e}", p.display())))?;
+            let before = files.len();
+            for e in entries {
+                let path = e.map_err(|e| failed(format!("{}: {e}", p.display())))?.path();
+                if path.is_file() && path.extension().is_some_and(|x| x.eq_ignore_ascii_case("mat")) {
+                    files.push(path);
+                }
+            }
+            if files.len() == before {
+                return Err(failed(format!("{}: no .mat files in this folder", p.display())));
+            }
+        } else if p.exists() {
+            files.push(p.clone());
+        } else {
+            return Err(failed(format!("{}: no such file or directory", p.display())));
+        }
+    }
+    files.sort();
+    files.dedup();
+    Ok(files)
+}
+
+/// One recording's tuples (`n × 9`, mm, task frame).
+struct Recording {
+    file: PathBuf,
+    tuples: Vec<f64>,
+}
+
+impl Recording {
+    fn len(&self) -> usize {
+        self.tuples.len() / 9
+    }
+}
+
+fn read_recordings(files: &[PathBuf]) -> anyhow::Result<Vec<Recording>> {
+    files
+        .iter()
+        .map(|f| {
+            let rec = study::read_study(f).map_err(failed)?;
+            if rec.is_empty() {
+                return Err(failed(format!("{}: the recording has no samples", f.display())));
+            }
+            Ok(Recording { file: f.clone(), tuples: rec.tuples })
+        })
+        .collect()
+}
+
+/// Columns `cols` of row-major `n × width` values, row-major `n × cols.len()`.
+fn columns(values: &[f64], width: usize, cols: &[usize]) -> Vec<f64> {
+    values.chunks_exact(width).flat_map(|row| cols.iter().map(move |&c| row[c])).collect()
+}
+
+/// Tuple indices of dimensions named or numbered (0–8) on the command line.
+fn tuple_indices(names: &[String], flag: &str) -> anyhow::Result<Vec<usize>> {
+    names
+        .iter()
+        .map(|n| {
+            let n = n.trim();
+            TUPLE_NAMES
+                .iter()
+                .position(|t| *t == n)
+                .or_else(|| n.parse::<usize>().ok().filter(|&i| i < TUPLE_NAMES.len()))
+                .ok_or_else(|| anyhow::anyhow!("{flag}: no dimension {n:?} (have {})", TUPLE_NAMES.join(", ")))
+        })
+        .collect()
+}
+
+fn check_disjoint(inputs: &[usize], outputs: &[usize]) -> anyhow::Result<()> {
+    let all: Vec<usize> = inputs.iter().chain(outputs).copied().collect();
+    for (i, a) in all.iter().enumerate() {
+        if all[..i].contains(a) {
+            bail!("--inputs/--outputs: dimension {a} is listed twice");
+        }
+    }
+    if inputs.is_empty() || outputs.is_empty() {
+        bail!("--inputs and --outputs need at least one dimension each");
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// fit
+
+struct FitArgs {
+    from: Vec<PathBuf>,
+    inputs: Vec<String>,
+    outputs: Vec<String>,
+    components: Components,
+    subsample: Subsample,
+    params: FitParams,
+    out: PathBuf,
+    curve: Option<PathBuf>,
+    json: bool,
+}
+
+fn fit(a: &FitArgs) -> anyhow::Result<ExitCode> {
+    let (inputs, outputs) = (tuple_indices(&a.inputs, "--inputs")?, tuple_indices(&a.outputs, "--outputs")?);
+    check_disjoint(&inputs, &outputs)?;
+    let curve_json = match &a.curve {
+        Some(svg) if matches!(a.components, Components::One(_)) => {
+            bail!("--curve {}: a curve needs a range of components (--components A..B)", svg.display())
+        }
+        Some(svg) => {
+            let j = svg.with_extension("json");
+            if &j == svg {
+                bail!("--curve {}: name the SVG (its numbers go to the same name with .json)", svg.display());
+            }
+            Some(j)
+        }
+        None => None,
+    };
+    let dims: Vec<usize> = inputs.iter().chain(&outputs).copied().collect();
+    let names: Vec<&str> = dims.iter().map(|&i| TUPLE_NAMES[i]).collect();
+    let started = Instant::now();
+    let files = mat_files(&a.from)?;
+    let recordings = read_recordings(&files)?;
+    let samples: Vec<f64> = recordings.iter().flat_map(|r| columns(&r.tuples, 9, &dims)).collect();
+    let n = samples.len() / dims.len();
+    eprintln!("guidance fit: {n} samples × {} dimensions from {} files", dims.len(), files.len());
+
+    let mut sweep = None;
+    let k = match a.components {
+        Components::One(k) => k,
+        Components::Range(lo, hi) => {
+            let sp = SelectParams {
+                min_components: lo,
+                max_components: hi,
+                subsample: a.subsample.0,
+                fit: a.params.clone(),
+            };
+            let used = sp.subsample.map_or(n, |m| m.min(n));
+            eprintln!("guidance fit: BIC sweep over N = {lo}..={hi} on {used} samples");
+            let t = Instant::now();
+            let sel =
+                surgforge_guidance::select(&samples, dims.len(), &sp).map_err(|e| failed(format!("sweep: {e}")))?;
+            eprintln!("guidance fit: sweep took {:.1} s; lowest BIC at N = {}", t.elapsed().as_secs_f64(), sel.chosen);
+            if let (Some(svg), Some(j)) = (&a.curve, &curve_json) {
+                write_new(svg, surgforge_guidance::select::curve_svg(&sel).as_bytes())?;
+                let mut text = serde_json::to_vec_pretty(&sel)?;
+                text.push(b'\n');
+                write_new(j, &text)?;
+            }
+            let k = sel.chosen;
+            sweep = Some(sel);
+            k
+        }
+    };
+    let params = FitParams { n_components: k, ..a.params.clone() };
+    eprintln!("guidance fit: fitting N = {k} on {n} samples");
+    let t = Instant::now();
+    let fitted = surgforge_guidance::fit(&samples, dims.len(), &params).map_err(|e| failed(format!("fit: {e}")))?;
+    let fit_seconds = t.elapsed().as_secs_f64();
+    let model = ModelFile::from_fit(&fitted, &params, &names, "mm");
+    if let Some(parent) = a.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    }
+    surgforge_guidance::write_model(&a.out, &model).map_err(failed)?;
+    let s = &fitted.stats;
+    eprintln!(
+        "guidance fit: {} iterations ({}), mean log-likelihood {:.4} nats, {:.1} s; wrote {}",
+        s.iterations,
+        if s.converged { "converged" } else { "not converged" },
+        s.log_likelihood,
+        fit_seconds,
+        a.out.display()
+    );
+    let summary = json!({
+        "files": files,
+        "n_samples": n,
+        "dimensions": names,
+        "inputs": &names[..inputs.len()],
+        "outputs": &names[inputs.len()..],
+        "n_components": k,
+        "log_likelihood": s.log_likelihood,
+        "iterations": s.iterations,
+        "converged": s.converged,
+        "bic": s.bic,
+        "aic": s.aic,
+        "seconds": started.elapsed().as_secs_f64(),
+        "fit_seconds": fit_seconds,
+        "model": a.out,
+        "curve": a.curve,
+        "curve_json": curve_json,
+        "sweep": sweep.as_ref().map(|s| json!({
+            "min_components": s.curve.first().map(|p| p.n_components),
+            "max_components": s.curve.last().map(|p| p.n_components),
+            "chosen": s.chosen,
+            "best_aic": s.best_aic,
+            "n_samples": s.n_samples,
+        })),
+    });
+    if a.json {
+        println!("{summary}");
+    } else {
+        println!(
+            "N = {k}, {n} samples, mean log-likelihood {} nats, BIC {}, {} iterations{}; model {}",
+            s.log_likelihood,
+            s.bic,
+            s.iterations,
+            if s.converged { "" } else { " (not converged)" },
+            a.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes an output file atomically, creating its folder.
+fn write_new(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    }
+    crate::store::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// predict and eval
+
+/// A model conditioned on `--inputs` to give `--outputs`, with the model dimensions' names.
+struct Conditioned {
+    model: ModelFile,
+    regression: Regression,
+}
+
+impl Conditioned {
+    fn load(path: &Path, inputs: &[String], outputs: &[String]) -> anyhow::Result<Conditioned> {
+        let model = surgforge_guidance::read_model(path).map_err(failed)?;
+        let idx = |names: &[String], flag: &str| {
+            let names: Vec<&str> = names.iter().map(|s| s.trim()).collect();
+            model.indices(&names).map_err(|e| anyhow::anyhow!("{flag}: {e} in the model {}", path.display()))
+        };
+        let (i, o) = (idx(inputs, "--inputs")?, idx(outputs, "--outputs")?);
+        let gmm = model.gmm().map_err(|e| failed(format!("{}: {e}", path.display())))?;
+        let regression = Regression::new(&gmm, &i, &o).map_err(|e| anyhow::anyhow!("--inputs/--outputs: {e}"))?;
+        Ok(Conditioned { model, regression })
+    }
+
+    fn name(&self, i: usize) -> &str {
+        &self.model.dimensions[i]
+    }
+
+    fn output_names(&self) -> Vec<&str> {
+        self.regression.outputs().iter().map(|&i| self.name(i)).collect()
+    }
+
+    /// The tuple columns of some model dimensions (which must be tuple names to read .mat files).
+    fn tuple_columns(&self, dims: &[usize]) -> anyhow::Result<Vec<usize>> {
+        dims.iter()
+            .map(|&d| {
+                TUPLE_NAMES.iter().position(|t| *t == self.name(d)).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "model dimension {:?} is not one of the study tuple's ({}), so it cannot be read from .mat files",
+                        self.name(d),
+                        TUPLE_NAMES.join(", ")
+                    )
+                })
+            })
+            .collect()
+    }
+
+    /// The mixture's mean of the outputs, `Σ_k w_k μ_k,O`: the baseline prediction.
+    fn mean_outputs(&self) -> Vec<f64> {
+        let total: f64 = self.model.priors.iter().sum();
+        self.regression
+            .outputs()
+            .iter()
+            .map(|&o| self.model.priors.iter().zip(&self.model.means).map(|(w, m)| w * m[o]).sum::<f64>() / total)
+            .collect()
+    }
+}
+
+/// Queries from a CSV with a header: the columns named `names`, row-major.
+fn read_csv_inputs(path: &Path, names: &[&str]) -> anyhow::Result<Vec<f64>> {
+    let text = std::fs::read_to_string(path).map_err(|e| failed(format!("{}: {e}", path.display())))?;
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let (_, header) = lines.next().ok_or_else(|| failed(format!("{}: empty, no header row", path.display())))?;
+    let header: Vec<&str> = header.split(',').map(|h| h.trim().trim_matches('"')).collect();
+    let cols: Vec<usize> = names
+        .iter()
+        .map(|n| {
+            header.iter().position(|h| h == n).ok_or_else(|| {
+                failed(format!("{}: the header has no column {n:?} (it has {})", path.display(), header.join(", ")))
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let mut out = Vec::new();
+    for (line, l) in lines {
+        let fields: Vec<&str> = l.split(',').collect();
+        if fields.len() != header.len() {
+            return Err(failed(format!(
+                "{}: line {}: {} fields, the header has {}",
+                path.display(),
+                line + 1,
+                fields.len(),
+                header.len()
+            )));
+        }
+        for &c in &cols {
+            let f = fields[c].trim().trim_matches('"');
+            let v = f.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+                failed(format!(
+                    "{}: line {}, column {:?}: {f:?} is not a finite number",
+                    path.display(),
+                    line + 1,
+                    header[c]
+                ))
+            })?;
+            out.push(v);
+        }
+    }
+    Ok(out)
+}
+
+fn is_csv(p: &Path) -> bool {
+    p.is_file() && p.extension().is_some_and(|x| x.eq_ignore_ascii_case("csv"))
+}
+
+fn predict(
+    model_path: &Path,
+    from: &[PathBuf],
+    inputs: &[String],
+    outputs: &[String],
+    out: &Path,
+    covariance: bool,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    let started = Instant::now();
+    let m = Conditioned::load(model_path, inputs, outputs)?;
+    let input_names: Vec<&str> = m.regression.inputs().iter().map(|&i| m.name(i)).collect();
+    let (x, sources) = if from.iter().any(|p| is_csv(p)) {
+        if from.len() != 1 {
+            bail!("--from: give one .csv, or .mat files and folders, not both");
+        }
+        let x = read_csv_inputs(&from[0], &input_names)?;
+        let rows = x.len() / input_names.len();
+        (x, vec![json!({ "file": from[0], "rows": rows })])
+    } else {
+        let cols = m.tuple_columns(m.regression.inputs())?;
+        let files = mat_files(from)?;
+        let recs = read_recordings(&files)?;
+        let sources = recs.iter().map(|r| json!({ "file": r.file, "rows": r.len() })).collect();
+        (recs.iter().flat_map(|r| columns(&r.tuples, 9, &cols)).collect(), sources)
+    };
+    let di = input_names.len();
+    let n = x.len() / di;
+    eprintln!("guidance predict: {n} queries");
+    let mean = m.regression.predict_batch(&x).map_err(|e| failed(format!("predict: {e}")))?;
+    let out_names = m.output_names();
+    let dout = out_names.len();
+    let cov = if covariance {
+        let parts: Vec<Vec<f64>> = x
+            .par_chunks(di)
+            .map(|q| m.regression.predict_with_covariance(q).map(|(_, c)| c))
+            .collect::<Result<_, _>>()
+            .map_err(|e| failed(format!("predict: {e}")))?;
+        Some(parts.concat())
+    } else {
+        None
+    };
+    let mut header: Vec<String> = out_names.iter().map(|s| s.to_string()).collect();
+    if cov.is_some() {
+        for a in &out_names {
+            for b in &out_names {
+                header.push(format!("cov_{a}_{b}"));
+            }
+        }
+    }
+    let mut text = header.join(",");
+    text.push('\n');
+    for r in 0..n {
+        let mut row: Vec<String> = mean[r * dout..(r + 1) * dout].iter().map(|v| format!("{v}")).collect();
+        if let Some(c) = &cov {
+            row.extend(c[r * dout * dout..(r + 1) * dout * dout].iter().map(|v| format!("{v}")));
+        }
+        text.push_str(&row.join(","));
+        text.push('\n');
+    }
+    write_new(out, text.as_bytes())?;
+    if json {
+        println!(
+            "{}",
+            json!({
+                "model": model_path, "from": sources, "rows": n, "inputs": input_names, "outputs": out_names,
+                "covariance": covariance, "out": out, "seconds": started.elapsed().as_secs_f64(),
+            })
+        );
+    } else {
+        println!("{n} predictions of {} into {}", out_names.join(", "), out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The value at fraction `p` of sorted values, interpolating linearly between order statistics
+/// (numpy's default percentile).
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    let pos = p * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Per-sample measures of one file (or all): camera errors, baseline errors, camera-to-tools
+/// distances of prediction and demonstration.
+#[derive(Default)]
+struct Measures {
+    error: Vec<f64>,
+    baseline: Vec<f64>,
+    dist_pred: Vec<f64>,
+    dist_demo: Vec<f64>,
+}
+
+impl Measures {
+    fn extend(&mut self, o: &Measures) {
+        self.error.extend_from_slice(&o.error);
+        self.baseline.extend_from_slice(&o.baseline);
+        self.dist_pred.extend_from_slice(&o.dist_pred);
+        self.dist_demo.extend_from_slice(&o.dist_demo);
+    }
+
+    fn report(&self, file: Option<&Path>) -> serde_json::Value {
+        let n = self.error.len();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let mut sorted = self.error.clone();
+        sorted.sort_by(f64::total_cmp);
+        let abs_diff: Vec<f64> = self.dist_pred.iter().zip(&self.dist_demo).map(|(p, d)| (p - d).abs()).collect();
+        json!({
+            "file": file,
+            "n_samples": n,
+            "camera_error_mm": {
+                "mean": mean(&self.error),
+                "median": quantile(&sorted, 0.5),
+                "p95": quantile(&sorted, 0.95),
+                "max": sorted[n - 1],
+            },
+            "baseline_error_mm": mean(&self.baseline),
+            "camera_to_tools_mm": {
+                "demonstration_mean": mean(&self.dist_demo),
+                "predicted_mean": mean(&self.dist_pred),
+                "mean_abs_difference": mean(&abs_diff),
+            },
+        })
+    }
+}
+
+fn eval(
+    model_path: &Path,
+    from: &[PathBuf],
+    inputs: &[String],
+    outputs: &[String],
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    let m = Conditioned::load(model_path, inputs, outputs)?;
+    if m.output_names() != ["camera_x", "camera_y", "camera_z"] {
+        bail!("--outputs: eval compares camera positions, so the outputs must be camera_x,camera_y,camera_z");
+    }
+    let cols = m.tuple_columns(m.regression.inputs())?;
+    let files = mat_files(from)?;
+    let recs = read_recordings(&files)?;
+    let base = m.mean_outputs();
+    let mut rows = Vec::new();
+    let mut total = Measures::default();
+    for r in &recs {
+        let x = columns(&r.tuples, 9, &cols);
+        let pred = m.regression.predict_batch(&x).map_err(|e| failed(format!("{}: {e}", r.file.display())))?;
+        let mut ms = Measures::default();
+        for (t, p) in r.tuples.chunks_exact(9).zip(pred.chunks_exact(3)) {
+            let cam = &t[6..9];
+            let mid = [0, 1, 2].map(|a| 0.5 * (t[a] + t[3 + a]));
+            let dist = |a: &[f64], b: &[f64]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
+            ms.error.push(dist(p, cam));
+            ms.baseline.push(dist(&base, cam));
+            ms.dist_pred.push(dist(p, &mid));
+            ms.dist_demo.push(dist(cam, &mid));
+        }
+        rows.push(ms.report(Some(&r.file)));
+        total.extend(&ms);
+    }
+    let total = total.report(None);
+    if json {
+        println!("{}", json!({ "model": model_path, "files": rows, "total": total }));
+    } else {
+        println!(
+            "{:<40} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10}",
+            "file", "samples", "mean mm", "median", "p95", "max", "baseline", "dist demo", "dist pred", "|Δ dist|"
+        );
+        for r in rows.iter().chain(std::iter::once(&total)) {
+            let name = r["file"].as_str().map_or_else(|| "total".to_string(), str::to_string);
+            let f = |a: &str, b: &str| r[a][b].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "{:<40} {:>8} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+                name,
+                r["n_samples"],
+                f("camera_error_mm", "mean"),
+                f("camera_error_mm", "median"),
+                f("camera_error_mm", "p95"),
+                f("camera_error_mm", "max"),
+                r["baseline_error_mm"].as_f64().unwrap_or(f64::NAN),
+                f("camera_to_tools_mm", "demonstration_mean"),
+                f("camera_to_tools_mm", "predicted_mean"),
+                f("camera_to_tools_mm", "mean_abs_difference"),
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn components_parse_one_or_an_inclusive_range() {
+        assert_eq!(parse_components("3"), Ok(Components::One(3)));
+        assert_eq!(parse_components("1..30"), Ok(Components::Range(1, 30)));
+        assert_eq!(parse_components("2..=4"), Ok(Components::Range(2, 4)));
+        assert!(parse_components("0").is_err());
+        assert!(parse_components("5..2").is_err());
+        assert!(parse_components("x").is_err());
+        assert_eq!(parse_subsample("all"), Ok(Subsample(None)));
+        assert!(parse_subsample("0").is_err());
+    }
+
+    #[test]
+    fn quantile_interpolates_like_numpy() {
+        let v = [1.0, 2.0, 3.0, 4.0];
+        assert_eq!(quantile(&v, 0.5), 2.5);
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&v, 1.0), 4.0);
+        assert!((quantile(&v, 0.95) - 3.85).abs() < 1e-12);
+    }
+}
