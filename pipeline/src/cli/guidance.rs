@@ -26,8 +26,9 @@ const DEFAULT_OUTPUTS: &str = "camera_x,camera_y,camera_z";
 
 #[derive(Subcommand)]
 pub enum GuidanceCommand {
-    /// Write synthetic guided demonstrations in the study's MAT v5 layout: OUT/recording_000.mat, …
-    /// (a 9×3 cell `data`; positions N×3 in metres in the recording frame, i.e. the task origin
+    /// Write synthetic guided demonstrations as study MAT v5 files (positions in metres).
+    ///
+    /// OUT/recording_000.mat, … in the study's layout (a 9×3 cell `data`; positions N×3 in metres in the recording frame, i.e. the task origin
     /// O = (784, 102, −436) mm added back, so reading them gives the synthetic mm tuples). Two tools
     /// on seeded sinusoids; the camera at their midpoint raised by 80 mm + 0.6 × their spread, with a
     /// 0.4 s first-order lag and 0.5 mm noise per axis; 125 Hz. Recording i uses seed S + i; the
@@ -47,11 +48,14 @@ pub enum GuidanceCommand {
         /// Write each variable zlib-compressed (miCOMPRESSED), as MATLAB's default -v7 does.
         #[arg(long)]
         compress: bool,
+        /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
-    /// Fit a Gaussian mixture (full covariances, EM with k-means++ initialisation) to the tuples of
-    /// study .mat files (mm, task frame). With `--components A..B` every N from A to B (inclusive) is
+    /// Fit a Gaussian mixture to study .mat files' tuples (mm), one N or N chosen by BIC.
+    ///
+    /// Full covariances, EM with k-means++ initialisation, over the 9-D tuples (mm, task frame) of
+    /// the files. With `--components A..B` every N from A to B (inclusive) is
     /// fitted on a subsample, the lowest BIC chosen, and that N refitted on all samples. The model
     /// file (JSON, format `surgforge-guidance-gmm`) is written to a temporary name, then renamed.
     Fit {
@@ -91,11 +95,13 @@ pub enum GuidanceCommand {
         /// next to it (same name, .json).
         #[arg(long, value_name = "SVG")]
         curve: Option<PathBuf>,
+        /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
-    /// Predict the outputs (the camera position, mm in the task frame) from the inputs (the tools)
-    /// by Gaussian mixture regression: the conditional mean, and with `--covariance` the conditional
+    /// Predict the camera (mm) from the tools by Gaussian mixture regression, as a CSV.
+    ///
+    /// The outputs (the camera position, mm in the task frame) from the inputs (the tools): the conditional mean, and with `--covariance` the conditional
     /// covariance (mm², row-major). Reads study .mat files (their tuples, in sorted path order) or a
     /// CSV whose header names the inputs (other columns are ignored). Writes a CSV: a header, then
     /// one row per sample, numbers as the shortest text that reads back to the same f64.
@@ -119,15 +125,19 @@ pub enum GuidanceCommand {
         /// columns `cov_<a>_<b>`).
         #[arg(long)]
         covariance: bool,
+        /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
-    /// Evaluate a model on held-out study .mat files: the camera position error (Euclidean, mm:
+    /// Camera error (mm) and camera-to-tools distance of a model on held-out .mat files.
+    ///
+    /// The camera position error (Euclidean, mm:
     /// mean, median, 95th percentile, max), the error of always predicting the model's mean camera
     /// position (a baseline), and the camera-to-tools distance (camera to the midpoint of the two
     /// tools, mm; the study compares zoom this way) of the prediction and of the demonstration: the
     /// mean of each and the mean absolute difference. One row per file and a total.
     Eval {
+        /// The model file `pipeline guidance fit` wrote.
         #[arg(long, value_name = "MODEL")]
         model: PathBuf,
         /// Held-out .mat files, or folders of them.
@@ -139,6 +149,7 @@ pub enum GuidanceCommand {
         /// The camera's dimensions in the model (three, x y z).
         #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_OUTPUTS)]
         outputs: Vec<String>,
+        /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
