@@ -285,7 +285,7 @@ impl Manifest {
                 )
                 .map_err(|e| fail(format!("patients[{n}].demos: {e}")))?,
                 synthetic: match &p.demos {
-                    RawDemos::Spec(spec) => spec.synthetic.clone(),
+                    RawDemos::Spec(spec) => spec.synthetic,
                     RawDemos::Paths(_) => None,
                 },
                 overrides,
@@ -328,7 +328,7 @@ impl Manifest {
                 let demo_template = |t: &String| expand(&t.replace("{id}", &id), &ct);
                 let (paths, synthetic) = match &set.demos {
                     RawDemos::Paths(v) => (v.iter().map(demo_template).collect::<Vec<_>>(), None),
-                    RawDemos::Spec(spec) => (spec.paths.iter().map(demo_template).collect(), spec.synthetic.clone()),
+                    RawDemos::Spec(spec) => (spec.paths.iter().map(demo_template).collect(), spec.synthetic),
                 };
                 patients.push(Patient {
                     demos: expand_demos(&paths, &resolve).map_err(|e| fail(format!("{where_}: demos of {id}: {e}")))?,

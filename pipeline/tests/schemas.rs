@@ -1,5 +1,5 @@
 //! schemas/*.schema.json are generated from the serde structs (schemars): this renders each one and
-//! fails when the committed file differs. `UPDATE_SCHEMAS=1 cargo test -p pipeline --test schemas`
+//! fails when the committed file differs. `UPDATE_SCHEMAS=1 cargo test --workspace --test schemas`
 //! writes them instead.
 
 use std::path::PathBuf;
@@ -24,11 +24,11 @@ fn check(file: &str, schema: schemars::Schema) {
             .lines()
             .zip(text.lines())
             .position(|(a, b)| a != b)
-            .map_or_else(|| committed.lines().count().min(text.lines().count()), |n| n)
+            .unwrap_or_else(|| committed.lines().count().min(text.lines().count()))
             + 1;
         panic!(
             "{} differs from what the structs give (first at line {line}: {:?} vs {:?}); regenerate it with \
-             `UPDATE_SCHEMAS=1 cargo test -p pipeline --test schemas`",
+             `UPDATE_SCHEMAS=1 cargo test --workspace --test schemas`",
             path.display(),
             committed.lines().nth(line - 1).unwrap_or(""),
             text.lines().nth(line - 1).unwrap_or(""),

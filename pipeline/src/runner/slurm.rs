@@ -189,24 +189,24 @@ pub fn submit(
     let mut to_run: Vec<String> = to_run.to_vec();
     let mut dataset_queued = false;
     let previous = latest(out)?;
-    if let Some(prev) = &previous {
-        if let Ok(states) = query(prev) {
-            let live: Vec<&String> = prev
-                .patients
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| states.tasks.get(i).is_some_and(|s| s.is_live()))
-                .map(|(_, p)| p)
-                .collect();
-            to_run.retain(|p| {
-                let is_live = live.contains(&p);
-                if is_live {
-                    queued.push(p.clone());
-                }
-                !is_live
-            });
-            dataset_queued = states.dataset.as_ref().is_some_and(JobState::is_live);
-        }
+    if let Some(prev) = &previous
+        && let Ok(states) = query(prev)
+    {
+        let live: Vec<&String> = prev
+            .patients
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| states.tasks.get(i).is_some_and(|s| s.is_live()))
+            .map(|(_, p)| p)
+            .collect();
+        to_run.retain(|p| {
+            let is_live = live.contains(&p);
+            if is_live {
+                queued.push(p.clone());
+            }
+            !is_live
+        });
+        dataset_queued = states.dataset.as_ref().is_some_and(JobState::is_live);
     }
     if to_run.is_empty() && (dataset_fresh || dataset_queued) {
         return Ok(SubmitOutcome { submission: None, queued, dry_run: opts.dry_run });

@@ -604,7 +604,7 @@ mod tests {
         assert_eq!(x.flipped(&[]), x);
         let f = x.flipped(&[0, 2]);
         // voxel (z, y, x) of item 1 comes from (1 - z, y, 3 - x)
-        assert_eq!(f.data[24 + (0 * 3 + 1) * 4 + 0], x.data[24 + (1 * 3 + 1) * 4 + 3]);
+        assert_eq!(f.data[24 + 4], x.data[24 + (3 + 1) * 4 + 3]); // (0, 1, 0) of item 1 ← (1, 1, 3)
         assert_eq!(f.flipped(&[0, 2]), x);
     }
 }
