@@ -25,6 +25,9 @@ enum Role {
     Jaw,
     Cutting,
     SceneTf,
+    CameraPose,
+    /// The mapping's `buttons`, by index in name order.
+    Button(usize),
 }
 
 impl Role {
@@ -38,6 +41,8 @@ impl Role {
             Role::Jaw => "grasper_jaw",
             Role::Cutting => "cutting",
             Role::SceneTf => "scene_tf",
+            Role::CameraPose => "camera_pose",
+            Role::Button(_) => "button",
         }
     }
 
@@ -49,7 +54,9 @@ impl Role {
 fn roles_by_topic(m: &DemoMapping) -> HashMap<String, Vec<Role>> {
     let mut r: HashMap<String, Vec<Role>> = HashMap::new();
     let mut add = |t: &str, role| r.entry(t.to_string()).or_default().push(role);
-    add(&m.color_topic, Role::Color);
+    if let Some(t) = &m.color_topic {
+        add(t, Role::Color);
+    }
     if let Some(t) = &m.depth_topic {
         add(t, Role::Depth);
     }
@@ -68,6 +75,12 @@ fn roles_by_topic(m: &DemoMapping) -> HashMap<String, Vec<Role>> {
         for t in &tf.topics {
             add(t, Role::SceneTf);
         }
+    }
+    if let Some(c) = &m.camera_pose {
+        add(&c.topic, Role::CameraPose);
+    }
+    for (k, b) in m.buttons.values().enumerate() {
+        add(b.topic(), Role::Button(k));
     }
     r
 }
@@ -97,6 +110,17 @@ fn poses_of(msg: &RosMessage, src: &PoseSource) -> std::result::Result<Vec<(Opti
                 .collect())
         }
         _ => Err("a pose (PoseStamped, TransformStamped or TFMessage)"),
+    }
+}
+
+/// A flag (cutting, a button) of `msg` for `src`; `None` when the message is of another type.
+fn flag_of(msg: &RosMessage, src: Option<&CuttingSource>) -> Option<bool> {
+    match (msg, src?) {
+        (RosMessage::Bool(b), CuttingSource::Bool { .. }) => Some(*b),
+        (RosMessage::Joy(j), CuttingSource::JoyButton { button, .. }) => {
+            Some(j.buttons.get(*button).is_some_and(|b| *b != 0))
+        }
+        _ => None,
     }
 }
 
@@ -211,15 +235,26 @@ impl<'a> Reader<'a> {
                     }
                     _ => return Err(wrong(role)),
                 },
-                Role::Cauter | Role::Grasper => {
-                    let src = if role == Role::Cauter { &self.m.cauter_pose } else { &self.m.grasper_pose };
+                Role::Cauter | Role::Grasper | Role::CameraPose => {
+                    let src = match role {
+                        Role::Cauter => &self.m.cauter_pose,
+                        Role::Grasper => &self.m.grasper_pose,
+                        _ => match &self.m.camera_pose {
+                            Some(c) => c,
+                            None => continue,
+                        },
+                    };
                     let poses = poses_of(&msg, src).map_err(|_| wrong(role))?;
                     for (stamp, p) in poses {
                         let s = (self.time(stamp, log), pose_mm(self.m, &p));
-                        if role == Role::Cauter {
-                            self.rec.cauter.samples.push(s);
-                        } else {
-                            self.rec.grasper.samples.push(s);
+                        match role {
+                            Role::Cauter => self.rec.cauter.samples.push(s),
+                            Role::Grasper => self.rec.grasper.samples.push(s),
+                            _ => {
+                                if let Some(c) = self.rec.camera_pose.as_mut() {
+                                    c.samples.push(s);
+                                }
+                            }
                         }
                     }
                 }
@@ -241,15 +276,15 @@ impl<'a> Reader<'a> {
                     }
                 }
                 Role::Cutting => {
-                    let v = match (&msg, &self.m.cutting) {
-                        (RosMessage::Bool(b), Some(CuttingSource::Bool { .. })) => *b,
-                        (RosMessage::Joy(j), Some(CuttingSource::JoyButton { button, .. })) => {
-                            j.buttons.get(*button).is_some_and(|b| *b != 0)
-                        }
-                        _ => return Err(wrong(role)),
-                    };
+                    let v = flag_of(&msg, self.m.cutting.as_ref()).ok_or_else(|| wrong(role))?;
                     if let Some(c) = self.rec.cutting.as_mut() {
                         c.samples.push((t, v));
+                    }
+                }
+                Role::Button(k) => {
+                    let v = flag_of(&msg, self.m.buttons.values().nth(k)).ok_or_else(|| wrong(role))?;
+                    if let Some((_, b)) = self.rec.buttons.get_mut(k) {
+                        b.samples.push((t, v));
                     }
                 }
                 Role::SceneTf => {
@@ -286,13 +321,16 @@ impl<'a> Reader<'a> {
 pub fn empty_recording<C, D>(source: &Path, m: &DemoMapping) -> Recording<C, D> {
     Recording {
         source: source.to_path_buf(),
-        color: Track::new(&m.color_topic),
+        color: Track::new(m.color_topic.as_deref().unwrap_or_default()),
         depth: m.depth_topic.as_ref().map(Track::new),
         camera_info: None,
         cauter: Track::new(&m.cauter_pose.topic),
         grasper: Track::new(&m.grasper_pose.topic),
         jaw: m.grasper_jaw.as_ref().map(|j| Track::new(j.topic())),
         cutting: m.cutting.as_ref().map(|c| Track::new(c.topic())),
+        camera_pose: m.camera_pose.as_ref().map(|c| Track::new(&c.topic)),
+        buttons: m.buttons.iter().map(|(name, b)| (name.clone(), Track::new(b.topic()))).collect(),
+        kinematic_only: m.color_topic.is_none(),
     }
 }
 
@@ -313,7 +351,7 @@ fn poses_to_scene<C, D>(
                 src.parent_frame_id, src.child_frame_id
             ),
         })?;
-        for track in [&mut rec.cauter, &mut rec.grasper] {
+        for track in [&mut rec.cauter, &mut rec.grasper].into_iter().chain(rec.camera_pose.as_mut()) {
             let (n, first) = apply_recorded_transform(track, &tf, m.position_mm_per_unit);
             if let Some(first) = first {
                 findings.push(Finding {
@@ -329,7 +367,7 @@ fn poses_to_scene<C, D>(
             }
         }
     }
-    for track in [&mut rec.cauter, &mut rec.grasper] {
+    for track in [&mut rec.cauter, &mut rec.grasper].into_iter().chain(rec.camera_pose.as_mut()) {
         for (_, p) in &mut track.samples {
             let (position, orientation) = m.to_scene.apply(&p.position, &p.orientation);
             *p = Pose { position, orientation };
@@ -375,12 +413,17 @@ pub(crate) fn read_bag_indexed(
         ("camera_info", usize::from(rec.camera_info.is_some() || m.camera_info_topic.is_none())),
         ("grasper_jaw", rec.jaw.as_ref().map_or(1, |d| d.samples.len())),
         ("cutting", rec.cutting.as_ref().map_or(1, |d| d.samples.len())),
+        ("camera_pose", rec.camera_pose.as_ref().map_or(1, |d| d.samples.len())),
     ];
     let mut findings = Vec::new();
     let mut present: Vec<String> = present.keys().cloned().collect();
     present.sort();
     for (role, topic, required) in m.topics() {
-        let n = counts.iter().find(|(r, _)| *r == role).map_or(0, |c| c.1);
+        let n = if role == "button" {
+            rec.buttons.iter().filter(|(_, b)| b.topic == topic).map(|(_, b)| b.samples.len()).sum()
+        } else {
+            counts.iter().find(|(r, _)| *r == role).map_or(0, |c| c.1)
+        };
         if n > 0 {
             continue;
         }
@@ -402,6 +445,7 @@ pub(crate) fn read_bag_indexed(
                 match role {
                     "camera_info" => "no calibration written",
                     "grasper_jaw" => "jaw angle 0",
+                    "button" => "button false",
                     _ => "cutting false",
                 }
             ),

@@ -4,13 +4,19 @@
 //! Layout of `<out>/<id>/` (written into a temporary sibling, then renamed into place):
 //!
 //! ```text
-//! color/000000.png      RGB 8-bit PNG per frame (fast compression, adaptive filter)
+//! color/000000.png      RGB 8-bit PNG per frame (fast compression, adaptive filter); none in a
+//!                       kinematic-only episode (episode.json: "has_color": false, "frame_clock")
 //! depth/000000.png      16-bit grey PNG per frame, millimetres (0 = no return), if depth
 //! states.csv            frame, timestamp_ns, the 16 state columns, the 16 action_ columns
+//! camera_pose.csv       frame, timestamp_ns, x, y, z (mm, scene frame), qx, qy, qz, qw; if mapped
+//! buttons.csv           frame, timestamp_ns, one 0/1 column per button (name order); if mapped
 //! camera_info.json      sensor_msgs/CameraInfo fields, if recorded
 //! report.json           the SyncReport
 //! episode.json          id, frame count, units, state names, crate VERSION
 //! ```
+//!
+//! An episode without camera pose, buttons or a kinematic clock writes exactly the files (and
+//! bytes) it wrote before these existed: episode.json names them only when present.
 
 use std::borrow::Cow;
 use std::io::Write;
@@ -27,11 +33,24 @@ use surgforge_contract::{CameraIntrinsics, ToolState};
 /// millimetres in the scene frame, quaternions x, y, z, w, cutting 0/1, jaw opening radians.
 pub use surgforge_contract::STATE_NAMES;
 
+/// A camera pose: position millimetres, scene frame; orientation quaternion x, y, z, w.
+pub use crate::messages::Pose;
+
+/// One instrument button on the frame clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ButtonTrack {
+    /// The mapping's name for it (`[a-z0-9_]+`), the column of `buttons.csv`.
+    pub name: String,
+    /// One per frame: held at the frame's time (false before its first sample).
+    pub pressed: Vec<bool>,
+}
+
 /// One camera frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
     /// Camera clock, ns.
     pub timestamp_ns: i64,
+    /// Empty (0 × 0) in a kinematic-only episode.
     pub color: RgbImage,
     /// Millimetres; `None` when the recording has no depth.
     pub depth: Option<DepthImage>,
@@ -50,6 +69,14 @@ pub struct Episode {
     pub actions: Vec<ToolState>,
     pub camera_info: Option<CameraIntrinsics>,
     pub report: SyncReport,
+    /// One per frame, if the mapping has a `camera_pose`.
+    pub camera_poses: Option<Vec<Pose>>,
+    /// The mapping's buttons, in name order.
+    pub buttons: Vec<ButtonTrack>,
+    /// `None`: the frames are the camera's colour frames. `Some(topic)`: a kinematic-only
+    /// episode (no image role mapped), its frames at the sample times of this topic and its
+    /// colour images empty.
+    pub frame_clock: Option<String>,
 }
 
 /// The actions of a state sequence: the next state, the last one held.
@@ -76,10 +103,30 @@ pub struct EpisodeJson {
     pub last_timestamp_ns: Option<i64>,
     #[serde(default)]
     pub demos_version: u32,
+    /// False in a kinematic-only episode (no `color/`); written only then.
+    #[serde(default = "yes", skip_serializing_if = "is_yes")]
+    pub has_color: bool,
+    /// The topic whose sample times are the frames' in a kinematic-only episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_clock: Option<String>,
+    /// `camera_pose.csv` is there; written only then.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub has_camera_pose: bool,
+    /// The columns of `buttons.csv`, if there is one.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub buttons: Vec<String>,
 }
 
 fn default_mm() -> String {
     "mm".into()
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_yes(v: &bool) -> bool {
+    *v
 }
 
 /// An episode directory read back, all but its pixels (`color/`, `depth/` hold one PNG per frame).
@@ -92,6 +139,10 @@ pub struct EpisodeDir {
     pub states: Vec<ToolState>,
     pub actions: Vec<ToolState>,
     pub camera_info: Option<CameraIntrinsics>,
+    /// `camera_pose.csv`, one per frame, if the episode has one.
+    pub camera_poses: Option<Vec<Pose>>,
+    /// `buttons.csv`, in its column order.
+    pub buttons: Vec<ButtonTrack>,
 }
 
 fn bad(path: &Path, reason: impl Into<String>) -> DemoError {
@@ -128,7 +179,137 @@ pub fn read_episode_dir(dir: &Path) -> Result<EpisodeDir> {
     } else {
         None
     };
-    Ok(EpisodeDir { dir: dir.to_path_buf(), meta, timestamps_ns, states, actions, camera_info })
+    let read_text = |name: &str| -> Result<(PathBuf, String)> {
+        let p = dir.join(name);
+        let bytes = std::fs::read(&p).map_err(io_err(&p))?;
+        let text = String::from_utf8(bytes).map_err(|e| bad(&p, e.to_string()))?;
+        Ok((p, text))
+    };
+    let camera_poses = if meta.has_camera_pose {
+        let (p, text) = read_text(CAMERA_POSE_CSV)?;
+        Some(parse_camera_pose_csv(&p, &text, &timestamps_ns)?)
+    } else {
+        None
+    };
+    let buttons = if meta.buttons.is_empty() {
+        Vec::new()
+    } else {
+        let (p, text) = read_text(BUTTONS_CSV)?;
+        parse_buttons_csv(&p, &text, &meta.buttons, &timestamps_ns)?
+    };
+    Ok(EpisodeDir { dir: dir.to_path_buf(), meta, timestamps_ns, states, actions, camera_info, camera_poses, buttons })
+}
+
+/// The camera pose file's name and header.
+pub const CAMERA_POSE_CSV: &str = "camera_pose.csv";
+const CAMERA_POSE_HEADER: &str = "frame,timestamp_ns,x,y,z,qx,qy,qz,qw";
+/// The buttons file's name.
+pub const BUTTONS_CSV: &str = "buttons.csv";
+
+/// The text of `camera_pose.csv`: one row per frame; values as f64 in their shortest exact form.
+pub fn camera_pose_csv(timestamps: &[i64], poses: &[Pose]) -> String {
+    use std::fmt::Write as _;
+    let mut s = format!("{CAMERA_POSE_HEADER}\n");
+    for (i, (t, p)) in timestamps.iter().zip(poses).enumerate() {
+        // Writing into a String cannot fail.
+        let _ = write!(s, "{i},{t}");
+        for v in p.position.iter().chain(&p.orientation) {
+            let _ = write!(s, ",{v}");
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// The text of `buttons.csv`: `frame,timestamp_ns,<names>`, 0/1 per frame.
+pub fn buttons_csv(timestamps: &[i64], buttons: &[ButtonTrack]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::from("frame,timestamp_ns");
+    for b in buttons {
+        s.push(',');
+        s.push_str(&b.name);
+    }
+    s.push('\n');
+    for (i, t) in timestamps.iter().enumerate() {
+        let _ = write!(s, "{i},{t}");
+        for b in buttons {
+            s.push_str(if b.pressed.get(i).copied().unwrap_or(false) { ",1" } else { ",0" });
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// Splits a CSV row that must be frame `n` at `timestamps[n]` with `fields` columns.
+fn frame_row<'t>(path: &Path, line: &'t str, n: usize, timestamps: &[i64], fields: usize) -> Result<Vec<&'t str>> {
+    let at = |reason: String| bad(path, format!("line {}: {reason}", n + 2));
+    let f: Vec<&str> = line.split(',').collect();
+    if f.len() != fields {
+        return Err(at(format!("{} fields, expected {fields}", f.len())));
+    }
+    if f[0].parse::<usize>().ok() != Some(n) {
+        return Err(at(format!("frame {:?}, expected {n}", f[0])));
+    }
+    match (f[1].parse::<i64>(), timestamps.get(n)) {
+        (Ok(t), Some(&want)) if t == want => Ok(f),
+        (_, None) => Err(at(format!("more rows than the {} frames of states.csv", timestamps.len()))),
+        _ => Err(at(format!("timestamp_ns {:?}, states.csv says {}", f[1], timestamps[n]))),
+    }
+}
+
+fn check_rows(path: &Path, rows: usize, timestamps: &[i64]) -> Result<()> {
+    if rows != timestamps.len() {
+        return Err(bad(path, format!("{rows} rows, states.csv has {} frames", timestamps.len())));
+    }
+    Ok(())
+}
+
+/// Parses `camera_pose.csv`; its frames and times must be those of `states.csv`.
+fn parse_camera_pose_csv(path: &Path, text: &str, timestamps: &[i64]) -> Result<Vec<Pose>> {
+    let mut lines = text.lines();
+    let header = lines.next().ok_or_else(|| bad(path, "empty file"))?;
+    if header != CAMERA_POSE_HEADER {
+        return Err(bad(path, format!("header is {header:?}, expected {CAMERA_POSE_HEADER:?}")));
+    }
+    let names = ["x", "y", "z", "qx", "qy", "qz", "qw"];
+    let mut poses = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let f = frame_row(path, line, n, timestamps, 9)?;
+        let mut v = [0f64; 7];
+        for k in 0..7 {
+            v[k] =
+                f[2 + k].parse().map_err(|e| bad(path, format!("line {}: {} {:?}: {e}", n + 2, names[k], f[2 + k])))?;
+        }
+        poses.push(Pose { position: [v[0], v[1], v[2]], orientation: [v[3], v[4], v[5], v[6]] });
+    }
+    check_rows(path, poses.len(), timestamps)?;
+    Ok(poses)
+}
+
+/// Parses `buttons.csv` with the columns `names` (episode.json's); frames as in `states.csv`.
+fn parse_buttons_csv(path: &Path, text: &str, names: &[String], timestamps: &[i64]) -> Result<Vec<ButtonTrack>> {
+    let mut lines = text.lines();
+    let header = lines.next().ok_or_else(|| bad(path, "empty file"))?;
+    let want = std::iter::once("frame,timestamp_ns".to_string()).chain(names.iter().cloned()).collect::<Vec<_>>();
+    if header != want.join(",") {
+        return Err(bad(path, format!("header is {header:?}, expected {:?}", want.join(","))));
+    }
+    let mut tracks: Vec<ButtonTrack> =
+        names.iter().map(|n| ButtonTrack { name: n.clone(), pressed: Vec::new() }).collect();
+    let mut rows = 0;
+    for (n, line) in lines.enumerate() {
+        let f = frame_row(path, line, n, timestamps, 2 + names.len())?;
+        for (b, v) in tracks.iter_mut().zip(&f[2..]) {
+            b.pressed.push(match *v {
+                "1" => true,
+                "0" => false,
+                _ => return Err(bad(path, format!("line {}: {} {v:?}, expected 0 or 1", n + 2, b.name))),
+            });
+        }
+        rows += 1;
+    }
+    check_rows(path, rows, timestamps)?;
+    Ok(tracks)
 }
 
 /// Timestamps (ns), states and actions of an episode's frames.
@@ -222,8 +403,12 @@ pub fn write_episode_dir(episode: &Episode, out_dir: &Path) -> Result<PathBuf> {
         camera_info: episode.camera_info.as_ref(),
         report: &episode.report,
         has_depth: episode.frames.iter().any(|f| f.depth.is_some()),
+        camera_poses: episode.camera_poses.as_deref(),
+        buttons: &episode.buttons,
+        frame_clock: episode.frame_clock.as_deref(),
     };
-    let color = |i: usize| Some(encode_png_rgb(&episode.frames[i].color).map(Cow::Owned));
+    let has_color = episode.frame_clock.is_none();
+    let color = |i: usize| has_color.then(|| encode_png_rgb(&episode.frames[i].color).map(Cow::Owned));
     let depth = |i: usize| episode.frames[i].depth.as_ref().map(|d| encode_png_depth(d).map(Cow::Owned));
     write_episode_content(&content, &color, &depth, out_dir)
 }
@@ -237,6 +422,10 @@ pub(crate) struct EpisodeContent<'a> {
     pub camera_info: Option<&'a CameraIntrinsics>,
     pub report: &'a SyncReport,
     pub has_depth: bool,
+    pub camera_poses: Option<&'a [Pose]>,
+    pub buttons: &'a [ButtonTrack],
+    /// Some: kinematic-only, no `color/`.
+    pub frame_clock: Option<&'a str>,
 }
 
 /// Frame `i`'s PNG bytes, `None` where it has none (depth).
@@ -255,7 +444,8 @@ pub(crate) fn write_episode_content<'a>(
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    std::fs::create_dir_all(tmp.join("color")).map_err(io_err(&tmp))?;
+    std::fs::create_dir_all(if episode.frame_clock.is_none() { tmp.join("color") } else { tmp.clone() })
+        .map_err(io_err(&tmp))?;
     if episode.has_depth {
         std::fs::create_dir_all(tmp.join("depth")).map_err(io_err(&tmp))?;
     }
@@ -274,6 +464,12 @@ pub(crate) fn write_episode_content<'a>(
         })?;
         let csv = states_csv_of(episode.timestamps_ns, episode.states, episode.actions);
         write_file(&tmp.join("states.csv"), csv.as_bytes())?;
+        if let Some(poses) = episode.camera_poses {
+            write_file(&tmp.join(CAMERA_POSE_CSV), camera_pose_csv(episode.timestamps_ns, poses).as_bytes())?;
+        }
+        if !episode.buttons.is_empty() {
+            write_file(&tmp.join(BUTTONS_CSV), buttons_csv(episode.timestamps_ns, episode.buttons).as_bytes())?;
+        }
         if let Some(ci) = episode.camera_info {
             write_file(&tmp.join("camera_info.json"), &to_json(ci))?;
         }
@@ -288,6 +484,10 @@ pub(crate) fn write_episode_content<'a>(
             first_timestamp_ns: episode.timestamps_ns.first().copied(),
             last_timestamp_ns: episode.timestamps_ns.last().copied(),
             demos_version: crate::VERSION,
+            has_color: episode.frame_clock.is_none(),
+            frame_clock: episode.frame_clock.map(str::to_string),
+            has_camera_pose: episode.camera_poses.is_some(),
+            buttons: episode.buttons.iter().map(|b| b.name.clone()).collect(),
         };
         write_file(&tmp.join("episode.json"), &to_json(&meta))?;
         if final_dir.exists() {
@@ -350,7 +550,115 @@ mod tests {
             frames,
             camera_info: Some(CameraIntrinsics { width: 2, height: 1, ..Default::default() }),
             report: SyncReport::default(),
+            camera_poses: None,
+            buttons: Vec::new(),
+            frame_clock: None,
         }
+    }
+
+    /// Camera poses and buttons survive the write and read exactly (f64 in its shortest exact
+    /// form); a kinematic-only episode has no `color/` and says so in episode.json.
+    #[test]
+    fn camera_pose_and_buttons_round_trip() {
+        let mut ep = episode();
+        ep.camera_poses = Some(
+            (0..3)
+                .map(|i| Pose {
+                    position: [0.1 + i as f64, -2.0 / 3.0, 1e-9 * i as f64],
+                    orientation: [0.0, (0.3f64).sin(), 0.0, (0.3f64).cos()],
+                })
+                .collect(),
+        );
+        ep.buttons = vec![
+            ButtonTrack { name: "left".into(), pressed: vec![false, true, true] },
+            ButtonTrack { name: "right".into(), pressed: vec![true, false, false] },
+        ];
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = write_episode_dir(&ep, tmp.path()).unwrap();
+        let back = read_episode_dir(&dir).unwrap();
+        assert_eq!(back.camera_poses, ep.camera_poses);
+        assert_eq!(back.buttons, ep.buttons);
+        assert_eq!(back.meta.buttons, ["left", "right"]);
+        assert!(back.meta.has_camera_pose && back.meta.has_color);
+        let csv = std::fs::read_to_string(dir.join(CAMERA_POSE_CSV)).unwrap();
+        assert!(csv.starts_with("frame,timestamp_ns,x,y,z,qx,qy,qz,qw\n0,0,0.1,-0.6666666666666666,0,"), "{csv}");
+        let b = std::fs::read_to_string(dir.join(BUTTONS_CSV)).unwrap();
+        assert_eq!(b, "frame,timestamp_ns,left,right\n0,0,0,1\n1,33000000,1,0\n2,66000000,1,0\n");
+
+        // Damaged files name the file and line.
+        std::fs::write(dir.join(CAMERA_POSE_CSV), csv.replacen("0,0,0.1", "0,5,0.1", 1)).unwrap();
+        let e = read_episode_dir(&dir).unwrap_err().to_string();
+        assert!(e.contains("camera_pose.csv") && e.contains("line 2") && e.contains("timestamp_ns"), "{e}");
+        std::fs::write(dir.join(CAMERA_POSE_CSV), &csv).unwrap();
+        std::fs::write(dir.join(BUTTONS_CSV), b.replace("1,33000000,1,0", "1,33000000,2,0")).unwrap();
+        let e = read_episode_dir(&dir).unwrap_err().to_string();
+        assert!(e.contains("buttons.csv") && e.contains("line 3") && e.contains("left"), "{e}");
+
+        // Kinematic-only: no colour images.
+        let mut kin = episode();
+        kin.id = "kin".into();
+        kin.frame_clock = Some("/camera/pose".into());
+        for f in &mut kin.frames {
+            f.color = RgbImage { width: 0, height: 0, data: Vec::new() };
+            f.depth = None;
+        }
+        let dir = write_episode_dir(&kin, tmp.path()).unwrap();
+        assert!(!dir.join("color").exists() && !dir.join("depth").exists());
+        let back = read_episode_dir(&dir).unwrap();
+        assert!(!back.meta.has_color);
+        assert_eq!(back.meta.frame_clock.as_deref(), Some("/camera/pose"));
+        assert_eq!(back.states, kin.states);
+    }
+
+    /// An episode without camera pose, buttons or kinematic clock writes the same files, with
+    /// the same bytes, as before those existed (golden episode.json; no new files).
+    #[test]
+    fn plain_episode_writes_what_it_wrote_before() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = write_episode_dir(&episode(), tmp.path()).unwrap();
+        let mut names: Vec<String> = walk(&dir);
+        names.sort();
+        assert_eq!(
+            names,
+            [
+                "camera_info.json",
+                "color/000000.png",
+                "color/000001.png",
+                "color/000002.png",
+                "depth/000000.png",
+                "depth/000001.png",
+                "depth/000002.png",
+                "episode.json",
+                "report.json",
+                "states.csv"
+            ]
+        );
+        let meta = std::fs::read_to_string(dir.join("episode.json")).unwrap();
+        let mut want = String::from(
+            "{\n  \"id\": \"ep\",\n  \"frames\": 3,\n  \"has_depth\": true,\n  \"depth_unit\": \"mm\",\n  \"position_unit\": \"mm\",\n  \"state_names\": [\n",
+        );
+        for (k, n) in STATE_NAMES.iter().enumerate() {
+            want += &format!("    \"{n}\"{}\n", if k + 1 < STATE_NAMES.len() { "," } else { "" });
+        }
+        want += &format!(
+            "  ],\n  \"first_timestamp_ns\": 0,\n  \"last_timestamp_ns\": 66000000,\n  \"demos_version\": {}\n}}\n",
+            crate::VERSION
+        );
+        assert_eq!(meta, want);
+    }
+
+    fn walk(dir: &Path) -> Vec<String> {
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            if p.is_dir() {
+                out.extend(walk(&p).into_iter().map(|n| format!("{name}/{n}")));
+            } else {
+                out.push(name);
+            }
+        }
+        out
     }
 
     #[test]

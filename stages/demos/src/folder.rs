@@ -127,6 +127,10 @@ pub fn read_recording_folder(dir: &Path, m: &DemoMapping) -> Result<Recording> {
         grasper: Track::new(topic("grasper")),
         jaw: Some(Track::new(topic("grasper_jaw_rad"))),
         cutting: Some(Track::new(topic("cauter_cutting"))),
+
+        camera_pose: None,
+        buttons: Vec::new(),
+        kinematic_only: false,
     };
     for (t, v) in &rows {
         rec.cauter.samples.push((*t, scene_pose(m, &v[0..7])));

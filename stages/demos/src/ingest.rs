@@ -113,10 +113,14 @@ fn write_recording_episodes(
             camera_info: p.camera_info.as_ref(),
             report: &p.report,
             has_depth: p.frames.iter().any(|f| f.2.is_some()),
+            camera_poses: p.camera_poses.as_deref(),
+            buttons: &p.buttons,
+            frame_clock: p.frame_clock.as_deref(),
         };
         let frames = &p.frames;
         let store = &store;
-        let color = |i: usize| png(store.color.get(frames[i].1).and_then(Option::as_ref));
+        let has_color = p.frame_clock.is_none();
+        let color = |i: usize| png(store.color.get(frames[i].1).filter(|_| has_color).and_then(Option::as_ref));
         let depth = |i: usize| png(frames[i].2.and_then(|d| store.depth.get(d)).and_then(Option::as_ref));
         let dir = write_episode_content(&content, &color, &depth, out_dir)?;
         written.push(WrittenEpisode { id: p.id, dir, timestamps_ns: timestamps, states: p.states, report: p.report });

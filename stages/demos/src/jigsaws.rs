@@ -156,6 +156,10 @@ pub fn read_jigsaws_trial(dir: &Path, m: &DemoMapping) -> Result<Recording> {
         grasper: Track::new(label(&m.grasper_pose.topic)),
         jaw: jaw_arm.map(|_| Track::new(label("gripper"))),
         cutting: None,
+
+        camera_pose: None,
+        buttons: Vec::new(),
+        kinematic_only: false,
     };
     for (i, row) in rows.iter().enumerate() {
         let t = row_time_ns(i);

@@ -3,7 +3,9 @@
 //! Takes ROS 2 bags (a `.mcap` file or a rosbag2 directory), ROS 1 `.bag` files, recording
 //! folders and JIGSAWS kinematics; gives [`Episode`]s whose frames are the camera's (colour
 //! paired with depth), with the 16-value tool state interpolated onto each frame and the action
-//! equal to the next frame's state. Guarantees: a malformed or truncated input is an error that
+//! equal to the next frame's state; with the camera pose and instrument buttons on the same clock
+//! when mapped. A recording with no image role mapped gives kinematic-only episodes, on the camera
+//! pose's (else the cauter's) clock. Guarantees: a malformed or truncated input is an error that
 //! names the file (and topic and time where there is one), never a panic; the same input and
 //! [`DemoParams`] give the same episodes and the same bytes on disk.
 //!

@@ -39,7 +39,7 @@ impl JawSource {
     }
 }
 
-/// Where the cauter cutting flag comes from.
+/// Where a boolean flag comes from: the cauter cutting flag and the instrument buttons.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, tag = "type", rename_all = "snake_case")]
 pub enum CuttingSource {
@@ -72,15 +72,30 @@ pub enum TimeSource {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DemoMapping {
-    /// `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8) or `CompressedImage` (jpeg, png).
-    pub color_topic: String,
+    /// `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8) or `CompressedImage` (jpeg, png);
+    /// none (`null`): a kinematic-only recording, its frames on the clock of `camera_pose` if
+    /// mapped, else of `cauter_pose` (then `depth_topic` must be none too).
+    /// TOML has no null: there, `""` means none (for `depth_topic` and `camera_info_topic` too).
+    #[serde(deserialize_with = "empty_is_none")]
+    pub color_topic: Option<String>,
     /// `sensor_msgs/Image` (16UC1, 32FC1) or `CompressedImage` (16-bit PNG); none: no depth.
+    #[serde(deserialize_with = "empty_is_none")]
     pub depth_topic: Option<String>,
+    #[serde(deserialize_with = "empty_is_none")]
     pub camera_info_topic: Option<String>,
     pub cauter_pose: PoseSource,
     pub grasper_pose: PoseSource,
     pub grasper_jaw: Option<JawSource>,
     pub cutting: Option<CuttingSource>,
+    /// The camera (endoscope) pose, recorded in the tool poses' frame: put into the scene frame
+    /// as they are (unit, `scene_tf`, `to_scene`) and onto the frame clock as they are; frames
+    /// outside its time range are dropped. Stored as the episode's `camera_pose.csv`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub camera_pose: Option<PoseSource>,
+    /// Instrument buttons by name (`[a-z0-9_]`, e.g. `left`, `right`): held onto the frame clock
+    /// like `cutting` (false before the first sample); stored as the episode's `buttons.csv`.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub buttons: std::collections::BTreeMap<String, CuttingSource>,
     /// Millimetres per unit of a 16UC1 depth image (1: the camera writes millimetres).
     pub depth_mm_per_unit: f64,
     /// Millimetres per unit of the recorded tool positions (1000: ROS metres).
@@ -95,6 +110,12 @@ pub struct DemoMapping {
     /// unit change (and after `scene_tf`, if any).
     pub to_scene: RigidTransform,
     pub time_source: TimeSource,
+}
+
+/// An optional topic: `null` or `""` is none.
+fn empty_is_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    let t: Option<String> = serde::Deserialize::deserialize(d)?;
+    Ok(t.filter(|t| !t.is_empty()))
 }
 
 /// The topics of surgforge's own recordings (the scripted expert's bags and the `surgforge` preset):
@@ -112,7 +133,7 @@ pub mod topics {
 impl Default for DemoMapping {
     fn default() -> Self {
         Self {
-            color_topic: topics::COLOR.into(),
+            color_topic: Some(topics::COLOR.into()),
             depth_topic: Some(topics::DEPTH.into()),
             camera_info_topic: Some(topics::CAMERA_INFO.into()),
             cauter_pose: PoseSource::topic(topics::CAUTER_POSE),
@@ -122,6 +143,8 @@ impl Default for DemoMapping {
             depth_mm_per_unit: 1.0,
             position_mm_per_unit: 1000.0,
             scene_tf: None,
+            camera_pose: None,
+            buttons: Default::default(),
             to_scene: RigidTransform::default(),
             time_source: TimeSource::Header,
         }
@@ -145,7 +168,7 @@ impl DemoMapping {
     /// JIGSAWS: no topics; the columns are fixed (see [`crate::jigsaws`]). Positions in metres.
     pub fn jigsaws() -> Self {
         Self {
-            color_topic: "frames".into(),
+            color_topic: Some("frames".into()),
             depth_topic: None,
             camera_info_topic: None,
             cauter_pose: PoseSource::topic("kinematics:slave_right"),
@@ -166,13 +189,17 @@ impl DemoMapping {
         }
     }
 
-    /// Every topic the mapping reads, with its role, required ones first.
+    /// Every topic the mapping reads, with its role, required ones first (buttons: `button`).
     pub fn topics(&self) -> Vec<(&'static str, &str, bool)> {
-        let mut v = vec![
-            ("color", self.color_topic.as_str(), true),
-            ("cauter_pose", self.cauter_pose.topic.as_str(), true),
-            ("grasper_pose", self.grasper_pose.topic.as_str(), true),
-        ];
+        let mut v = Vec::new();
+        if let Some(c) = &self.color_topic {
+            v.push(("color", c.as_str(), true));
+        }
+        v.push(("cauter_pose", self.cauter_pose.topic.as_str(), true));
+        v.push(("grasper_pose", self.grasper_pose.topic.as_str(), true));
+        if let Some(c) = &self.camera_pose {
+            v.push(("camera_pose", c.topic.as_str(), true));
+        }
         if let Some(d) = &self.depth_topic {
             v.push(("depth", d, true));
         }
@@ -185,7 +212,25 @@ impl DemoMapping {
         if let Some(c) = &self.cutting {
             v.push(("cutting", c.topic(), false));
         }
+        for b in self.buttons.values() {
+            v.push(("button", b.topic(), false));
+        }
         v
+    }
+
+    /// Mapping rules serde cannot state: depth needs colour; button names are `[a-z0-9_]+`.
+    pub fn check(&self) -> Result<(), String> {
+        if self.color_topic.is_none() && self.depth_topic.is_some() {
+            return Err("mapping: depth_topic needs color_topic (set depth_topic to null for a kinematic-only \
+                        recording)"
+                .into());
+        }
+        for name in self.buttons.keys() {
+            if name.is_empty() || !name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_') {
+                return Err(format!("mapping: button name {name:?} is not [a-z0-9_]+"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -217,5 +262,32 @@ mod tests {
         let t = m.topics();
         assert_eq!(t[0], ("color", "/camera/color/image_raw", true));
         assert_eq!(t.len(), 7);
+    }
+
+    #[test]
+    fn kinematic_only_camera_pose_and_buttons() {
+        let m: DemoMapping = serde_json::from_str(
+            r#"{"color_topic": "", "depth_topic": null, "camera_info_topic": "",
+                "camera_pose": {"topic": "/tf", "child_frame_id": "camera"},
+                "buttons": {"left": {"type": "bool", "topic": "/left/button"},
+                            "right": {"type": "joy_button", "topic": "/joy", "button": 1}}}"#,
+        )
+        .unwrap();
+        assert_eq!(m.color_topic, None);
+        assert_eq!(m.camera_info_topic, None);
+        m.check().unwrap();
+        let t = m.topics();
+        assert_eq!(t[0], ("cauter_pose", "/tools/cauter/pose", true));
+        assert!(t.contains(&("camera_pose", "/tf", true)) && t.contains(&("button", "/joy", false)));
+        let back: DemoMapping = serde_json::from_str(&serde_json::to_string(&m).unwrap()).unwrap();
+        assert_eq!(back, m);
+        // The default mapping serialises as before (no new keys): artefact keys do not move.
+        let j = serde_json::to_string(&DemoMapping::default()).unwrap();
+        assert!(!j.contains("camera_pose") && !j.contains("buttons"), "{j}");
+        let e = DemoMapping { color_topic: None, ..DemoMapping::default() }.check().unwrap_err();
+        assert!(e.contains("depth_topic needs color_topic"), "{e}");
+        let mut bad = m.clone();
+        bad.buttons.insert("Left Button".into(), CuttingSource::Bool { topic: "/x".into() });
+        assert!(bad.check().unwrap_err().contains("Left Button"));
     }
 }

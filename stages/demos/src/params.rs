@@ -35,10 +35,12 @@ impl Default for DemoParams {
 impl DemoParams {
     /// The mapping in force: `mapping` if given, else the preset.
     pub fn resolved_mapping(&self) -> std::result::Result<DemoMapping, String> {
-        match &self.mapping {
-            Some(m) => Ok(m.clone()),
+        let m = match &self.mapping {
+            Some(m) => m.clone(),
             None => DemoMapping::preset(&self.preset)
-                .ok_or_else(|| format!("unknown preset {:?} (surgforge, dvrk, jigsaws)", self.preset)),
-        }
+                .ok_or_else(|| format!("unknown preset {:?} (surgforge, dvrk, jigsaws)", self.preset))?,
+        };
+        m.check()?;
+        Ok(m)
     }
 }

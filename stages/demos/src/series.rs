@@ -41,6 +41,13 @@ pub struct Recording<C = RgbImage, D = DepthImage> {
     /// Grasper opening angle, radians.
     pub jaw: Option<Track<f64>>,
     pub cutting: Option<Track<bool>>,
+    /// The camera pose, in the scene frame like the tools.
+    pub camera_pose: Option<Track<Pose>>,
+    /// Instrument buttons, `(name, samples)` in name order.
+    pub buttons: Vec<(String, Track<bool>)>,
+    /// No image role is mapped: `color` is empty and the frames are on the clock of
+    /// `camera_pose` if mapped, else of `cauter`.
+    pub kinematic_only: bool,
 }
 
 fn indexed<T>(track: Track<T>) -> (Track<usize>, Vec<T>) {
@@ -75,6 +82,9 @@ impl<C, D> Recording<C, D> {
             grasper: self.grasper,
             jaw: self.jaw,
             cutting: self.cutting,
+            camera_pose: self.camera_pose,
+            buttons: self.buttons,
+            kinematic_only: self.kinematic_only,
         };
         (rec, colors, depths)
     }

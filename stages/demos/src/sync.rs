@@ -4,8 +4,13 @@
 //! - tool positions: linear interpolation between the samples around `t`; orientations: slerp
 //!   along the shorter arc (exact at the samples);
 //! - jaw angle: linear interpolation, held at its first/last value outside its range;
-//! - cutting: held (the last value at or before `t`; `false` before the first);
-//! - frames outside the time range covered by both tool poses, or inside a gap, are dropped.
+//! - cutting and the instrument buttons: held (the last value at or before `t`; `false` before
+//!   the first);
+//! - the camera pose, if mapped: as the tool poses;
+//! - frames outside the time range covered by both tool poses (and the camera pose, if mapped),
+//!   or inside a gap, are dropped (counted as `outside_tools`).
+//!
+//! A kinematic-only recording passes the times of its clock topic as `color_times`.
 //!
 //! Pure functions over timestamps and samples; images are referred to by index.
 
@@ -35,6 +40,10 @@ pub struct ToolTracks<'a> {
     /// Radians.
     pub jaw: Option<&'a [(i64, f64)]>,
     pub cutting: Option<&'a [(i64, bool)]>,
+    /// Millimetres, scene frame, like the tools.
+    pub camera_pose: Option<&'a [(i64, Pose)]>,
+    /// In the mapping's name order.
+    pub buttons: &'a [&'a [(i64, bool)]],
 }
 
 /// One kept camera frame.
@@ -47,6 +56,10 @@ pub struct SyncedFrame {
     pub state: [f64; 16],
     /// Which piece of the recording, counting the gaps before it.
     pub segment: usize,
+    /// The camera pose at the frame's time, if mapped.
+    pub camera_pose: Option<Pose>,
+    /// The buttons held at the frame's time, in [`ToolTracks::buttons`] order.
+    pub buttons: Vec<bool>,
 }
 
 /// Frames not kept, by reason.
@@ -186,6 +199,17 @@ pub fn sync_to_camera_clock(
             drops.outside_tools += 1;
             continue;
         };
+        let camera_pose = match tools.camera_pose {
+            None => None,
+            Some(cam) => match interpolate_pose(cam, t) {
+                Some(p) => Some(p),
+                None => {
+                    drops.outside_tools += 1;
+                    continue;
+                }
+            },
+        };
+        let buttons = tools.buttons.iter().map(|b| hold(b, t).unwrap_or(false)).collect();
         let cutting = tools.cutting.and_then(|s| hold(s, t)).unwrap_or(false);
         let jaw = tools.jaw.and_then(|s| interpolate_scalar(s, t)).unwrap_or(0.0);
         let mut state = [0.0; 16];
@@ -201,6 +225,8 @@ pub fn sync_to_camera_clock(
             depth_index,
             state,
             segment: gaps.iter().filter(|&&(_, b)| b <= t).count(),
+            camera_pose,
+            buttons,
         });
     }
     (frames, drops, max_offset)
@@ -234,7 +260,8 @@ mod tests {
     fn linear_motion_and_constant_rate_rotation_are_exact() {
         let tools = analytic(200);
         let cam: Vec<i64> = (0..48).map(|i| 1 + i * 33_333_333).collect();
-        let tracks = ToolTracks { cauter: &tools, grasper: &tools, jaw: None, cutting: None };
+        let tracks =
+            ToolTracks { cauter: &tools, grasper: &tools, jaw: None, cutting: None, camera_pose: None, buttons: &[] };
         let (frames, drops, _) = sync_to_camera_clock(&cam, None, &tracks, &[], &SyncParams::default());
         assert_eq!(drops, Drops::default());
         assert_eq!(frames.len(), 48);
@@ -254,7 +281,14 @@ mod tests {
     fn frames_outside_the_tools_range_are_dropped_and_ends_are_exact() {
         let tools = analytic(10); // 0 ..= 72 ms
         let cam = vec![-5 * MS, 0, 40 * MS, 72 * MS, 73 * MS];
-        let tracks = ToolTracks { cauter: &tools, grasper: &tools[1..], jaw: None, cutting: None };
+        let tracks = ToolTracks {
+            cauter: &tools,
+            grasper: &tools[1..],
+            jaw: None,
+            cutting: None,
+            camera_pose: None,
+            buttons: &[],
+        };
         let (frames, drops, _) = sync_to_camera_clock(&cam, None, &tracks, &[], &SyncParams::default());
         // The grasper starts at 8 ms: 0 and -5 are out, 73 too.
         assert_eq!(frames.iter().map(|f| f.timestamp_ns).collect::<Vec<_>>(), vec![40 * MS, 72 * MS]);
@@ -269,7 +303,8 @@ mod tests {
         let tools = analytic(100);
         let cam = vec![100 * MS, 200 * MS, 300 * MS];
         let depth = vec![95 * MS, 104 * MS, 215 * MS, 302 * MS];
-        let tracks = ToolTracks { cauter: &tools, grasper: &tools, jaw: None, cutting: None };
+        let tracks =
+            ToolTracks { cauter: &tools, grasper: &tools, jaw: None, cutting: None, camera_pose: None, buttons: &[] };
         let (frames, drops, off) = sync_to_camera_clock(&cam, Some(&depth), &tracks, &[], &SyncParams::default());
         assert_eq!(frames.iter().map(|f| f.depth_index).collect::<Vec<_>>(), vec![Some(1), Some(3)]);
         assert_eq!(drops.no_depth, 1);
@@ -282,7 +317,14 @@ mod tests {
         let cut = vec![(50 * MS, true), (100 * MS, false)];
         let jaw = vec![(0, 0.0), (100 * MS, 1.0)];
         let cam = vec![10 * MS, 50 * MS, 99 * MS, 100 * MS, 150 * MS];
-        let tracks = ToolTracks { cauter: &tools, grasper: &tools, jaw: Some(&jaw), cutting: Some(&cut) };
+        let tracks = ToolTracks {
+            cauter: &tools,
+            grasper: &tools,
+            jaw: Some(&jaw),
+            cutting: Some(&cut),
+            camera_pose: None,
+            buttons: &[],
+        };
         let (frames, _, _) = sync_to_camera_clock(&cam, None, &tracks, &[], &SyncParams::default());
         let cutting: Vec<f64> = frames.iter().map(|f| f.state[14]).collect();
         assert_eq!(cutting, vec![0.0, 1.0, 1.0, 0.0, 0.0]);
@@ -294,7 +336,8 @@ mod tests {
     fn gaps_drop_and_segment() {
         let tools = analytic(100);
         let cam: Vec<i64> = (0..8).map(|i| i * 100 * MS).collect();
-        let tracks = ToolTracks { cauter: &tools, grasper: &tools, jaw: None, cutting: None };
+        let tracks =
+            ToolTracks { cauter: &tools, grasper: &tools, jaw: None, cutting: None, camera_pose: None, buttons: &[] };
         let gaps = [(250 * MS, 450 * MS)];
         let (frames, drops, _) = sync_to_camera_clock(&cam, None, &tracks, &gaps, &SyncParams::default());
         assert_eq!(drops.in_gap, 2);

@@ -234,7 +234,7 @@ pub fn validate_recording<C, D>(rec: &mut Recording<C, D>, p: &ValidationParams)
     if let Some(d) = rec.depth.as_mut() {
         check_order(d, p, &mut c)?;
     }
-    for t in [&mut rec.cauter, &mut rec.grasper] {
+    for t in [&mut rec.cauter, &mut rec.grasper].into_iter().chain(rec.camera_pose.as_mut()) {
         check_order(t, p, &mut c)?;
         check_poses(t, p, &mut c)?;
     }
@@ -252,7 +252,7 @@ pub fn validate_recording<C, D>(rec: &mut Recording<C, D>, p: &ValidationParams)
         }
         j.samples = kept;
     }
-    if let Some(b) = rec.cutting.as_mut() {
+    for b in rec.cutting.as_mut().into_iter().chain(rec.buttons.iter_mut().map(|(_, b)| b)) {
         check_order(b, p, &mut c)?;
     }
     find_gaps(&rec.color, p, &mut c, &mut gaps)?;
@@ -261,6 +261,9 @@ pub fn validate_recording<C, D>(rec: &mut Recording<C, D>, p: &ValidationParams)
     }
     find_gaps(&rec.cauter, p, &mut c, &mut gaps)?;
     find_gaps(&rec.grasper, p, &mut c, &mut gaps)?;
+    if let Some(cam) = rec.camera_pose.as_ref() {
+        find_gaps(cam, p, &mut c, &mut gaps)?;
+    }
     gaps.sort_unstable();
     Ok(Validated { findings: c.findings, gaps })
 }
@@ -292,6 +295,9 @@ mod tests {
             grasper,
             jaw: None,
             cutting: None,
+            camera_pose: None,
+            buttons: Vec::new(),
+            kinematic_only: false,
         }
     }
 

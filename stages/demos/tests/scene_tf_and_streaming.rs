@@ -256,3 +256,55 @@ fn a_scene_transform_that_never_appears_is_an_error_naming_it() {
     let s = ingest_path(&plain, &params_with(scene_base())).unwrap_err().to_string();
     assert!(s.contains("no transforms on those topics") && s.contains("/tools/cauter/pose"), "{s}");
 }
+
+/// A camera pose and a button on a kinematic-only mapping (the bag's images unmapped): the
+/// frames are the camera pose's stamps; the camera pose goes through `to_scene` like the tools;
+/// `ingest_to_dir` writes what `ingest_path` + `write_episode_dir` write, and no `color/`.
+#[test]
+fn kinematic_only_with_camera_pose_and_buttons_streams_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("kin.mcap");
+    // The camera pose half a frame after each tool sample but the last: 9 frames.
+    write_bag(&bag, 10, &|_| "rgb8", &mut |w, i, t| {
+        if i < 9 {
+            let tc = t + DT / 2;
+            let pose = Pose { position: [0.1, 0.002 * i as f64, 0.3], orientation: about_z(0.1 * i as f64) };
+            w.write("/camera/pose", &RosMessage::PoseStamped(PoseStamped { header: header(tc, "base"), pose }), tc)
+                .unwrap();
+        }
+        w.write("/tools/button", &RosMessage::Bool(i >= 4), t).unwrap();
+    });
+    let mut mapping = surgforge_demos::DemoMapping {
+        color_topic: None,
+        depth_topic: None,
+        camera_info_topic: None,
+        camera_pose: Some(surgforge_demos::mapping::PoseSource::topic("/camera/pose")),
+        to_scene: surgforge_demos::geometry::RigidTransform {
+            translation: [10.0, 0.0, 0.0],
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        },
+        ..Default::default()
+    };
+    mapping
+        .buttons
+        .insert("clutch".into(), surgforge_demos::mapping::CuttingSource::Bool { topic: "/tools/button".into() });
+    let params = DemoParams { mapping: Some(mapping), ..Default::default() };
+    let eps = ingest_path(&bag, &params).unwrap();
+    assert_eq!(eps.len(), 1);
+    let ep = &eps[0];
+    assert_eq!(ep.frame_clock.as_deref(), Some("/camera/pose"));
+    let times: Vec<i64> = ep.frames.iter().map(|f| f.timestamp_ns).collect();
+    assert_eq!(times, (0..9).map(|i| T0 + i * DT + DT / 2).collect::<Vec<_>>());
+    let cam = ep.camera_poses.as_ref().unwrap();
+    assert_eq!(cam.len(), 9);
+    assert_eq!(cam[3].position, [110.0, 6.0, 300.0]);
+    assert_eq!(ep.buttons[0].pressed, [false, false, false, false, true, true, true, true, true]);
+    let pa = write_episode_dir(ep, &dir.path().join("a")).unwrap();
+    let written = ingest_to_dir(&bag, &params, &dir.path().join("b")).unwrap();
+    let (fa, fb) = (files(&pa), files(&written[0].dir));
+    assert_eq!(
+        fa.keys().map(String::as_str).collect::<Vec<_>>(),
+        ["buttons.csv", "camera_pose.csv", "episode.json", "report.json", "states.csv"]
+    );
+    assert_eq!(fa, fb);
+}

@@ -109,6 +109,9 @@ impl PatientEpisodes {
                 .map(|dir| {
                     let m =
                         surgforge_demos::episode::read_episode_json(dir).map_err(|e| dir_err(dir, e.to_string()))?;
+                    if !m.has_color {
+                        return Err(dir_err(dir, kinematic_only(&m.id, m.frame_clock.as_deref())));
+                    }
                     Ok(EpisodeMeta { episode_id: m.id, frames: m.frames })
                 })
                 .collect(),
@@ -170,6 +173,14 @@ pub(crate) struct LoadedImages {
     pub depth: Option<Arc<Vec<Vec<u8>>>>,
 }
 
+/// Why a kinematic-only episode (no camera images) cannot go into a dataset.
+fn kinematic_only(id: &str, clock: Option<&str>) -> String {
+    format!(
+        "episode {id} is kinematic-only (no colour images; frames on the clock of {}): datasets need camera frames",
+        clock.unwrap_or("its tools")
+    )
+}
+
 fn dir_err(path: &Path, reason: impl Into<String>) -> ShardError {
     ShardError::EpisodeDir { path: path.to_path_buf(), reason: reason.into() }
 }
@@ -185,6 +196,9 @@ impl EpisodeInput {
         let read = surgforge_demos::episode::read_episode_dir(dir).map_err(|e| dir_err(dir, e.to_string()))?;
         let (meta, timestamps_ns, states, actions, camera_info) =
             (read.meta, read.timestamps_ns, read.states, read.actions, read.camera_info);
+        if !meta.has_color {
+            return Err(dir_err(dir, kinematic_only(&meta.id, meta.frame_clock.as_deref())));
+        }
         Ok(EpisodeInput {
             patient_id: patient_id.to_string(),
             scene_id: scene_id.to_string(),
@@ -203,6 +217,9 @@ impl EpisodeInput {
     pub fn from_episode(patient_id: &str, scene_id: &str, episode: &Episode) -> Result<EpisodeInput> {
         let err =
             |reason: String| ShardError::Input { patient: patient_id.to_string(), episode: episode.id.clone(), reason };
+        if episode.frame_clock.is_some() {
+            return Err(err(kinematic_only(&episode.id, episode.frame_clock.as_deref())));
+        }
         let color: Vec<Vec<u8>> = episode
             .frames
             .par_iter()
@@ -386,6 +403,9 @@ mod tests {
             frames,
             camera_info: Some(CameraIntrinsics { width: 2, height: 2, ..Default::default() }),
             report: SyncReport::default(),
+            camera_poses: None,
+            buttons: Vec::new(),
+            frame_clock: None,
         };
         let tmp = tempfile::tempdir().unwrap();
         let dir = surgforge_demos::write_episode_dir(&ep, tmp.path()).unwrap();
@@ -400,6 +420,35 @@ mod tests {
         assert_eq!(ia.depth, ib.depth);
         assert_eq!(a.content_hash(&ia), b.content_hash(&ib));
         a.check().unwrap();
+    }
+
+    /// The dataset stage refuses kinematic-only episodes (no colour images), naming them.
+    #[test]
+    fn kinematic_only_episodes_are_refused() {
+        let states = vec![ToolState([0.0; 16]); 2];
+        let ep = Episode {
+            id: "p1_study-3".into(),
+            frames: (0..2)
+                .map(|i| surgforge_demos::Frame {
+                    timestamp_ns: i * 8_000_000,
+                    color: surgforge_demos::RgbImage { width: 0, height: 0, data: Vec::new() },
+                    depth: None,
+                })
+                .collect(),
+            actions: states.clone(),
+            states,
+            camera_info: None,
+            report: Default::default(),
+            camera_poses: None,
+            buttons: Vec::new(),
+            frame_clock: Some("/camera/pose".into()),
+        };
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = surgforge_demos::write_episode_dir(&ep, tmp.path()).unwrap();
+        let e = EpisodeInput::from_episode_dir("p1", "p1", &dir).unwrap_err().to_string();
+        assert!(e.contains("p1_study-3 is kinematic-only") && e.contains("/camera/pose"), "{e}");
+        let e = EpisodeInput::from_episode("p1", "p1", &ep).unwrap_err().to_string();
+        assert!(e.contains("p1_study-3 is kinematic-only"), "{e}");
     }
 
     #[test]

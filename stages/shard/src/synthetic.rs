@@ -79,6 +79,9 @@ pub fn synthetic_episode(id: &str, frames: usize, size: u32, variant: u32) -> Ep
             ..Default::default()
         }),
         report: SyncReport::default(),
+        camera_poses: None,
+        buttons: Vec::new(),
+        frame_clock: None,
     }
 }
 

@@ -84,6 +84,9 @@ pub fn decoded_episodes(eps: &[EpisodeInput]) -> Vec<(String, surgforge_demos::E
                 actions: e.actions.clone(),
                 camera_info: None,
                 report: Default::default(),
+                camera_poses: None,
+                buttons: Vec::new(),
+                frame_clock: None,
             };
             (e.patient_id.clone(), ep)
         })
