@@ -316,3 +316,84 @@ fn broken_mat_files_fail_with_their_name_and_exit_1() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(String::from_utf8_lossy(&o.stderr).contains("nose"), "{}", text(&o));
 }
+
+/// The recordings as the demos stage writes them: kinematic-only episode directories whose states
+/// carry the tools (cauter = left, grasper = right) and whose `camera_pose.csv` carries the camera.
+fn as_episode_dirs(files: &[PathBuf], dir: &Path) -> Vec<PathBuf> {
+    use surgforge_contract::ToolState;
+    use surgforge_demos::episode::actions_from_states;
+    use surgforge_demos::messages::Pose;
+    use surgforge_demos::{Episode, Frame, RgbImage, SyncReport, write_episode_dir};
+    files
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let rec = read_study(f).unwrap();
+            let rows: Vec<&[f64]> = rec.tuples.chunks(9).collect();
+            let states: Vec<ToolState> = rows
+                .iter()
+                .map(|r| {
+                    let mut s = [0f32; 16];
+                    s[..3].copy_from_slice(&[r[0] as f32, r[1] as f32, r[2] as f32]);
+                    s[7..10].copy_from_slice(&[r[3] as f32, r[4] as f32, r[5] as f32]);
+                    (s[6], s[13]) = (1.0, 1.0);
+                    ToolState(s)
+                })
+                .collect();
+            let ep = Episode {
+                id: format!("episode_{i:03}"),
+                actions: actions_from_states(&states),
+                states,
+                frames: (0..rows.len())
+                    .map(|k| Frame {
+                        timestamp_ns: k as i64 * 8_000_000,
+                        color: RgbImage { width: 0, height: 0, data: Vec::new() },
+                        depth: None,
+                    })
+                    .collect(),
+                camera_info: None,
+                report: SyncReport::default(),
+                camera_poses: Some(
+                    rows.iter().map(|r| Pose { position: [r[6], r[7], r[8]], orientation: [0.0, 0.0, 0.0, 1.0] }).collect(),
+                ),
+                buttons: Vec::new(),
+                frame_clock: Some("/camera/pose".into()),
+            };
+            write_episode_dir(&ep, dir).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn episodes_with_a_camera_pose_are_recordings_too() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (train, held_out) = synth(tmp.path());
+    let episodes = tmp.path().join("demos").join("episodes");
+    let dirs = as_episode_dirs(&train, &episodes);
+    assert_eq!(dirs.len(), 3);
+    let model = tmp.path().join("from_episodes.json");
+    // The demos stage's directory (its episodes/ subfolder) names all three.
+    let r = fit(&[tmp.path().join("demos")], &["--components", "3"], &model);
+    assert_eq!(r["n_samples"], 3 * SAMPLES, "{r}");
+    // Tools as f32 in states.csv, the camera as f64: the fit sees the MAT route's data to f32 rounding.
+    let from_mat = tmp.path().join("from_mat.json");
+    let m = fit(&train, &["--components", "3"], &from_mat);
+    let (a, b) = (r["log_likelihood"].as_f64().unwrap(), m["log_likelihood"].as_f64().unwrap());
+    assert!((a - b).abs() < 0.05, "log-likelihood from episodes {a} vs from MAT files {b}");
+    let e = ok(&pipeline(&["guidance", "eval", "--model", &s(&model), "--from", &s(&held_out), "--json"]));
+    assert!(e["total"]["camera_error_mm"]["mean"].as_f64().is_some(), "{e}");
+    // An episode without a camera pose says what is missing.
+    let plain = tmp.path().join("plain");
+    let d = &dirs[0];
+    std::fs::create_dir_all(&plain).unwrap();
+    for f in ["episode.json", "states.csv"] {
+        std::fs::copy(d.join(f), plain.join(f)).unwrap();
+    }
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(plain.join("episode.json")).unwrap()).unwrap();
+    let mut j = j;
+    j["has_camera_pose"] = serde_json::Value::Bool(false);
+    std::fs::write(plain.join("episode.json"), serde_json::to_vec(&j).unwrap()).unwrap();
+    let o = pipeline(&["guidance", "fit", "--from", &s(&plain), "--components", "2", "--out", &s(&tmp.path().join("x.json"))]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("camera_pose") && text(&o).contains("plain"), "{}", text(&o));
+}

@@ -59,7 +59,8 @@ pub enum GuidanceCommand {
     /// fitted on a subsample, the lowest BIC chosen, and that N refitted on all samples. The model
     /// file (JSON, format `surgforge-guidance-gmm`) is written to a temporary name, then renamed.
     Fit {
-        /// .mat files, or folders whose *.mat files are all read (sorted by path).
+        /// .mat files, episode directories with a camera pose (the demos stage's), or folders of either
+        /// (sorted by path).
         #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
         from: Vec<PathBuf>,
         /// Dimensions conditioned on, by name or tuple index (0–8), comma-separated.
@@ -109,7 +110,8 @@ pub enum GuidanceCommand {
         /// The model file `pipeline guidance fit` wrote.
         #[arg(long, value_name = "MODEL")]
         model: PathBuf,
-        /// .mat files, folders of them, or one .csv with a header row of input names.
+        /// .mat files, episode directories with a camera pose, folders of either, or one .csv with a
+        /// header row of input names.
         #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
         from: Vec<PathBuf>,
         /// The model's dimensions conditioned on, by name or model index, comma-separated.
@@ -140,7 +142,7 @@ pub enum GuidanceCommand {
         /// The model file `pipeline guidance fit` wrote.
         #[arg(long, value_name = "MODEL")]
         model: PathBuf,
-        /// Held-out .mat files, or folders of them.
+        /// Held-out .mat files, episode directories with a camera pose, or folders of either.
         #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
         from: Vec<PathBuf>,
         /// The model's dimensions conditioned on, by name or model index, comma-separated.
@@ -290,21 +292,28 @@ fn synth(
 // ---------------------------------------------------------------------------------------------
 // reading recordings
 
-/// The .mat files named or inside the named folders, sorted and without duplicates.
+/// The recordings named: .mat files, episode directories (with `episode.json` and a
+/// `camera_pose.csv`, as the demos stage writes them), and folders of either (a folder's *.mat files,
+/// its episode subdirectories, or a demos stage directory's `episodes/`); sorted, without duplicates.
 fn mat_files(from: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let is_episode = |p: &Path| p.join("episode.json").is_file();
     let mut files = Vec::new();
     for p in from {
-        if p.is_dir() {
-            let entries = std::fs::read_dir(p).map_err(|e| failed(format!("{}: {e}", p.display())))?;
+        if p.is_dir() && is_episode(p) {
+            files.push(p.clone());
+        } else if p.is_dir() {
+            let dir = if p.join("episodes").is_dir() { p.join("episodes") } else { p.clone() };
+            let entries = std::fs::read_dir(&dir).map_err(|e| failed(format!("{}: {e}", dir.display())))?;
             let before = files.len();
             for e in entries {
-                let path = e.map_err(|e| failed(format!("{}: {e}", p.display())))?.path();
-                if path.is_file() && path.extension().is_some_and(|x| x.eq_ignore_ascii_case("mat")) {
+                let path = e.map_err(|e| failed(format!("{}: {e}", dir.display())))?.path();
+                let mat = path.is_file() && path.extension().is_some_and(|x| x.eq_ignore_ascii_case("mat"));
+                if mat || (path.is_dir() && is_episode(&path)) {
                     files.push(path);
                 }
             }
             if files.len() == before {
-                return Err(failed(format!("{}: no .mat files in this folder", p.display())));
+                return Err(failed(format!("{}: no .mat files or episode directories in this folder", p.display())));
             }
         } else if p.exists() {
             files.push(p.clone());
@@ -329,15 +338,34 @@ impl Recording {
     }
 }
 
+/// An episode directory's 9-D tuples: the cauter as the left tool and the grasper as the right one
+/// (the reference task: the cauter enters from the left, the grasper from the right), then the camera
+/// (`camera_pose.csv`); millimetres, scene frame, one tuple per frame.
+fn episode_tuples(dir: &Path) -> anyhow::Result<Vec<f64>> {
+    let ep = surgforge_demos::episode::read_episode_dir(dir).map_err(failed)?;
+    let Some(camera) = ep.camera_poses else {
+        return Err(failed(format!(
+            "{}: the episode has no camera_pose.csv (map a camera_pose topic in the demos stage)",
+            dir.display()
+        )));
+    };
+    let mut tuples = Vec::with_capacity(ep.states.len() * 9);
+    for (s, c) in ep.states.iter().zip(&camera) {
+        tuples.extend([0, 1, 2, 7, 8, 9].map(|i| f64::from(s[i])));
+        tuples.extend(c.position);
+    }
+    Ok(tuples)
+}
+
 fn read_recordings(files: &[PathBuf]) -> anyhow::Result<Vec<Recording>> {
     files
         .iter()
         .map(|f| {
-            let rec = study::read_study(f).map_err(failed)?;
-            if rec.is_empty() {
+            let tuples = if f.is_dir() { episode_tuples(f)? } else { study::read_study(f).map_err(failed)?.tuples };
+            if tuples.is_empty() {
                 return Err(failed(format!("{}: the recording has no samples", f.display())));
             }
-            Ok(Recording { file: f.clone(), tuples: rec.tuples })
+            Ok(Recording { file: f.clone(), tuples })
         })
         .collect()
 }
