@@ -354,7 +354,9 @@ fn as_episode_dirs(files: &[PathBuf], dir: &Path) -> Vec<PathBuf> {
                 camera_info: None,
                 report: SyncReport::default(),
                 camera_poses: Some(
-                    rows.iter().map(|r| Pose { position: [r[6], r[7], r[8]], orientation: [0.0, 0.0, 0.0, 1.0] }).collect(),
+                    rows.iter()
+                        .map(|r| Pose { position: [r[6], r[7], r[8]], orientation: [0.0, 0.0, 0.0, 1.0] })
+                        .collect(),
                 ),
                 buttons: Vec::new(),
                 frame_clock: Some("/camera/pose".into()),
@@ -393,7 +395,16 @@ fn episodes_with_a_camera_pose_are_recordings_too() {
     let mut j = j;
     j["has_camera_pose"] = serde_json::Value::Bool(false);
     std::fs::write(plain.join("episode.json"), serde_json::to_vec(&j).unwrap()).unwrap();
-    let o = pipeline(&["guidance", "fit", "--from", &s(&plain), "--components", "2", "--out", &s(&tmp.path().join("x.json"))]);
+    let o = pipeline(&[
+        "guidance",
+        "fit",
+        "--from",
+        &s(&plain),
+        "--components",
+        "2",
+        "--out",
+        &s(&tmp.path().join("x.json")),
+    ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("camera_pose") && text(&o).contains("plain"), "{}", text(&o));
 }
