@@ -9,6 +9,7 @@ use crate::manifest::Manifest;
 use crate::plan::{Planned, plan_patient};
 use crate::stages::DatasetStageDyn;
 use crate::store::{FingerprintCache, Lock, LockOutcome, PatientStore, Record, stage_key, write_atomic};
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use surgforge_contract::{CommittedStage, DatasetContext, PatientResults};
@@ -57,7 +58,8 @@ pub fn plan<'m>(manifest: &'m Manifest, stage: &dyn DatasetStageDyn) -> Result<D
     let all = crate::stages::all();
     plan_with(manifest, stage, |patient, store| {
         let mut cache = FingerprintCache::load(store.dir.join("fingerprints.json"));
-        plan_patient(manifest, patient, &all, &mut cache).map_err(|(stage, e)| format!("{stage}: {e}"))
+        let plan = plan_patient(manifest, patient, &all, &mut cache).map_err(|(stage, e)| format!("{stage}: {e}"))?;
+        Ok(Cow::Owned(plan))
     })
 }
 
@@ -68,16 +70,17 @@ pub fn plan_from<'m>(
     plans: &PatientPlans,
 ) -> Result<DatasetPlan<'m>, String> {
     plan_with(manifest, stage, |patient, _| match plans.get(&patient.id) {
-        Some(Ok(p)) => Ok(p.clone()),
+        Some(Ok(p)) => Ok(Cow::Borrowed(p.as_slice())),
         Some(Err(e)) => Err(e.clone()),
         None => Err("not planned".to_string()),
     })
 }
 
-fn plan_with<'m>(
+/// [`plan`] with each patient's plan from `plan_of`: made now, or borrowed from plans made already.
+fn plan_with<'m, 'p>(
     manifest: &'m Manifest,
     stage: &dyn DatasetStageDyn,
-    mut plan_of: impl FnMut(&crate::manifest::Patient, &PatientStore) -> Result<Vec<Planned>, String>,
+    mut plan_of: impl FnMut(&crate::manifest::Patient, &PatientStore) -> Result<Cow<'p, [Planned]>, String>,
 ) -> Result<DatasetPlan<'m>, String> {
     let params = stage.params(manifest)?;
     let mut patients = Vec::new();

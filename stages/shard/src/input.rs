@@ -87,15 +87,18 @@ pub(crate) struct EpisodeMeta {
 impl PatientEpisodes {
     /// Groups in-memory episodes by patient (first-seen order).
     pub fn group(episodes: Vec<EpisodeInput>) -> Vec<PatientEpisodes> {
-        let mut out: Vec<PatientEpisodes> = Vec::new();
+        let mut at: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+        let mut out: Vec<(String, Vec<EpisodeInput>)> = Vec::new();
         for e in episodes {
-            match out.iter_mut().find(|p| p.patient_id == e.patient_id) {
-                Some(PatientEpisodes { source: EpisodeSource::Memory(v), .. }) => v.push(e),
-                _ => out
-                    .push(PatientEpisodes { patient_id: e.patient_id.clone(), source: EpisodeSource::Memory(vec![e]) }),
-            }
+            let i = *at.entry(e.patient_id.clone()).or_insert_with(|| {
+                out.push((e.patient_id.clone(), Vec::new()));
+                out.len() - 1
+            });
+            out[i].1.push(e);
         }
-        out
+        out.into_iter()
+            .map(|(patient_id, eps)| PatientEpisodes { patient_id, source: EpisodeSource::Memory(eps) })
+            .collect()
     }
 
     /// Ids and lengths of the episodes (reads episode.json files only).
