@@ -4,6 +4,7 @@
 //! Exit codes: 0 all done, 1 some patients (or the one file) failed, 2 bad usage or manifest.
 
 pub mod dataset;
+pub mod export;
 pub mod guidance;
 pub mod init;
 pub mod inspect;
@@ -269,6 +270,12 @@ pub enum Command {
         #[command(subcommand)]
         command: guidance::GuidanceCommand,
     },
+    /// Export a dataset version to another format: LeRobot v3.0 (parquet images or MP4 video, depth
+    /// included).
+    Export {
+        #[command(subcommand)]
+        command: export::ExportCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -371,6 +378,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             synth::synth_ct_command(&out, cases, first, seed, shape, spacing, cyst, noise, json)
         }
         Command::Guidance { command } => guidance::command(command),
+        Command::Export { command } => export::command(command),
     }
 }
 

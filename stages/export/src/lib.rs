@@ -1,0 +1,18 @@
+//! LeRobot v3.0 datasets from surgforge dataset versions (`pipeline export lerobot`, the release's
+//! `lerobot` format).
+//!
+//! The layout follows `lerobot` 0.4's own writer (`lerobot/datasets/utils.py`, `lerobot_dataset.py`,
+//! `compute_stats.py`); depth videos follow LeRobot 0.6's `DepthEncoderConfig`. See README.md.
+
+pub mod error;
+pub mod info;
+pub mod params;
+mod shard_read;
+pub mod stats;
+mod tables;
+pub mod video;
+pub mod write;
+
+pub use error::{ExportError, Result};
+pub use params::{ImageStorage, LeRobotParams, VideoParams};
+pub use write::{ExportSummary, export_lerobot, write_lerobot};

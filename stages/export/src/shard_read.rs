@@ -1,0 +1,112 @@
+//! Reading one patient's shard of a surgforge dataset version: the columns the export needs.
+
+use std::path::Path;
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Int64Type};
+use arrow_array::{Array, RecordBatch, StructArray};
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+use crate::error::{ExportError, Result, io_err};
+
+/// The rows of a shard, column by column.
+#[derive(Default)]
+pub(crate) struct ShardRows {
+    pub episode_index: Vec<i64>,
+    pub frame_index: Vec<i64>,
+    pub timestamp_ns: Vec<i64>,
+    pub state: Vec<[f32; 16]>,
+    pub action: Vec<[f32; 16]>,
+    pub color: Vec<Vec<u8>>,
+    pub depth: Vec<Option<Vec<u8>>>,
+}
+
+const COLUMNS: [&str; 7] = [
+    "episode_index",
+    "frame_index",
+    "timestamp_ns",
+    "observation.image",
+    "observation.depth",
+    "observation.state",
+    "action",
+];
+
+fn perr(path: &Path, reason: impl ToString) -> ExportError {
+    ExportError::Parquet { path: path.to_path_buf(), reason: reason.to_string() }
+}
+
+fn blobs(col: &StructArray, path: &Path, what: &str) -> Result<Vec<Option<Vec<u8>>>> {
+    let bytes = col
+        .column_by_name("bytes")
+        .and_then(|c| c.as_binary_opt::<i32>())
+        .ok_or_else(|| perr(path, format!("{what} has no binary `bytes` field")))?;
+    Ok((0..col.len())
+        .map(|i| (col.is_valid(i) && bytes.is_valid(i)).then(|| bytes.value(i).to_vec()))
+        .collect())
+}
+
+fn list16(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<[f32; 16]>> {
+    let col = batch
+        .column_by_name(name)
+        .and_then(|c| c.as_fixed_size_list_opt())
+        .filter(|l| l.value_length() == 16)
+        .ok_or_else(|| perr(path, format!("`{name}` is not a fixed-size list of 16")))?;
+    let values = col
+        .values()
+        .as_primitive_opt::<Float32Type>()
+        .ok_or_else(|| perr(path, format!("`{name}` items are not float32")))?;
+    let v = values.values();
+    Ok((0..col.len())
+        .map(|i| {
+            let o = col.value_offset_at(i);
+            let mut a = [0f32; 16];
+            a.copy_from_slice(&v[o..o + 16]);
+            a
+        })
+        .collect())
+}
+
+pub(crate) fn read_shard(path: &Path) -> Result<ShardRows> {
+    let file = std::fs::File::open(path).map_err(io_err(path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| perr(path, e))?;
+    let roots: Vec<usize> = COLUMNS
+        .iter()
+        .map(|name| {
+            builder
+                .schema()
+                .index_of(name)
+                .map_err(|_| perr(path, format!("no column `{name}`: not a surgforge shard")))
+        })
+        .collect::<Result<_>>()?;
+    let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+    let reader = builder.with_projection(mask).build().map_err(|e| perr(path, e))?;
+    let mut rows = ShardRows::default();
+    for batch in reader {
+        let batch = batch.map_err(|e| perr(path, e))?;
+        let ints = |name: &str| -> Result<Vec<i64>> {
+            batch
+                .column_by_name(name)
+                .and_then(|c| c.as_primitive_opt::<Int64Type>())
+                .map(|a| a.values().to_vec())
+                .ok_or_else(|| perr(path, format!("`{name}` is not int64")))
+        };
+        rows.episode_index.extend(ints("episode_index")?);
+        rows.frame_index.extend(ints("frame_index")?);
+        rows.timestamp_ns.extend(ints("timestamp_ns")?);
+        let image = |name: &str| -> Result<Vec<Option<Vec<u8>>>> {
+            let col = batch
+                .column_by_name(name)
+                .and_then(|c| c.as_struct_opt())
+                .ok_or_else(|| perr(path, format!("`{name}` is not an image struct")))?;
+            blobs(col, path, name)
+        };
+        for (i, c) in image("observation.image")?.into_iter().enumerate() {
+            rows.color.push(c.ok_or_else(|| perr(path, format!("row {i} of a batch has no colour image")))?);
+        }
+        rows.depth.extend(image("observation.depth")?);
+        rows.state.extend(list16(&batch, "observation.state", path)?);
+        rows.action.extend(list16(&batch, "action", path)?);
+    }
+    Ok(rows)
+}

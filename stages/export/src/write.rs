@@ -1,0 +1,588 @@
+//! A surgforge dataset version → a LeRobot v3.0 dataset folder.
+
+use std::path::{Path, PathBuf};
+
+use parquet::arrow::ArrowWriter;
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::{Value, json};
+use surgforge_shard::{DatasetManifest, EpisodeEntry};
+
+use crate::error::{ExportError, Result, io_err};
+use crate::info::{self, Feature, Info, Ordered};
+use crate::params::{ImageStorage, LeRobotParams};
+use crate::shard_read::{ShardRows, read_shard};
+use crate::stats::{self, Histogram, Stats};
+use crate::tables::{self, Column, EpisodeRow};
+use crate::video::{DepthQuantizer, Encoder, VideoKind};
+
+pub const COLOR_KEY: &str = "observation.images.color";
+pub const DEPTH_KEY: &str = "observation.images.depth";
+/// The camera clock of each frame (not under `observation.`, so policies leave it alone).
+pub const CLOCK_KEY: &str = "timestamp_ns";
+
+/// What an export wrote.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExportSummary {
+    pub out: PathBuf,
+    pub dataset: String,
+    pub version: String,
+    pub fps: u32,
+    pub episodes: u64,
+    pub frames: u64,
+    pub images: ImageStorage,
+    pub depth: bool,
+    /// Split → `start:end` episode range.
+    pub splits: Vec<(String, String)>,
+    /// Every file, relative to `out`, sorted.
+    pub files: Vec<String>,
+    pub bytes: u64,
+    /// Largest gap between a frame's camera clock and `frame_index / fps`, seconds.
+    pub max_clock_offset_s: f64,
+}
+
+const SPLIT_ORDER: [&str; 3] = ["train", "validation", "test"];
+
+fn split_rank(s: &str) -> usize {
+    SPLIT_ORDER.iter().position(|x| *x == s).unwrap_or(SPLIT_ORDER.len())
+}
+
+/// The camera rate: the median over episodes of their mean frame interval, as whole frames per second.
+fn camera_fps(episodes: &[&EpisodeEntry]) -> Option<u32> {
+    let mut rates: Vec<f64> = episodes
+        .iter()
+        .filter(|e| e.length > 1)
+        .map(|e| (e.length - 1) as f64 * 1e9 / (e.last_timestamp_ns - e.first_timestamp_ns) as f64)
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    rates.get(rates.len() / 2).map(|r| r.round().max(1.0) as u32)
+}
+
+struct PngFrame {
+    width: u32,
+    height: u32,
+    channels: usize,
+    /// 8-bit samples, or 16-bit as native u16 (stored in `wide`).
+    narrow: Vec<u8>,
+    wide: Vec<u16>,
+}
+
+fn decode_png(bytes: &[u8]) -> std::result::Result<PngFrame, String> {
+    let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
+    dec.set_transformations(png::Transformations::EXPAND);
+    let mut r = dec.read_info().map_err(|e| format!("not a PNG: {e}"))?;
+    let size = r.output_buffer_size().ok_or("PNG too large")?;
+    let mut buf = vec![0; size];
+    let info = r.next_frame(&mut buf).map_err(|e| format!("bad PNG data: {e}"))?;
+    buf.truncate(info.buffer_size());
+    let channels = info.color_type.samples();
+    let (narrow, wide) = match info.bit_depth {
+        png::BitDepth::Eight => (buf, vec![]),
+        png::BitDepth::Sixteen => (vec![], buf.chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect()),
+        d => return Err(format!("unsupported PNG bit depth {d:?}")),
+    };
+    Ok(PngFrame { width: info.width, height: info.height, channels, narrow, wide })
+}
+
+/// One episode, decoded as far as the statistics and video need.
+struct EpisodeWork<'a> {
+    entry: &'a EpisodeEntry,
+    rows: std::ops::Range<usize>,
+}
+
+struct Shape {
+    width: u32,
+    height: u32,
+}
+
+/// Writes the LeRobot dataset of the (verified) version in `dataset_dir` into the empty folder `dest`.
+pub fn write_lerobot(
+    dataset_dir: &Path,
+    dest: &Path,
+    params: &LeRobotParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<ExportSummary> {
+    params.validate().map_err(ExportError::Params)?;
+    let dj = dataset_dir.join("dataset.json");
+    let bytes = std::fs::read(&dj).map_err(io_err(&dj))?;
+    let m: DatasetManifest = serde_json::from_slice(&bytes)
+        .map_err(|e| ExportError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
+    if m.episodes.is_empty() {
+        return Err(ExportError::Dataset { path: dj, reason: "the version has no episodes".into() });
+    }
+    let mut order: Vec<&EpisodeEntry> = m.episodes.iter().collect();
+    order.sort_by(|a, b| (split_rank(&a.split), &a.file, a.row_start).cmp(&(split_rank(&b.split), &b.file, b.row_start)));
+    let fps = match params.fps {
+        Some(f) => f,
+        None => camera_fps(&order)
+            .ok_or_else(|| ExportError::Dataset { path: dj.clone(), reason: "cannot tell the frame rate (give --fps)".into() })?,
+    };
+    let video = params.images == ImageStorage::Video;
+    if video {
+        crate::video::check_ffmpeg(&params.video)?;
+    }
+    let depth = params.depth && order.iter().all(|e| e.has_depth);
+    let total_frames: u64 = order.iter().map(|e| e.length).sum();
+
+    // Splits as episode ranges: the order puts each split's episodes together.
+    let mut splits: Vec<(String, String)> = vec![];
+    let mut at = 0u64;
+    for name in SPLIT_ORDER {
+        let n = order.iter().filter(|e| e.split == name).count() as u64;
+        if n > 0 {
+            splits.push((name.to_string(), format!("{at}:{}", at + n)));
+            at += n;
+        }
+    }
+
+    // The first frame gives the image size.
+    let first = order[0];
+    let first_rows = read_shard(&dataset_dir.join(&first.file))?;
+    let probe = first_rows
+        .color
+        .get(first.row_start as usize)
+        .ok_or_else(|| ExportError::Episode { key: first.key.clone(), file: first.file.clone(), reason: "no rows".into() })
+        .and_then(|b| {
+            decode_png(b).map_err(|reason| ExportError::Episode { key: first.key.clone(), file: first.file.clone(), reason })
+        })?;
+    let shape = Shape { width: probe.width, height: probe.height };
+    drop(first_rows);
+
+    let names: Vec<String> = surgforge_contract::STATE_NAMES.iter().map(|s| s.to_string()).collect();
+    let vector = |n: &[String]| Feature { dtype: "float32".into(), shape: vec![16], names: Some(n.to_vec()), info: None };
+    let image_names = Some(vec!["height".to_string(), "width".to_string(), "channels".to_string()]);
+    let dq = DepthQuantizer::from_params(&params.video);
+    let mut features: Vec<(String, Feature)> =
+        vec![("observation.state".into(), vector(&names)), ("action".into(), vector(&names))];
+    let (h, w) = (shape.height as usize, shape.width as usize);
+    let v = &params.video;
+    features.push((
+        COLOR_KEY.into(),
+        Feature {
+            dtype: if video { "video" } else { "image" }.into(),
+            shape: vec![h, w, 3],
+            names: image_names.clone(),
+            info: video.then(|| {
+                Ordered(vec![
+                    ("video.height".into(), json!(h)),
+                    ("video.width".into(), json!(w)),
+                    ("video.codec".into(), json!(codec_name(&v.vcodec))),
+                    ("video.pix_fmt".into(), json!(v.pix_fmt)),
+                    ("video.is_depth_map".into(), json!(false)),
+                    ("video.fps".into(), json!(fps)),
+                    ("video.channels".into(), json!(3)),
+                    ("has_audio".into(), json!(false)),
+                ])
+            }),
+        },
+    ));
+    if depth {
+        features.push((
+            DEPTH_KEY.into(),
+            Feature {
+                dtype: if video { "video" } else { "image" }.into(),
+                shape: vec![h, w, 1],
+                names: image_names,
+                info: video.then(|| {
+                    Ordered(vec![
+                        ("video.height".into(), json!(h)),
+                        ("video.width".into(), json!(w)),
+                        ("video.codec".into(), json!(codec_name(&v.depth_vcodec))),
+                        ("video.pix_fmt".into(), json!(v.depth_pix_fmt)),
+                        ("video.fps".into(), json!(fps)),
+                        ("video.channels".into(), json!(1)),
+                        ("has_audio".into(), json!(false)),
+                        ("video.g".into(), json!(v.g)),
+                        ("video.crf".into(), json!(v.crf)),
+                        ("video.preset".into(), Value::Null),
+                        ("video.fast_decode".into(), json!(0)),
+                        ("video.video_backend".into(), json!("pyav")),
+                        ("video.extra_options".into(), json!({})),
+                        ("video.depth_min".into(), json!(v.depth_min_m)),
+                        ("video.depth_max".into(), json!(v.depth_max_m)),
+                        ("video.shift".into(), json!(v.depth_shift_m)),
+                        ("video.use_log".into(), json!(v.depth_use_log)),
+                        ("video.is_depth_map".into(), json!(true)),
+                        ("is_depth_map".into(), json!(true)),
+                    ])
+                }),
+            },
+        ));
+    }
+    features.push((CLOCK_KEY.into(), Feature::scalar("int64")));
+    features.extend(info::default_features());
+    let schema = tables::data_schema(&features);
+    let video_keys: Vec<String> = features.iter().filter(|(_, f)| f.dtype == "video").map(|(k, _)| k.clone()).collect();
+
+    // Data files: a new one when this episode would take the current one past the size cap.
+    let cap = params.data_files_size_in_mb * 1024 * 1024;
+    let vcap = params.video_files_size_in_mb * 1024 * 1024;
+    let mut data: Option<(u64, ArrowWriter<std::fs::File>, PathBuf)> = None;
+    let mut data_file_no = 0u64;
+    let mut written_files: Vec<String> = vec![];
+    let mut encoders: Vec<Option<(u64, Encoder)>> = video_keys.iter().map(|_| None).collect();
+    let mut video_file_no = vec![0u64; video_keys.len()];
+    let chunk_of = |n: u64| (n / params.chunks_size, n % params.chunks_size);
+
+    let mut episode_rows: Vec<EpisodeRow> = vec![];
+    // Every numeric value, per feature and channel, for the exact dataset statistics.
+    let numeric_features = ["observation.state", "action", CLOCK_KEY, "timestamp", "frame_index", "episode_index", "index", "task_index"];
+    let mut all_values: Vec<Vec<Vec<f64>>> =
+        numeric_features.iter().map(|f| vec![vec![]; if f.contains('.') || *f == "action" { 16 } else { 1 }]).collect();
+    let mut color_hist = Histogram::new(3, 256, 1.0 / 255.0);
+    let mut depth_hist = Histogram::new(1, 65536, 1.0);
+    let mut max_offset = 0f64;
+    let mut index = 0i64;
+    let mut done = 0u64;
+
+    let mut i = 0;
+    while i < order.len() {
+        let file = &order[i].file;
+        let j = order[i..].iter().position(|e| &e.file != file).map_or(order.len(), |k| i + k);
+        let rows: ShardRows = read_shard(&dataset_dir.join(file))?;
+        let work: Vec<EpisodeWork> = order[i..j]
+            .iter()
+            .map(|e| EpisodeWork { entry: e, rows: e.row_start as usize..(e.row_start + e.length) as usize })
+            .collect();
+        for wk in &work {
+            let e = wk.entry;
+            let bad = |reason: String| ExportError::Episode { key: e.key.clone(), file: e.file.clone(), reason };
+            if wk.rows.end > rows.episode_index.len() {
+                return Err(bad(format!("rows {:?} past the shard's {} rows", wk.rows, rows.episode_index.len())));
+            }
+            if rows.episode_index[wk.rows.clone()].iter().any(|&x| x != e.episode_index) {
+                return Err(bad("the shard's episode_index column disagrees with dataset.json".into()));
+            }
+            let ep = episode_rows.len() as i64;
+            let n = wk.rows.len();
+            let t0 = rows.timestamp_ns[wk.rows.start];
+            for (f, r) in wk.rows.clone().enumerate() {
+                let off = ((rows.timestamp_ns[r] - t0) as f64 * 1e-9 - f as f64 / fps as f64).abs();
+                max_offset = max_offset.max(off);
+            }
+            // Decode every frame (in parallel) for the image statistics and the video encoders.
+            let decoded: Vec<(PngFrame, Option<PngFrame>)> = wk
+                .rows
+                .clone()
+                .into_par_iter()
+                .map(|r| -> std::result::Result<_, String> {
+                    let c = decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - wk.rows.start))?;
+                    if (c.width, c.height, c.channels, c.narrow.is_empty()) != (shape.width, shape.height, 3, false) {
+                        return Err(format!(
+                            "frame {}: colour is {}×{}×{} (the export's first frame is {}×{} RGB, 8-bit)",
+                            r - wk.rows.start,
+                            c.width,
+                            c.height,
+                            c.channels,
+                            shape.width,
+                            shape.height
+                        ));
+                    }
+                    let d = if depth {
+                        let bytes = rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - wk.rows.start))?;
+                        let d = decode_png(bytes).map_err(|e| format!("frame {}: depth: {e}", r - wk.rows.start))?;
+                        if (d.width, d.height, d.channels, d.wide.is_empty()) != (shape.width, shape.height, 1, false) {
+                            return Err(format!("frame {}: depth is not {}×{} 16-bit grey", r - wk.rows.start, shape.width, shape.height));
+                        }
+                        Some(d)
+                    } else {
+                        None
+                    };
+                    Ok((c, d))
+                })
+                .collect::<std::result::Result<_, _>>()
+                .map_err(bad)?;
+            let mut ch = Histogram::new(3, 256, 1.0 / 255.0);
+            let mut dh = Histogram::new(1, 65536, 1.0);
+            for (c, d) in &decoded {
+                ch.add_frame(c.narrow.iter().map(|&x| x as usize));
+                if let Some(d) = d {
+                    dh.add_frame(d.wide.iter().map(|&x| x as usize));
+                }
+            }
+            color_hist.merge(&ch);
+            if depth {
+                depth_hist.merge(&dh);
+            }
+
+            // Frames → data file.
+            let ep_bytes: u64 = wk.rows.clone().map(|r| 200 + if video { 0 } else { rows.color[r].len() as u64 + rows.depth[r].as_ref().map_or(0, |d| d.len() as u64) }).sum();
+            let need_new = match &data {
+                None => true,
+                Some((_, wr, _)) => wr.bytes_written() as u64 + wr.in_progress_size() as u64 + ep_bytes >= cap,
+            };
+            if need_new {
+                if let Some((_, wr, path)) = data.take() {
+                    wr.close().map_err(|e| ExportError::Parquet { path: path.clone(), reason: e.to_string() })?;
+                    data_file_no += 1;
+                }
+                let (c, f) = chunk_of(data_file_no);
+                let rel = info::data_file(c, f);
+                let path = dest.join(&rel);
+                std::fs::create_dir_all(path.parent().unwrap_or(dest)).map_err(io_err(dest))?;
+                let file = std::fs::File::create(&path).map_err(io_err(&path))?;
+                let wr = tables::writer(file, schema.clone()).map_err(|reason| ExportError::Parquet { path: path.clone(), reason })?;
+                written_files.push(rel);
+                data = Some((data_file_no, wr, path));
+            }
+            let Some((file_no, wr, path)) = data.as_mut() else { unreachable!() };
+            let frame_paths: Vec<String> = (0..n).map(|f| format!("frame-{f:06}.png")).collect();
+            let timestamps: Vec<f32> = (0..n).map(|f| (f as f64 / fps as f64) as f32).collect();
+            let mut cols = vec![
+                Column::Vector(rows.state[wk.rows.clone()].iter().flatten().copied().collect(), 16),
+                Column::Vector(rows.action[wk.rows.clone()].iter().flatten().copied().collect(), 16),
+            ];
+            if !video {
+                cols.push(Column::Images(rows.color[wk.rows.clone()].to_vec(), frame_paths.clone()));
+                if depth {
+                    cols.push(Column::Images(
+                        wk.rows.clone().map(|r| rows.depth[r].clone().unwrap_or_default()).collect(),
+                        frame_paths,
+                    ));
+                }
+            }
+            cols.push(Column::I64(rows.timestamp_ns[wk.rows.clone()].to_vec()));
+            cols.push(Column::F32(timestamps.clone()));
+            cols.push(Column::I64((0..n as i64).collect()));
+            cols.push(Column::I64(vec![ep; n]));
+            cols.push(Column::I64((index..index + n as i64).collect()));
+            cols.push(Column::I64(vec![0; n]));
+            let batch = tables::batch(&schema, cols).map_err(|reason| ExportError::Parquet { path: path.clone(), reason })?;
+            wr.write(&batch).map_err(|e| ExportError::Parquet { path: path.clone(), reason: e.to_string() })?;
+            wr.flush().map_err(|e| ExportError::Parquet { path: path.clone(), reason: e.to_string() })?;
+            let data_file_index = *file_no;
+
+            // Frames → video files.
+            let mut videos = vec![];
+            for (k, key) in video_keys.iter().enumerate() {
+                let kind = if key == DEPTH_KEY { VideoKind::Depth } else { VideoKind::Color };
+                let est: u64 = wk
+                    .rows
+                    .clone()
+                    .map(|r| if kind == VideoKind::Depth { rows.depth[r].as_ref().map_or(0, |d| d.len() as u64) } else { rows.color[r].len() as u64 } / 4)
+                    .sum();
+                let rollover = match &encoders[k] {
+                    None => true,
+                    Some((_, enc)) => std::fs::metadata(&enc.path).map_or(0, |m| m.len()) + est >= vcap,
+                };
+                if rollover {
+                    if let Some((_, enc)) = encoders[k].take() {
+                        enc.finish()?;
+                        video_file_no[k] += 1;
+                    }
+                    let (c, f) = chunk_of(video_file_no[k]);
+                    let rel = info::video_file(key, c, f);
+                    let enc = Encoder::start(&params.video, kind, &dest.join(&rel), shape.width, shape.height, fps)?;
+                    written_files.push(rel);
+                    encoders[k] = Some((video_file_no[k], enc));
+                }
+                let Some((file_no, enc)) = encoders[k].as_mut() else { unreachable!() };
+                let from = enc.frames as f64 / fps as f64;
+                for (c, d) in &decoded {
+                    match (kind, d) {
+                        (VideoKind::Color, _) => enc.push(&c.narrow)?,
+                        (VideoKind::Depth, Some(d)) => {
+                            let px: Vec<u8> = d.wide.iter().flat_map(|&mm| dq.quantize(mm).to_le_bytes()).collect();
+                            enc.push(&px)?
+                        }
+                        (VideoKind::Depth, None) => unreachable!("depth is decoded whenever it is exported"),
+                    }
+                }
+                let (c, f) = chunk_of(*file_no);
+                let _ = f;
+                videos.push((c as i64, (*file_no % params.chunks_size) as i64, from, from + n as f64 / fps as f64));
+            }
+
+            // Statistics: the episode's, and its values for the dataset's.
+            let state_cols = |v: &[[f32; 16]]| -> Vec<Vec<f64>> { (0..16).map(|k| v.iter().map(|s| s[k] as f64).collect()).collect() };
+            let per_feature: Vec<Vec<Vec<f64>>> = vec![
+                state_cols(&rows.state[wk.rows.clone()]),
+                state_cols(&rows.action[wk.rows.clone()]),
+                vec![rows.timestamp_ns[wk.rows.clone()].iter().map(|&t| t as f64).collect()],
+                vec![timestamps.iter().map(|&t| t as f64).collect()],
+                vec![(0..n).map(|f| f as f64).collect()],
+                vec![vec![ep as f64; n]],
+                vec![(index..index + n as i64).map(|x| x as f64).collect()],
+                vec![vec![0.0; n]],
+            ];
+            let mut ep_stats: Vec<Stats> = vec![];
+            for (name, _) in &features {
+                let s = match name.as_str() {
+                    COLOR_KEY => ch.stats(),
+                    DEPTH_KEY => dh.stats(),
+                    other => {
+                        let k = numeric_features.iter().position(|f| *f == other).unwrap_or(0);
+                        let integer = !matches!(other, "observation.state" | "action" | "timestamp");
+                        stats::numeric(&per_feature[k], integer)
+                    }
+                };
+                ep_stats.push(s);
+            }
+            for (k, cols) in per_feature.into_iter().enumerate() {
+                for (c, v) in cols.into_iter().enumerate() {
+                    all_values[k][c].extend(v);
+                }
+            }
+            episode_rows.push(EpisodeRow {
+                episode_index: ep,
+                length: n as i64,
+                data_chunk: chunk_of(data_file_index).0 as i64,
+                data_file: chunk_of(data_file_index).1 as i64,
+                from_index: index,
+                to_index: index + n as i64,
+                videos,
+                stats: ep_stats,
+                ours_str: vec![e.patient_id.clone(), e.scene_id.clone(), e.episode_id.clone(), e.split.clone(), e.key.clone()],
+                ours_int: vec![e.episode_index, e.first_timestamp_ns, e.last_timestamp_ns],
+            });
+            index += n as i64;
+            done += n as u64;
+            progress(done, total_frames);
+        }
+        i = j;
+    }
+    if let Some((_, wr, path)) = data.take() {
+        wr.close().map_err(|e| ExportError::Parquet { path: path.clone(), reason: e.to_string() })?;
+    }
+    for enc in encoders.into_iter().flatten() {
+        enc.1.finish()?;
+    }
+
+    // meta/: episodes, tasks, stats, info.
+    let feature_names: Vec<String> = features.iter().map(|(k, _)| k.clone()).collect();
+    let write_meta = |rel: &str, bytes: &[u8]| -> Result<()> {
+        let p = dest.join(rel);
+        std::fs::create_dir_all(p.parent().unwrap_or(dest)).map_err(io_err(dest))?;
+        std::fs::write(&p, bytes).map_err(io_err(&p))
+    };
+    let perr = |rel: &str| {
+        let p = dest.join(rel);
+        move |reason: String| ExportError::Parquet { path: p, reason }
+    };
+    let ep_rel = info::episodes_file(0, 0);
+    let ep_batch = tables::episodes_batch(&episode_rows, &params.task, &feature_names, &video_keys).map_err(perr(&ep_rel))?;
+    write_meta(&ep_rel, &tables::table_bytes(&ep_batch).map_err(perr(&ep_rel))?)?;
+    let tasks = tables::tasks_batch(std::slice::from_ref(&params.task)).map_err(perr(info::TASKS_PATH))?;
+    write_meta(info::TASKS_PATH, &tables::table_bytes(&tasks).map_err(perr(info::TASKS_PATH))?)?;
+    let mut stats_json: Vec<(String, Value)> = vec![];
+    for (name, _) in &features {
+        let s = match name.as_str() {
+            COLOR_KEY => color_hist.stats(),
+            DEPTH_KEY => depth_hist.stats(),
+            other => {
+                let k = numeric_features.iter().position(|f| *f == other).unwrap_or(0);
+                stats::numeric(&all_values[k], !matches!(other, "observation.state" | "action" | "timestamp"))
+            }
+        };
+        stats_json.push((name.clone(), Value::Object(s.entries().into_iter().map(|(k, v)| (k.to_string(), v)).collect())));
+    }
+    write_meta(info::STATS_PATH, &info::to_json4(&Ordered(stats_json)))?;
+    let info = Info {
+        codebase_version: info::CODEBASE_VERSION.into(),
+        robot_type: Some(params.robot_type.clone()),
+        total_episodes: episode_rows.len() as u64,
+        total_frames,
+        total_tasks: 1,
+        chunks_size: params.chunks_size,
+        data_files_size_in_mb: params.data_files_size_in_mb,
+        video_files_size_in_mb: params.video_files_size_in_mb,
+        fps,
+        splits: Ordered(splits.clone()),
+        data_path: info::DATA_PATH.into(),
+        video_path: video.then(|| info::VIDEO_PATH.to_string()),
+        features: Ordered(features),
+        surgforge: Some(json!({
+            "dataset": m.name,
+            "version": m.version,
+            "dataset_json_sha256": surgforge_shard::input::sha256_hex(&bytes),
+            "position_unit": "mm",
+            "orientation": "quaternion xyzw",
+            "depth_unit": if depth { if video { "quantised (video.depth_* keys), mm when dequantised" } else { "mm (16-bit PNG)" } } else { "none" },
+            "timestamp_ns": "camera clock of each frame, ns",
+            "episodes_columns": "meta/episodes/*: surgforge/patient_id, scene_id, episode_id, split, key, source_episode_index, first_timestamp_ns, last_timestamp_ns",
+            "params": params,
+        })),
+    };
+    write_meta(info::INFO_PATH, &info::to_json4(&info))?;
+    written_files.extend([ep_rel, info::TASKS_PATH.to_string(), info::STATS_PATH.to_string(), info::INFO_PATH.to_string()]);
+    written_files.sort();
+    let mut total = 0;
+    for f in &written_files {
+        let p = dest.join(f);
+        total += std::fs::metadata(&p).map_err(io_err(&p))?.len();
+    }
+    Ok(ExportSummary {
+        out: dest.to_path_buf(),
+        dataset: m.name.clone(),
+        version: m.version.clone(),
+        fps,
+        episodes: episode_rows.len() as u64,
+        frames: total_frames,
+        images: params.images,
+        depth,
+        splits,
+        files: written_files,
+        bytes: total,
+        max_clock_offset_s: max_offset,
+    })
+}
+
+/// The codec's name as LeRobot's probe reports it.
+fn codec_name(encoder: &str) -> &str {
+    match encoder {
+        "libsvtav1" | "libaom-av1" | "librav1e" => "av1",
+        "libx264" => "h264",
+        "libx265" => "hevc",
+        other => other,
+    }
+}
+
+/// Exports the dataset version in `dataset_dir` to `out` (verified first; written beside `out`, then
+/// renamed in). An `out` that holds an earlier export (meta/info.json) is replaced; any other
+/// non-empty `out` is refused.
+pub fn export_lerobot(
+    dataset_dir: &Path,
+    out: &Path,
+    params: &LeRobotParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<ExportSummary> {
+    let problems = surgforge_shard::verify(dataset_dir);
+    if !problems.is_empty() {
+        let list: Vec<String> = problems.iter().take(5).map(|p| p.to_string()).collect();
+        return Err(ExportError::Dataset {
+            path: dataset_dir.to_path_buf(),
+            reason: format!("does not verify ({} problems): {}", problems.len(), list.join("; ")),
+        });
+    }
+    if out.exists() {
+        let empty = std::fs::read_dir(out).map_err(io_err(out))?.next().is_none();
+        if !empty && !out.join(info::INFO_PATH).is_file() {
+            return Err(ExportError::Params(format!(
+                "{} exists and is not a LeRobot dataset; give an empty or new folder",
+                out.display()
+            )));
+        }
+    }
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "lerobot".into());
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
+    let mut summary = match write_lerobot(dataset_dir, &tmp, params, progress) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    if out.exists() {
+        std::fs::remove_dir_all(out).map_err(io_err(out))?;
+    }
+    std::fs::rename(&tmp, out).map_err(io_err(out))?;
+    summary.out = out.to_path_buf();
+    Ok(summary)
+}
