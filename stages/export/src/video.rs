@@ -125,7 +125,8 @@ impl Encoder {
             args.extend(["-preset".into(), v.preset.to_string()]);
         }
         if codec == "libx265" {
-            args.extend(["-x265-params".into(), "log-level=error".into()]);
+            // No B-frames: frame k keeps pts k / fps with no reordering delay (LeRobot seeks by timestamp).
+            args.extend(["-x265-params".into(), "log-level=error:bframes=0".into()]);
         }
         args.extend(["-r".into(), rate, "-an".into(), "-map_metadata".into(), "-1".into()]);
         args.extend(["-fflags".into(), "+bitexact".into(), "-movflags".into(), "+faststart".into(), "-f".into(), "mp4".into()]);
