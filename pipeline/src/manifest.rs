@@ -38,6 +38,28 @@ struct RawManifest {
     patients: Vec<RawPatient>,
     #[serde(default)]
     patient_sets: Vec<RawPatientSet>,
+    /// What `pipeline release` packages besides the dataset itself.
+    #[serde(default)]
+    release: Release,
+}
+
+/// `[release]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Release {
+    /// Other forms of the data, each in a folder of the release: `lerobot` (a LeRobot v3.0 dataset).
+    #[serde(default)]
+    pub formats: Vec<ReleaseFormatName>,
+    /// The LeRobot export's parameters (`images = "parquet"` or `"video"`, `depth`, `fps`, `task`, …).
+    #[serde(default)]
+    pub lerobot: surgforge_export::LeRobotParams,
+}
+
+/// A `[release] formats` entry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ReleaseFormatName {
+    Lerobot,
 }
 
 /// `[dataset]`.
@@ -215,6 +237,8 @@ pub struct Manifest {
     pub patients: Vec<Patient>,
     /// The output root: `dataset.out`, or `build/<name>` beside the manifest.
     pub out: PathBuf,
+    /// `[release]`.
+    pub release: Release,
 }
 
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
@@ -367,6 +391,7 @@ impl Manifest {
             stages,
             patients,
             out,
+            release: raw.release,
         })
     }
 

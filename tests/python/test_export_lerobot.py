@@ -165,3 +165,31 @@ def test_video_without_ffmpeg_is_a_clear_error(built, pipeline_bin, tmp_path):
     )
     assert r.returncode == 1 and "ffmpeg" in r.stderr and "--images parquet" in r.stderr, r.stderr
     assert not out.exists()
+
+
+def test_release_carries_the_lerobot_export(built, pipeline_bin, export, tmp_path):
+    """manifests/sample.toml asks for `[release] formats = ["lerobot"]`: the release holds lerobot/, byte
+    for byte the export, listed in SHA256SUMS; it verifies, a flipped byte in it is found, and a second
+    release is a no-op."""
+    out, _ = export
+    m = built / "manifests/sample.toml"
+    r = run(pipeline_bin, "release", "--manifest", m, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    release = built / "build/sample/releases/sample-0.1.0"
+    assert tree(release / "lerobot") == tree(out)
+    sums = (release / "SHA256SUMS").read_text()
+    assert "  lerobot/meta/info.json\n" in sums and "  lerobot/data/chunk-000/file-000.parquet\n" in sums
+    assert "## Also in this release: `lerobot/`" in (release / "README.md").read_text()
+    assert run(pipeline_bin, "verify", release).returncode == 0
+    r = run(pipeline_bin, "release", "--manifest", m, "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["unchanged"] is True, r.stdout + r.stderr
+    import shutil
+
+    copy = tmp_path / "rel"
+    shutil.copytree(release, copy)
+    f = copy / "lerobot/meta/stats.json"
+    b = bytearray(f.read_bytes())
+    b[10] ^= 1
+    f.write_bytes(bytes(b))
+    r = run(pipeline_bin, "verify", copy)
+    assert r.returncode == 1 and "lerobot/meta/stats.json" in r.stderr, r.stdout + r.stderr

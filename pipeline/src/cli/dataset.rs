@@ -17,7 +17,20 @@ pub fn release(manifest: &Path, allow_missing: bool, json: bool) -> anyhow::Resu
         );
         return Ok(ExitCode::from(1));
     }
-    match surgforge_shard::release(&dir, &manifest.out.join("releases"), allow_missing) {
+    if let Err(e) = manifest.release.lerobot.validate() {
+        eprintln!("error: {}: [release.lerobot]: {e}", manifest.path.display());
+        return Ok(ExitCode::from(2));
+    }
+    let lerobot = surgforge_export::LeRobotRelease { params: manifest.release.lerobot.clone() };
+    let formats: Vec<&dyn surgforge_shard::ReleaseFormat> = manifest
+        .release
+        .formats
+        .iter()
+        .map(|f| match f {
+            crate::manifest::ReleaseFormatName::Lerobot => &lerobot as &dyn surgforge_shard::ReleaseFormat,
+        })
+        .collect();
+    match surgforge_shard::release(&dir, &manifest.out.join("releases"), allow_missing, &formats) {
         Ok(summary) => {
             if json {
                 println!("{}", serde_json::to_string_pretty(&summary)?);

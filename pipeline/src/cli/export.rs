@@ -63,8 +63,18 @@ pub enum ExportCommand {
 }
 
 pub fn command(cmd: ExportCommand) -> anyhow::Result<ExitCode> {
-    let ExportCommand::Lerobot { dataset, out, images, no_depth, fps, task, robot_type, data_file_mb, video_file_mb, json } =
-        cmd;
+    let ExportCommand::Lerobot {
+        dataset,
+        out,
+        images,
+        no_depth,
+        fps,
+        task,
+        robot_type,
+        data_file_mb,
+        video_file_mb,
+        json,
+    } = cmd;
     let mut p = LeRobotParams {
         images: match images {
             Images::Parquet => ImageStorage::Parquet,

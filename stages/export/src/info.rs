@@ -175,6 +175,9 @@ mod tests {
         assert_eq!(back, info);
         assert_eq!(back.split_range("test"), Some(2..3));
         assert_eq!(data_file(0, 12), "data/chunk-000/file-012.parquet");
-        assert_eq!(video_file("observation.images.color", 1, 0), "videos/observation.images.color/chunk-001/file-000.mp4");
+        assert_eq!(
+            video_file("observation.images.color", 1, 0),
+            "videos/observation.images.color/chunk-001/file-000.mp4"
+        );
     }
 }

@@ -15,4 +15,4 @@ pub mod write;
 
 pub use error::{ExportError, Result};
 pub use params::{ImageStorage, LeRobotParams, VideoParams};
-pub use write::{ExportSummary, export_lerobot, write_lerobot};
+pub use write::{ExportSummary, LeRobotRelease, export_lerobot, write_lerobot};

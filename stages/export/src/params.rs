@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Where the frames go.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageStorage {
     /// Image features inside the data parquet files (LeRobot's `dtype: "image"`): the PNG bytes of the
@@ -17,7 +17,7 @@ pub enum ImageStorage {
 
 /// The video encoder's settings; the defaults are LeRobot's (`encode_video_frames`: libsvtav1,
 /// yuv420p, g = 2, crf = 30, preset 12).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct VideoParams {
     pub vcodec: String,
@@ -57,7 +57,7 @@ impl Default for VideoParams {
 }
 
 /// The export's parameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LeRobotParams {
     pub images: ImageStorage,

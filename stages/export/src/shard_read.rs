@@ -41,9 +41,7 @@ fn blobs(col: &StructArray, path: &Path, what: &str) -> Result<Vec<Option<Vec<u8
         .column_by_name("bytes")
         .and_then(|c| c.as_binary_opt::<i32>())
         .ok_or_else(|| perr(path, format!("{what} has no binary `bytes` field")))?;
-    Ok((0..col.len())
-        .map(|i| (col.is_valid(i) && bytes.is_valid(i)).then(|| bytes.value(i).to_vec()))
-        .collect())
+    Ok((0..col.len()).map(|i| (col.is_valid(i) && bytes.is_valid(i)).then(|| bytes.value(i).to_vec())).collect())
 }
 
 fn list16(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<[f32; 16]>> {

@@ -5,9 +5,7 @@ use std::collections::HashMap;
 use std::io::Write;
 use std::sync::Arc;
 
-use arrow_array::builder::{
-    BinaryBuilder, Float64Builder, Int64Builder, ListBuilder, StringBuilder,
-};
+use arrow_array::builder::{BinaryBuilder, Float64Builder, Int64Builder, ListBuilder, StringBuilder};
 use arrow_array::{
     ArrayRef, FixedSizeListArray, Float32Array, Int64Array, LargeStringArray, RecordBatch, StringArray, StructArray,
 };
@@ -133,8 +131,13 @@ pub(crate) fn batch(schema: &SchemaRef, columns: Vec<Column>) -> Result<RecordBa
                 Column::F32(v) => Arc::new(Float32Array::from(v)),
                 Column::I64(v) => Arc::new(Int64Array::from(v)),
                 Column::Vector(v, n) => Arc::new(
-                    FixedSizeListArray::try_new(element(DataType::Float32), n as i32, Arc::new(Float32Array::from(v)), None)
-                        .map_err(|e| e.to_string())?,
+                    FixedSizeListArray::try_new(
+                        element(DataType::Float32),
+                        n as i32,
+                        Arc::new(Float32Array::from(v)),
+                        None,
+                    )
+                    .map_err(|e| e.to_string())?,
                 ),
                 Column::Images(bytes, paths) => {
                     let mut b = BinaryBuilder::with_capacity(bytes.len(), bytes.iter().map(Vec::len).sum());
@@ -191,7 +194,8 @@ pub(crate) fn episodes_batch(
         fields.push(Field::new(name, a.data_type().clone(), true));
         arrays.push(a);
     };
-    let int_col = |f: &dyn Fn(&EpisodeRow) -> i64| -> ArrayRef { Arc::new(Int64Array::from_iter_values(rows.iter().map(f))) };
+    let int_col =
+        |f: &dyn Fn(&EpisodeRow) -> i64| -> ArrayRef { Arc::new(Int64Array::from_iter_values(rows.iter().map(f))) };
     push("episode_index".into(), int_col(&|r| r.episode_index));
     let mut tasks = ListBuilder::new(StringBuilder::new()).with_field(element(DataType::Utf8));
     for _ in rows {
@@ -295,7 +299,10 @@ pub(crate) fn tasks_batch(tasks: &[String]) -> Result<RecordBatch, String> {
         "pandas_version": "2.2.3"
     });
     let schema = Schema::new_with_metadata(
-        vec![Field::new("task_index", DataType::Int64, true), Field::new("__index_level_0__", DataType::LargeUtf8, true)],
+        vec![
+            Field::new("task_index", DataType::Int64, true),
+            Field::new("__index_level_0__", DataType::LargeUtf8, true),
+        ],
         HashMap::from([("pandas".to_string(), pandas.to_string())]),
     );
     RecordBatch::try_new(

@@ -92,7 +92,10 @@ pub fn check_ffmpeg(v: &VideoParams) -> Result<()> {
     let text = String::from_utf8_lossy(&out.stdout);
     for codec in [&v.vcodec, &v.depth_vcodec] {
         if !text.split_whitespace().any(|w| w == codec.as_str()) {
-            return Err(ExportError::Video(format!("`{}` has no `{codec}` encoder (see `ffmpeg -encoders`)", v.ffmpeg)));
+            return Err(ExportError::Video(format!(
+                "`{}` has no `{codec}` encoder (see `ffmpeg -encoders`)",
+                v.ffmpeg
+            )));
         }
     }
     Ok(())
@@ -114,10 +117,11 @@ impl Encoder {
             VideoKind::Color => ("rgb24", v.vcodec.as_str(), v.pix_fmt.as_str()),
             VideoKind::Depth => ("gray12le", v.depth_vcodec.as_str(), v.depth_pix_fmt.as_str()),
         };
-        let mut args: Vec<String> = ["-hide_banner", "-nostdin", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", in_fmt, "-s"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        let mut args: Vec<String> =
+            ["-hide_banner", "-nostdin", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", in_fmt, "-s"]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
         args.extend([size, "-framerate".into(), rate.clone(), "-i".into(), "pipe:0".into()]);
         args.extend(["-c:v".into(), codec.into(), "-pix_fmt".into(), pix_fmt.into()]);
         args.extend(["-g".into(), v.g.to_string(), "-crf".into(), v.crf.to_string()]);
@@ -129,7 +133,14 @@ impl Encoder {
             args.extend(["-x265-params".into(), "log-level=error:bframes=0".into()]);
         }
         args.extend(["-r".into(), rate, "-an".into(), "-map_metadata".into(), "-1".into()]);
-        args.extend(["-fflags".into(), "+bitexact".into(), "-movflags".into(), "+faststart".into(), "-f".into(), "mp4".into()]);
+        args.extend([
+            "-fflags".into(),
+            "+bitexact".into(),
+            "-movflags".into(),
+            "+faststart".into(),
+            "-f".into(),
+            "mp4".into(),
+        ]);
         args.push(path.display().to_string());
         let child = Command::new(&v.ffmpeg)
             .args(&args)
@@ -147,7 +158,10 @@ impl Encoder {
         debug_assert!(pixels.len() % (self.width * self.height) as usize == 0);
         if let Err(e) = stdin.write_all(pixels) {
             let detail = self.finish_err();
-            return Err(ExportError::Video(format!("{}: writing frames to ffmpeg: {e}; {detail}", self.path.display())));
+            return Err(ExportError::Video(format!(
+                "{}: writing frames to ffmpeg: {e}; {detail}",
+                self.path.display()
+            )));
         }
         self.frames += 1;
         Ok(())

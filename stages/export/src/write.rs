@@ -112,11 +112,15 @@ pub fn write_lerobot(
         return Err(ExportError::Dataset { path: dj, reason: "the version has no episodes".into() });
     }
     let mut order: Vec<&EpisodeEntry> = m.episodes.iter().collect();
-    order.sort_by(|a, b| (split_rank(&a.split), &a.file, a.row_start).cmp(&(split_rank(&b.split), &b.file, b.row_start)));
+    order.sort_by(|a, b| {
+        (split_rank(&a.split), &a.file, a.row_start).cmp(&(split_rank(&b.split), &b.file, b.row_start))
+    });
     let fps = match params.fps {
         Some(f) => f,
-        None => camera_fps(&order)
-            .ok_or_else(|| ExportError::Dataset { path: dj.clone(), reason: "cannot tell the frame rate (give --fps)".into() })?,
+        None => camera_fps(&order).ok_or_else(|| ExportError::Dataset {
+            path: dj.clone(),
+            reason: "cannot tell the frame rate (give --fps)".into(),
+        })?,
     };
     let video = params.images == ImageStorage::Video;
     if video {
@@ -142,15 +146,24 @@ pub fn write_lerobot(
     let probe = first_rows
         .color
         .get(first.row_start as usize)
-        .ok_or_else(|| ExportError::Episode { key: first.key.clone(), file: first.file.clone(), reason: "no rows".into() })
+        .ok_or_else(|| ExportError::Episode {
+            key: first.key.clone(),
+            file: first.file.clone(),
+            reason: "no rows".into(),
+        })
         .and_then(|b| {
-            decode_png(b).map_err(|reason| ExportError::Episode { key: first.key.clone(), file: first.file.clone(), reason })
+            decode_png(b).map_err(|reason| ExportError::Episode {
+                key: first.key.clone(),
+                file: first.file.clone(),
+                reason,
+            })
         })?;
     let shape = Shape { width: probe.width, height: probe.height };
     drop(first_rows);
 
     let names: Vec<String> = surgforge_contract::STATE_NAMES.iter().map(|s| s.to_string()).collect();
-    let vector = |n: &[String]| Feature { dtype: "float32".into(), shape: vec![16], names: Some(n.to_vec()), info: None };
+    let vector =
+        |n: &[String]| Feature { dtype: "float32".into(), shape: vec![16], names: Some(n.to_vec()), info: None };
     let image_names = Some(vec!["height".to_string(), "width".to_string(), "channels".to_string()]);
     let dq = DepthQuantizer::from_params(&params.video);
     let mut features: Vec<(String, Feature)> =
@@ -227,7 +240,8 @@ pub fn write_lerobot(
 
     let mut episode_rows: Vec<EpisodeRow> = vec![];
     // Every numeric value, per feature and channel, for the exact dataset statistics.
-    let numeric_features = ["observation.state", "action", CLOCK_KEY, "timestamp", "frame_index", "episode_index", "index", "task_index"];
+    let numeric_features =
+        ["observation.state", "action", CLOCK_KEY, "timestamp", "frame_index", "episode_index", "index", "task_index"];
     let mut all_values: Vec<Vec<Vec<f64>>> =
         numeric_features.iter().map(|f| vec![vec![]; if f.contains('.') || *f == "action" { 16 } else { 1 }]).collect();
     let mut color_hist = Histogram::new(3, 256, 1.0 / 255.0);
@@ -267,7 +281,8 @@ pub fn write_lerobot(
                 .clone()
                 .into_par_iter()
                 .map(|r| -> std::result::Result<_, String> {
-                    let c = decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - wk.rows.start))?;
+                    let c =
+                        decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - wk.rows.start))?;
                     if (c.width, c.height, c.channels, c.narrow.is_empty()) != (shape.width, shape.height, 3, false) {
                         return Err(format!(
                             "frame {}: colour is {}×{}×{} (the export's first frame is {}×{} RGB, 8-bit)",
@@ -280,10 +295,16 @@ pub fn write_lerobot(
                         ));
                     }
                     let d = if depth {
-                        let bytes = rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - wk.rows.start))?;
+                        let bytes =
+                            rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - wk.rows.start))?;
                         let d = decode_png(bytes).map_err(|e| format!("frame {}: depth: {e}", r - wk.rows.start))?;
                         if (d.width, d.height, d.channels, d.wide.is_empty()) != (shape.width, shape.height, 1, false) {
-                            return Err(format!("frame {}: depth is not {}×{} 16-bit grey", r - wk.rows.start, shape.width, shape.height));
+                            return Err(format!(
+                                "frame {}: depth is not {}×{} 16-bit grey",
+                                r - wk.rows.start,
+                                shape.width,
+                                shape.height
+                            ));
                         }
                         Some(d)
                     } else {
@@ -307,7 +328,17 @@ pub fn write_lerobot(
             }
 
             // Frames → data file.
-            let ep_bytes: u64 = wk.rows.clone().map(|r| 200 + if video { 0 } else { rows.color[r].len() as u64 + rows.depth[r].as_ref().map_or(0, |d| d.len() as u64) }).sum();
+            let ep_bytes: u64 = wk
+                .rows
+                .clone()
+                .map(|r| {
+                    200 + if video {
+                        0
+                    } else {
+                        rows.color[r].len() as u64 + rows.depth[r].as_ref().map_or(0, |d| d.len() as u64)
+                    }
+                })
+                .sum();
             let need_new = match &data {
                 None => true,
                 Some((_, wr, _)) => wr.bytes_written() as u64 + wr.in_progress_size() as u64 + ep_bytes >= cap,
@@ -322,7 +353,8 @@ pub fn write_lerobot(
                 let path = dest.join(&rel);
                 std::fs::create_dir_all(path.parent().unwrap_or(dest)).map_err(io_err(dest))?;
                 let file = std::fs::File::create(&path).map_err(io_err(&path))?;
-                let wr = tables::writer(file, schema.clone()).map_err(|reason| ExportError::Parquet { path: path.clone(), reason })?;
+                let wr = tables::writer(file, schema.clone())
+                    .map_err(|reason| ExportError::Parquet { path: path.clone(), reason })?;
                 written_files.push(rel);
                 data = Some((data_file_no, wr, path));
             }
@@ -348,7 +380,8 @@ pub fn write_lerobot(
             cols.push(Column::I64(vec![ep; n]));
             cols.push(Column::I64((index..index + n as i64).collect()));
             cols.push(Column::I64(vec![0; n]));
-            let batch = tables::batch(&schema, cols).map_err(|reason| ExportError::Parquet { path: path.clone(), reason })?;
+            let batch =
+                tables::batch(&schema, cols).map_err(|reason| ExportError::Parquet { path: path.clone(), reason })?;
             wr.write(&batch).map_err(|e| ExportError::Parquet { path: path.clone(), reason: e.to_string() })?;
             wr.flush().map_err(|e| ExportError::Parquet { path: path.clone(), reason: e.to_string() })?;
             let data_file_index = *file_no;
@@ -395,7 +428,9 @@ pub fn write_lerobot(
             }
 
             // Statistics: the episode's, and its values for the dataset's.
-            let state_cols = |v: &[[f32; 16]]| -> Vec<Vec<f64>> { (0..16).map(|k| v.iter().map(|s| s[k] as f64).collect()).collect() };
+            let state_cols = |v: &[[f32; 16]]| -> Vec<Vec<f64>> {
+                (0..16).map(|k| v.iter().map(|s| s[k] as f64).collect()).collect()
+            };
             let per_feature: Vec<Vec<Vec<f64>>> = vec![
                 state_cols(&rows.state[wk.rows.clone()]),
                 state_cols(&rows.action[wk.rows.clone()]),
@@ -433,7 +468,13 @@ pub fn write_lerobot(
                 to_index: index + n as i64,
                 videos,
                 stats: ep_stats,
-                ours_str: vec![e.patient_id.clone(), e.scene_id.clone(), e.episode_id.clone(), e.split.clone(), e.key.clone()],
+                ours_str: vec![
+                    e.patient_id.clone(),
+                    e.scene_id.clone(),
+                    e.episode_id.clone(),
+                    e.split.clone(),
+                    e.key.clone(),
+                ],
                 ours_int: vec![e.episode_index, e.first_timestamp_ns, e.last_timestamp_ns],
             });
             index += n as i64;
@@ -461,7 +502,8 @@ pub fn write_lerobot(
         move |reason: String| ExportError::Parquet { path: p, reason }
     };
     let ep_rel = info::episodes_file(0, 0);
-    let ep_batch = tables::episodes_batch(&episode_rows, &params.task, &feature_names, &video_keys).map_err(perr(&ep_rel))?;
+    let ep_batch =
+        tables::episodes_batch(&episode_rows, &params.task, &feature_names, &video_keys).map_err(perr(&ep_rel))?;
     write_meta(&ep_rel, &tables::table_bytes(&ep_batch).map_err(perr(&ep_rel))?)?;
     let tasks = tables::tasks_batch(std::slice::from_ref(&params.task)).map_err(perr(info::TASKS_PATH))?;
     write_meta(info::TASKS_PATH, &tables::table_bytes(&tasks).map_err(perr(info::TASKS_PATH))?)?;
@@ -475,7 +517,8 @@ pub fn write_lerobot(
                 stats::numeric(&all_values[k], !matches!(other, "observation.state" | "action" | "timestamp"))
             }
         };
-        stats_json.push((name.clone(), Value::Object(s.entries().into_iter().map(|(k, v)| (k.to_string(), v)).collect())));
+        stats_json
+            .push((name.clone(), Value::Object(s.entries().into_iter().map(|(k, v)| (k.to_string(), v)).collect())));
     }
     write_meta(info::STATS_PATH, &info::to_json4(&Ordered(stats_json)))?;
     let info = Info {
@@ -505,7 +548,12 @@ pub fn write_lerobot(
         })),
     };
     write_meta(info::INFO_PATH, &info::to_json4(&info))?;
-    written_files.extend([ep_rel, info::TASKS_PATH.to_string(), info::STATS_PATH.to_string(), info::INFO_PATH.to_string()]);
+    written_files.extend([
+        ep_rel,
+        info::TASKS_PATH.to_string(),
+        info::STATS_PATH.to_string(),
+        info::INFO_PATH.to_string(),
+    ]);
     written_files.sort();
     let mut total = 0;
     for f in &written_files {
@@ -585,4 +633,31 @@ pub fn export_lerobot(
     std::fs::rename(&tmp, out).map_err(io_err(out))?;
     summary.out = out.to_path_buf();
     Ok(summary)
+}
+
+/// The `lerobot` release format: the release carries `lerobot/`, a LeRobot v3.0 export of its data
+/// (`[release] formats = ["lerobot"]`, parameters in `[release.lerobot]`).
+pub struct LeRobotRelease {
+    pub params: LeRobotParams,
+}
+
+impl surgforge_shard::ReleaseFormat for LeRobotRelease {
+    fn dir(&self) -> &str {
+        "lerobot"
+    }
+
+    fn write(&self, dataset_dir: &Path, dest: &Path) -> std::result::Result<(), String> {
+        write_lerobot(dataset_dir, dest, &self.params, &|_, _| {}).map(|_| ()).map_err(|e| e.to_string())
+    }
+
+    fn card(&self) -> String {
+        format!(
+            "## Also in this release: `lerobot/`\n\nThe same frames as a LeRobot v3.0 dataset ({}; made by surgforge-export {}): `LeRobotDataset(\"<repo_id>\", root=\"lerobot\")` or `lerobot-train --dataset.root=lerobot`. Episodes are numbered by split (see `meta/info.json` `splits`); `meta/episodes` names each one's patient, scene and source episode (`surgforge/*` columns). Its files are in SHA256SUMS too.\n",
+            match self.params.images {
+                ImageStorage::Parquet => "images inside the parquet files",
+                ImageStorage::Video => "MP4 video",
+            },
+            env!("CARGO_PKG_VERSION")
+        )
+    }
 }

@@ -89,7 +89,7 @@ fn run(args: &[String]) -> Result<i32, String> {
         Some("release") => {
             let ds = PathBuf::from(arg(args, "--dataset").ok_or("--dataset DIR")?);
             let out = PathBuf::from(arg(args, "--out").ok_or("--out DIR")?);
-            let r = surgforge_shard::release(&ds, &out, false).map_err(|e| e.to_string())?;
+            let r = surgforge_shard::release(&ds, &out, false, &[]).map_err(|e| e.to_string())?;
             println!("{}", serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?);
             Ok(0)
         }

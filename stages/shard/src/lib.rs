@@ -47,7 +47,7 @@ pub use input::{EpisodeInput, EpisodeSource, FrameImages, PatientEpisodes, Scene
 pub use manifest::{DatasetInfo, DatasetManifest, EpisodeEntry, FileEntry, LeftOut, Provenance, SCHEMA_VERSION};
 pub use params::{ImageEncoding, ShardParams};
 pub use parquet_shard::frame_schema;
-pub use release::{ReleaseSummary, release};
+pub use release::{ReleaseFormat, ReleaseSummary, release};
 pub use split::{Splits, assign_splits};
 pub use stats::FeatureStats;
 pub use verify::{Problem, verify};

@@ -14,6 +14,34 @@ use crate::input::sha256_hex;
 use crate::manifest::DatasetManifest;
 use crate::verify::verify;
 
+/// Another format of the same data that a release carries in a folder of its own (LeRobot v3.0:
+/// `surgforge-export`). Its files are listed in SHA256SUMS like every other, so `verify` checks them.
+pub trait ReleaseFormat: Sync {
+    /// The folder inside the release (a safe name, e.g. `lerobot`).
+    fn dir(&self) -> &str;
+    /// Writes the format of the (verified) dataset version in `dataset_dir` into the empty folder
+    /// `dest`. Must be a function of the dataset's bytes and its own parameters, so that a release
+    /// stays reproducible.
+    fn write(&self, dataset_dir: &Path, dest: &Path) -> std::result::Result<(), String>;
+    /// A section for the dataset card (Markdown, starting with a `## ` heading).
+    fn card(&self) -> String;
+}
+
+fn walk_files(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
+    let mut entries: Vec<_> =
+        std::fs::read_dir(dir).map_err(io_err(dir))?.collect::<std::io::Result<_>>().map_err(io_err(dir))?;
+    entries.sort_by_key(|e| e.file_name());
+    for e in entries {
+        let p = e.path();
+        if p.is_dir() {
+            walk_files(root, &p, out)?;
+        } else if let Ok(rel) = p.strip_prefix(root) {
+            out.push(rel.to_string_lossy().replace('\\', "/"));
+        }
+    }
+    Ok(())
+}
+
 /// What [`release`] did.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ReleaseSummary {
@@ -110,7 +138,14 @@ pub fn dataset_card(m: &DatasetManifest) -> String {
 /// version with different content; an identical one is left as it is. A version built without some
 /// of its manifest's patients (dataset.json `left_out`) is refused with
 /// [`ShardError::PatientsLeftOut`] unless `allow_missing`.
-pub fn release(dataset_dir: &Path, releases_dir: &Path, allow_missing: bool) -> Result<ReleaseSummary> {
+///
+/// `formats` add other forms of the data, each in its folder (see [`ReleaseFormat`]).
+pub fn release(
+    dataset_dir: &Path,
+    releases_dir: &Path,
+    allow_missing: bool,
+    formats: &[&dyn ReleaseFormat],
+) -> Result<ReleaseSummary> {
     let problems = verify(dataset_dir);
     if !problems.is_empty() {
         let list: Vec<String> = problems.iter().take(5).map(|p| p.to_string()).collect();
@@ -146,10 +181,38 @@ pub fn release(dataset_dir: &Path, releases_dir: &Path, allow_missing: bool) -> 
             sums.push((f.path.clone(), f.sha256.clone()));
             bytes_total += bytes.len() as u64;
         }
+        for fmt in formats {
+            if !crate::input::is_safe_id(fmt.dir())
+                || m.files.iter().any(|f| f.path.split('/').next() == Some(fmt.dir()))
+            {
+                return Err(ShardError::Params(format!(
+                    "release format folder {:?} is not a free, safe name",
+                    fmt.dir()
+                )));
+            }
+            let dest = tmp.join(fmt.dir());
+            std::fs::create_dir_all(&dest).map_err(io_err(&dest))?;
+            fmt.write(dataset_dir, &dest).map_err(|reason| ShardError::Json {
+                path: dest.clone(),
+                reason: format!("release format {}: {reason}", fmt.dir()),
+            })?;
+            let mut files = vec![];
+            walk_files(&tmp, &dest, &mut files)?;
+            for rel in files {
+                let p = tmp.join(&rel);
+                let bytes = std::fs::read(&p).map_err(io_err(&p))?;
+                bytes_total += bytes.len() as u64;
+                sums.push((rel, sha256_hex(&bytes)));
+            }
+        }
         let dj_sha = sha256_hex(&dj);
         write_file(&tmp.join("dataset.json"), &dj)?;
         sums.push(("dataset.json".into(), dj_sha.clone()));
-        let card = dataset_card(&m);
+        let mut card = dataset_card(&m);
+        for fmt in formats {
+            card += "\n";
+            card += &fmt.card();
+        }
         write_file(&tmp.join("README.md"), card.as_bytes())?;
         sums.push(("README.md".into(), sha256_hex(card.as_bytes())));
         let cr = crate::manifest::to_json_bytes(&croissant(&m, &dj_sha));

@@ -103,11 +103,11 @@ fn deterministic_incremental_verified_and_diffed() {
 
     // Releases: identical is a no-op, different content under the same version is refused.
     let rel = tmp.path().join("releases");
-    let r = release(&a, &rel, false).unwrap();
+    let r = release(&a, &rel, false, &[]).unwrap();
     assert!(!r.unchanged);
     assert!(verify(&r.dir).is_empty(), "{:?}", verify(&r.dir));
-    assert!(release(&b, &rel, false).unwrap().unchanged);
-    assert!(matches!(release(&c, &rel, false), Err(ShardError::ReleaseExists { .. })));
+    assert!(release(&b, &rel, false, &[]).unwrap().unchanged);
+    assert!(matches!(release(&c, &rel, false, &[]), Err(ShardError::ReleaseExists { .. })));
 
     // One flipped byte anywhere is found.
     for (p, bytes) in tree(&r.dir) {
