@@ -47,6 +47,13 @@ fn read_any(
 /// Ingests one recording: a bag (`.mcap`, rosbag2 directory, ROS 1 `.bag`), a recording folder
 /// (with `tools.csv`) or a JIGSAWS trial folder (preset `jigsaws`).
 pub fn ingest_path(path: &Path, params: &DemoParams) -> Result<Vec<Episode>> {
+    if crate::lerobot::is_lerobot_dir(path) {
+        let mut out = vec![];
+        for (id, rec, store) in lerobot_recordings(path, params, &recording_id(path))? {
+            out.extend(episodes_with_pixels(plan_episodes(rec, Vec::new(), &id, params)?, store));
+        }
+        return Ok(out);
+    }
     let (rec, store, findings) = read_any(path, params, FrameOutput::Pixels)?;
     let plans = plan_episodes(rec, findings, &recording_id(path), params)?;
     Ok(episodes_with_pixels(plans, store))
@@ -93,8 +100,35 @@ fn write_recording_episodes(
     id: &str,
     written: &mut Vec<WrittenEpisode>,
 ) -> Result<()> {
+    if crate::lerobot::is_lerobot_dir(path) {
+        for (eid, rec, store) in lerobot_recordings(path, params, id)? {
+            write_planned(plan_episodes(rec, Vec::new(), &eid, params)?, &store, out_dir, written)?;
+        }
+        return Ok(());
+    }
     let (rec, store, findings) = read_any(path, params, FrameOutput::Png)?;
     let plans = plan_episodes(rec, findings, id, params)?;
+    write_planned(plans, &store, out_dir, written)
+}
+
+/// A LeRobot folder's episodes, each a recording with its frames, named `<id>_<episode>`.
+fn lerobot_recordings(path: &Path, params: &DemoParams, id: &str) -> Result<Vec<(String, Recording<usize, usize>, FrameStore)>> {
+    let m = params.resolved_mapping().map_err(|reason| DemoError::Container { path: path.to_path_buf(), reason })?;
+    Ok(crate::lerobot::read_lerobot(path, &params.lerobot, &m)?
+        .into_iter()
+        .map(|(name, rec)| {
+            let (rec, colors, depths) = rec.into_indexed();
+            (format!("{id}_{name}"), rec, FrameStore::from_pixels(colors, depths))
+        })
+        .collect())
+}
+
+fn write_planned(
+    plans: Vec<crate::episode_plan::EpisodePlan>,
+    store: &FrameStore,
+    out_dir: &Path,
+    written: &mut Vec<WrittenEpisode>,
+) -> Result<()> {
     fn png(p: Option<&FramePayload>) -> Option<std::result::Result<Cow<'_, [u8]>, image::ImageError>> {
         Some(match p? {
             FramePayload::Png(bytes) => Ok(Cow::Borrowed(bytes.as_slice())),
@@ -118,7 +152,6 @@ fn write_recording_episodes(
             frame_clock: p.frame_clock.as_deref(),
         };
         let frames = &p.frames;
-        let store = &store;
         let has_color = p.frame_clock.is_none();
         let color = |i: usize| png(store.color.get(frames[i].1).filter(|_| has_color).and_then(Option::as_ref));
         let depth = |i: usize| png(frames[i].2.and_then(|d| store.depth.get(d)).and_then(Option::as_ref));

@@ -18,6 +18,10 @@ pub struct DemoParams {
     pub validation: ValidationParams,
     /// Episodes (pieces after a split) with fewer frames are left out.
     pub min_frames: usize,
+    /// A LeRobot v3.0 dataset folder given as a recording: which of its features are the tools'
+    /// state, colour and depth (`[stages.demos.lerobot]`).
+    #[serde(skip_serializing_if = "crate::lerobot::LeRobotSource::is_default")]
+    pub lerobot: crate::lerobot::LeRobotSource,
 }
 
 impl Default for DemoParams {
@@ -28,6 +32,7 @@ impl Default for DemoParams {
             sync: SyncParams::default(),
             validation: ValidationParams::default(),
             min_frames: 1,
+            lerobot: Default::default(),
         }
     }
 }

@@ -5,7 +5,7 @@
 //! `compute_stats.py`); depth videos follow LeRobot 0.6's `DepthEncoderConfig`. See README.md.
 
 pub mod error;
-pub mod info;
+pub use surgforge_demos::lerobot_info as info;
 pub mod params;
 mod shard_read;
 pub mod stats;

@@ -153,6 +153,9 @@ pub(crate) fn batch(schema: &SchemaRef, columns: Vec<Column>) -> Result<RecordBa
     RecordBatch::try_new(schema.clone(), arrays).map_err(|e| e.to_string())
 }
 
+/// Where an episode is in a video stream: chunk, file, from_timestamp, to_timestamp (s).
+pub(crate) type VideoSpan = (i64, i64, f64, f64);
+
 /// One row of `meta/episodes/…parquet`.
 pub(crate) struct EpisodeRow {
     pub episode_index: i64,
@@ -162,7 +165,7 @@ pub(crate) struct EpisodeRow {
     pub from_index: i64,
     pub to_index: i64,
     /// Per video key: chunk, file, from_timestamp, to_timestamp.
-    pub videos: Vec<(i64, i64, f64, f64)>,
+    pub videos: Vec<VideoSpan>,
     /// Per feature, in feature order.
     pub stats: Vec<Stats>,
     /// `surgforge/…` string columns (patient, scene, episode id, split, key), then integer ones.
@@ -211,7 +214,7 @@ pub(crate) fn episodes_batch(
     for (k, key) in video_keys.iter().enumerate() {
         push(format!("videos/{key}/chunk_index"), int_col(&|r| r.videos[k].0));
         push(format!("videos/{key}/file_index"), int_col(&|r| r.videos[k].1));
-        let f = |g: &dyn Fn(&(i64, i64, f64, f64)) -> f64| -> ArrayRef {
+        let f = |g: &dyn Fn(&VideoSpan) -> f64| -> ArrayRef {
             Arc::new(arrow_array::Float64Array::from_iter_values(rows.iter().map(|r| g(&r.videos[k]))))
         };
         push(format!("videos/{key}/from_timestamp"), f(&|v| v.2));

@@ -10,53 +10,15 @@ use std::process::{Child, Command, Stdio};
 
 use crate::error::{ExportError, Result};
 use crate::params::VideoParams;
+pub use surgforge_demos::lerobot_info::{DEPTH_QMAX, DepthQuantizer};
 
-/// LeRobot 0.6's 12-bit depth quantiser (`quantize_depth` / `dequantize_depth`), for millimetres.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DepthQuantizer {
-    pub min_mm: f64,
-    pub max_mm: f64,
-    pub shift_mm: f64,
-    pub use_log: bool,
-}
-
-pub const DEPTH_QMAX: f64 = 4095.0;
-
-impl DepthQuantizer {
-    pub fn from_params(v: &VideoParams) -> DepthQuantizer {
-        DepthQuantizer {
-            min_mm: v.depth_min_m * 1000.0,
-            max_mm: v.depth_max_m * 1000.0,
-            shift_mm: v.depth_shift_m * 1000.0,
-            use_log: v.depth_use_log,
-        }
-    }
-
-    fn norm(&self, d: f64) -> f64 {
-        if self.use_log {
-            let lo = (self.min_mm + self.shift_mm).ln();
-            ((d + self.shift_mm).ln() - lo) / ((self.max_mm + self.shift_mm).ln() - lo)
-        } else {
-            (d - self.min_mm) / (self.max_mm - self.min_mm)
-        }
-    }
-
-    /// `clip(rint(norm(d) * 4095), 0, 4095)`.
-    pub fn quantize(&self, mm: u16) -> u16 {
-        let d = (mm as f64).clamp(self.min_mm, self.max_mm);
-        (self.norm(d) * DEPTH_QMAX).round_ties_even().clamp(0.0, DEPTH_QMAX) as u16
-    }
-
-    /// The depth (mm) a code stands for, clamped to `[min, max]`.
-    pub fn dequantize(&self, q: u16) -> f64 {
-        let n = q as f64 / DEPTH_QMAX;
-        let d = if self.use_log {
-            let lo = (self.min_mm + self.shift_mm).ln();
-            (n * ((self.max_mm + self.shift_mm).ln() - lo) + lo).exp() - self.shift_mm
-        } else {
-            self.min_mm + n * (self.max_mm - self.min_mm)
-        };
-        d.clamp(self.min_mm, self.max_mm)
+/// The quantiser of a depth video made with these settings.
+pub fn quantizer(v: &VideoParams) -> DepthQuantizer {
+    DepthQuantizer {
+        min_mm: v.depth_min_m * 1000.0,
+        max_mm: v.depth_max_m * 1000.0,
+        shift_mm: v.depth_shift_m * 1000.0,
+        use_log: v.depth_use_log,
     }
 }
 
@@ -155,7 +117,7 @@ impl Encoder {
     /// One frame: RGB8 for colour (`w*h*3` bytes), 12-bit codes little-endian for depth (`w*h*2`).
     pub fn push(&mut self, pixels: &[u8]) -> Result<()> {
         let stdin = self.child.stdin.as_mut().ok_or_else(|| ExportError::Video("ffmpeg's input is closed".into()))?;
-        debug_assert!(pixels.len() % (self.width * self.height) as usize == 0);
+        debug_assert!(pixels.len().is_multiple_of((self.width * self.height) as usize));
         if let Err(e) = stdin.write_all(pixels) {
             let detail = self.finish_err();
             return Err(ExportError::Video(format!(
@@ -207,36 +169,13 @@ impl WaitRef for Child {
     }
 }
 
-/// Every frame of a video as raw pixels (`rgb24` or `gray12le`), decoded by ffmpeg.
-pub fn decode_all(ffmpeg: &str, path: &Path, kind: VideoKind) -> Result<Vec<u8>> {
-    let fmt = match kind {
-        VideoKind::Color => "rgb24",
-        VideoKind::Depth => "gray12le",
-    };
-    let out = Command::new(ffmpeg)
-        .args(["-hide_banner", "-nostdin", "-loglevel", "error", "-i"])
-        .arg(path)
-        .args(["-f", "rawvideo", "-pix_fmt", fmt, "pipe:1"])
-        .stdin(Stdio::null())
-        .output()
-        .map_err(|e| missing(ffmpeg, e))?;
-    if !out.status.success() {
-        return Err(ExportError::Video(format!(
-            "{}: ffmpeg cannot decode it: {}",
-            path.display(),
-            String::from_utf8_lossy(&out.stderr).trim()
-        )));
-    }
-    Ok(out.stdout)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn depth_quantiser_inverts_within_a_code() {
-        let q = DepthQuantizer::from_params(&VideoParams::default());
+        let q = quantizer(&VideoParams::default());
         assert_eq!(q.quantize(10), 0);
         assert_eq!(q.quantize(10_000), 4095);
         assert_eq!(q.quantize(60_000), 4095);

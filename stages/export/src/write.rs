@@ -14,7 +14,7 @@ use crate::params::{ImageStorage, LeRobotParams};
 use crate::shard_read::{ShardRows, read_shard};
 use crate::stats::{self, Histogram, Stats};
 use crate::tables::{self, Column, EpisodeRow};
-use crate::video::{DepthQuantizer, Encoder, VideoKind};
+use crate::video::{Encoder, VideoKind};
 
 pub const COLOR_KEY: &str = "observation.images.color";
 pub const DEPTH_KEY: &str = "observation.images.depth";
@@ -165,7 +165,7 @@ pub fn write_lerobot(
     let vector =
         |n: &[String]| Feature { dtype: "float32".into(), shape: vec![16], names: Some(n.to_vec()), info: None };
     let image_names = Some(vec!["height".to_string(), "width".to_string(), "channels".to_string()]);
-    let dq = DepthQuantizer::from_params(&params.video);
+    let dq = crate::video::quantizer(&params.video);
     let mut features: Vec<(String, Feature)> =
         vec![("observation.state".into(), vector(&names)), ("action".into(), vector(&names))];
     let (h, w) = (shape.height as usize, shape.width as usize);
@@ -423,8 +423,7 @@ pub fn write_lerobot(
                     }
                 }
                 let (c, f) = chunk_of(*file_no);
-                let _ = f;
-                videos.push((c as i64, (*file_no % params.chunks_size) as i64, from, from + n as f64 / fps as f64));
+                videos.push((c as i64, f as i64, from, from + n as f64 / fps as f64));
             }
 
             // Statistics: the episode's, and its values for the dataset's.

@@ -1,4 +1,5 @@
-//! `meta/info.json` of a LeRobot v3.0 dataset, as `lerobot` 0.4 writes and reads it
+//! `meta/info.json` of a LeRobot v3.0 dataset, as `lerobot` 0.4 writes and reads it (the one owner of
+//! the format's metadata: `lerobot` reads folders with it, `surgforge-export` writes them)
 //! (`lerobot/datasets/utils.py`: `create_empty_dataset_info`, `DEFAULT_FEATURES`, the path templates).
 
 use serde::de::{MapAccess, Visitor};
@@ -142,6 +143,58 @@ pub fn to_json4<T: Serialize>(v: &T) -> Vec<u8> {
     let _ = v.serialize(&mut ser);
     out.push(b'\n');
     out
+}
+
+/// LeRobot 0.6's 12-bit depth quantiser (`quantize_depth` / `dequantize_depth`), for millimetres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthQuantizer {
+    pub min_mm: f64,
+    pub max_mm: f64,
+    pub shift_mm: f64,
+    pub use_log: bool,
+}
+
+pub const DEPTH_QMAX: f64 = 4095.0;
+
+impl DepthQuantizer {
+    /// The quantiser a depth video's `features.<key>.info` describes (`video.depth_min`,
+    /// `video.depth_max`, `video.shift` in metres, `video.use_log`), as LeRobot 0.6 writes it.
+    pub fn from_info(info: &Ordered<serde_json::Value>) -> Option<DepthQuantizer> {
+        let f = |k: &str| info.get(k).and_then(|v| v.as_f64());
+        Some(DepthQuantizer {
+            min_mm: f("video.depth_min")? * 1000.0,
+            max_mm: f("video.depth_max")? * 1000.0,
+            shift_mm: f("video.shift")? * 1000.0,
+            use_log: info.get("video.use_log").and_then(|v| v.as_bool()).unwrap_or(true),
+        })
+    }
+
+    fn norm(&self, d: f64) -> f64 {
+        if self.use_log {
+            let lo = (self.min_mm + self.shift_mm).ln();
+            ((d + self.shift_mm).ln() - lo) / ((self.max_mm + self.shift_mm).ln() - lo)
+        } else {
+            (d - self.min_mm) / (self.max_mm - self.min_mm)
+        }
+    }
+
+    /// `clip(rint(norm(d) * 4095), 0, 4095)`.
+    pub fn quantize(&self, mm: u16) -> u16 {
+        let d = (mm as f64).clamp(self.min_mm, self.max_mm);
+        (self.norm(d) * DEPTH_QMAX).round_ties_even().clamp(0.0, DEPTH_QMAX) as u16
+    }
+
+    /// The depth (mm) a code stands for, clamped to `[min, max]`.
+    pub fn dequantize(&self, q: u16) -> f64 {
+        let n = q as f64 / DEPTH_QMAX;
+        let d = if self.use_log {
+            let lo = (self.min_mm + self.shift_mm).ln();
+            (n * ((self.max_mm + self.shift_mm).ln() - lo) + lo).exp() - self.shift_mm
+        } else {
+            self.min_mm + n * (self.max_mm - self.min_mm)
+        };
+        d.clamp(self.min_mm, self.max_mm)
+    }
 }
 
 #[cfg(test)]
