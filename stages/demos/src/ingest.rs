@@ -112,7 +112,11 @@ fn write_recording_episodes(
 }
 
 /// A LeRobot folder's episodes, each a recording with its frames, named `<id>_<episode>`.
-fn lerobot_recordings(path: &Path, params: &DemoParams, id: &str) -> Result<Vec<(String, Recording<usize, usize>, FrameStore)>> {
+fn lerobot_recordings(
+    path: &Path,
+    params: &DemoParams,
+    id: &str,
+) -> Result<Vec<(String, Recording<usize, usize>, FrameStore)>> {
     let m = params.resolved_mapping().map_err(|reason| DemoError::Container { path: path.to_path_buf(), reason })?;
     Ok(crate::lerobot::read_lerobot(path, &params.lerobot, &m)?
         .into_iter()

@@ -14,12 +14,12 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
+use crate::messages::Pose;
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Float64Type, Int64Type};
 use arrow_array::{Array, ArrayRef, RecordBatch};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
-use crate::messages::Pose;
 use surgforge_contract::STATE_NAMES;
 
 use crate::error::{DemoError, Result};
@@ -164,12 +164,16 @@ struct Rows {
 pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> Result<Vec<(String, Recording)>> {
     let info_path = dir.join(crate::lerobot_info::INFO_PATH);
     let text = std::fs::read_to_string(&info_path).map_err(|e| bad(&info_path, e.to_string()))?;
-    let info: Info = serde_json::from_str(&text).map_err(|e| bad(&info_path, format!("not a LeRobot info.json: {e}")))?;
+    let info: Info =
+        serde_json::from_str(&text).map_err(|e| bad(&info_path, format!("not a LeRobot info.json: {e}")))?;
     if !info.codebase_version.starts_with("v3.") {
         return Err(bad(&info_path, format!("codebase_version {} (this reader takes v3.x)", info.codebase_version)));
     }
     if src.state_names.len() != 16 {
-        return Err(bad(&info_path, format!("[stages.demos.lerobot] state_names has {} names, not 16", src.state_names.len())));
+        return Err(bad(
+            &info_path,
+            format!("[stages.demos.lerobot] state_names has {} names, not 16", src.state_names.len()),
+        ));
     }
     let names = element_names(&info, &src.state_feature)
         .ok_or_else(|| bad(&info_path, format!("no vector feature `{}` with element names", src.state_feature)))?;
@@ -182,7 +186,8 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
             })
         })
         .collect::<Result<_>>()?;
-    let color = info.features.get(&src.color_key).ok_or_else(|| bad(&info_path, format!("no feature `{}`", src.color_key)))?;
+    let color =
+        info.features.get(&src.color_key).ok_or_else(|| bad(&info_path, format!("no feature `{}`", src.color_key)))?;
     let depth = (!src.depth_key.is_empty()).then(|| info.features.get(&src.depth_key)).flatten();
     let has_clock = info.features.get("timestamp_ns").is_some_and(|f| f.dtype == "int64");
 
@@ -197,7 +202,9 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
                 let mut videos = BTreeMap::new();
                 for key in [&src.color_key, &src.depth_key] {
                     let col = |s: &str| b.column_by_name(&format!("videos/{key}/{s}")).cloned();
-                    if let (Some(c), Some(f), Some(from)) = (col("chunk_index"), col("file_index"), col("from_timestamp")) {
+                    if let (Some(c), Some(f), Some(from)) =
+                        (col("chunk_index"), col("file_index"), col("from_timestamp"))
+                    {
                         let c = c.as_primitive_opt::<Int64Type>().map(|a| a.value(r));
                         let f = f.as_primitive_opt::<Int64Type>().map(|a| a.value(r));
                         let from = floats(&from).map(|v| v[r]);
@@ -224,7 +231,11 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
                 ints(&b, "timestamp_ns", &p)?
             } else {
                 let c = b.column_by_name("timestamp").ok_or_else(|| bad(&p, "no column `timestamp`"))?;
-                floats(c).ok_or_else(|| bad(&p, "`timestamp` is not float"))?.iter().map(|t| (t * 1e9).round() as i64).collect()
+                floats(c)
+                    .ok_or_else(|| bad(&p, "`timestamp` is not float"))?
+                    .iter()
+                    .map(|t| (t * 1e9).round() as i64)
+                    .collect()
             };
             let state = vectors(&b, &src.state_feature, &p)?;
             let col = if color.dtype == "image" { Some(image_bytes(&b, &src.color_key, &p)?) } else { None };
@@ -266,13 +277,18 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
                 .replace("{file_index:03d}", &format!("{f:03}"));
             let all = match decoded_videos.entry((key.to_string(), c, f)) {
                 std::collections::btree_map::Entry::Occupied(o) => o.into_mut(),
-                std::collections::btree_map::Entry::Vacant(v) => v.insert(decode_video(&src.ffmpeg, &dir.join(&rel), gray)?),
+                std::collections::btree_map::Entry::Vacant(v) => {
+                    v.insert(decode_video(&src.ffmpeg, &dir.join(&rel), gray)?)
+                }
             };
             let px = w * h * if gray { 2 } else { 3 };
             let start = (from * info.fps as f64).round() as usize * px;
             let end = start + n * px;
             if end > all.len() {
-                return Err(bad(&dir.join(&rel), format!("episode {e}: needs frames up to {} but the video has {}", end / px, all.len() / px)));
+                return Err(bad(
+                    &dir.join(&rel),
+                    format!("episode {e}: needs frames up to {} but the video has {}", end / px, all.len() / px),
+                ));
             }
             Ok(Some(all[start..end].to_vec()))
         };
@@ -291,7 +307,8 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
                     let s = w * h * 3;
                     return Ok(RgbImage { width: w as u32, height: h as u32, data: px[i * s..(i + 1) * s].to_vec() });
                 }
-                let b = r.color[i].as_deref().ok_or_else(|| bad(dir, format!("episode {e} frame {i}: no colour image")))?;
+                let b =
+                    r.color[i].as_deref().ok_or_else(|| bad(dir, format!("episode {e} frame {i}: no colour image")))?;
                 pixels::decode_rgb_file(b).map_err(|x| bad(dir, format!("episode {e} frame {i}: colour: {x}")))
             })
             .collect::<Result<_>>()?;
@@ -302,7 +319,9 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
                     .into_par_iter()
                     .map(|i| -> Result<DepthImage> {
                         if let Some(px) = &depth_px {
-                            let q = dq.ok_or_else(|| bad(&info_path, "depth video without its quantiser (video.depth_min, …)"))?;
+                            let q = dq.ok_or_else(|| {
+                                bad(&info_path, "depth video without its quantiser (video.depth_min, …)")
+                            })?;
                             let s = w * h * 2;
                             let data = px[i * s..(i + 1) * s]
                                 .chunks_exact(2)
@@ -310,7 +329,9 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
                                 .collect();
                             return Ok(DepthImage { width: w as u32, height: h as u32, data });
                         }
-                        let b = r.depth[i].as_deref().ok_or_else(|| bad(dir, format!("episode {e} frame {i}: no depth image")))?;
+                        let b = r.depth[i]
+                            .as_deref()
+                            .ok_or_else(|| bad(dir, format!("episode {e} frame {i}: no depth image")))?;
                         pixels::decode_depth_file(b, m.depth_mm_per_unit)
                             .map_err(|x| bad(dir, format!("episode {e} frame {i}: depth: {x}")))
                     })
@@ -338,7 +359,11 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
         for (i, s) in r.state.iter().enumerate() {
             let v: Vec<f64> = pick
                 .iter()
-                .map(|&k| s.get(k).copied().ok_or_else(|| bad(dir, format!("episode {e} frame {i}: state has {} values", s.len()))))
+                .map(|&k| {
+                    s.get(k)
+                        .copied()
+                        .ok_or_else(|| bad(dir, format!("episode {e} frame {i}: state has {} values", s.len())))
+                })
                 .collect::<Result<_>>()?;
             let t = r.t_ns[i];
             rec.cauter.samples.push((t, pose(&v[0..7])));

@@ -88,11 +88,24 @@ impl Histogram {
         Histogram { bins: vec![vec![0; levels]; channels], scale, frames: 0 }
     }
 
-    /// Tallies one frame of interleaved samples (`channels` per pixel).
-    pub fn add_frame(&mut self, samples: impl Iterator<Item = usize>) {
+    /// Tallies one frame of interleaved 8-bit samples (`channels` per pixel).
+    pub fn add_u8(&mut self, samples: &[u8]) {
         let c = self.bins.len();
-        for (i, v) in samples.enumerate() {
-            self.bins[i % c][v] += 1;
+        for px in samples.chunks_exact(c) {
+            for (bins, &v) in self.bins.iter_mut().zip(px) {
+                bins[v as usize] += 1;
+            }
+        }
+        self.frames += 1;
+    }
+
+    /// Tallies one frame of interleaved 16-bit samples.
+    pub fn add_u16(&mut self, samples: &[u16]) {
+        let c = self.bins.len();
+        for px in samples.chunks_exact(c) {
+            for (bins, &v) in self.bins.iter_mut().zip(px) {
+                bins[v as usize] += 1;
+            }
         }
         self.frames += 1;
     }
@@ -201,10 +214,10 @@ mod tests {
 
     proptest! {
         #[test]
-        fn histogram_stats_equal_sorted_values(px in proptest::collection::vec(0usize..256, 3..300)) {
-            let px: Vec<usize> = px.iter().copied().take(px.len() / 3 * 3).collect();
+        fn histogram_stats_equal_sorted_values(px in proptest::collection::vec(0u8..=255, 3..300)) {
+            let px: Vec<u8> = px.iter().copied().take(px.len() / 3 * 3).collect();
             let mut h = Histogram::new(3, 256, 1.0 / 255.0);
-            h.add_frame(px.iter().copied());
+            h.add_u8(&px);
             let hs = h.stats();
             let cols: Vec<Vec<f64>> =
                 (0..3).map(|c| px.iter().skip(c).step_by(3).map(|&v| v as f64 / 255.0).collect()).collect();
@@ -224,7 +237,7 @@ mod tests {
     #[test]
     fn image_stats_are_channel_nested() {
         let mut h = Histogram::new(1, 65536, 1.0);
-        h.add_frame([0usize, 100, 200].into_iter());
+        h.add_u16(&[0, 100, 200]);
         let j = h.stats().to_json();
         assert_eq!(j["max"], json!([[[200.0]]]));
         assert_eq!(j["count"], json!([1]));

@@ -275,58 +275,6 @@ pub fn write_lerobot(
                 let off = ((rows.timestamp_ns[r] - t0) as f64 * 1e-9 - f as f64 / fps as f64).abs();
                 max_offset = max_offset.max(off);
             }
-            // Decode every frame (in parallel) for the image statistics and the video encoders.
-            let decoded: Vec<(PngFrame, Option<PngFrame>)> = wk
-                .rows
-                .clone()
-                .into_par_iter()
-                .map(|r| -> std::result::Result<_, String> {
-                    let c =
-                        decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - wk.rows.start))?;
-                    if (c.width, c.height, c.channels, c.narrow.is_empty()) != (shape.width, shape.height, 3, false) {
-                        return Err(format!(
-                            "frame {}: colour is {}×{}×{} (the export's first frame is {}×{} RGB, 8-bit)",
-                            r - wk.rows.start,
-                            c.width,
-                            c.height,
-                            c.channels,
-                            shape.width,
-                            shape.height
-                        ));
-                    }
-                    let d = if depth {
-                        let bytes =
-                            rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - wk.rows.start))?;
-                        let d = decode_png(bytes).map_err(|e| format!("frame {}: depth: {e}", r - wk.rows.start))?;
-                        if (d.width, d.height, d.channels, d.wide.is_empty()) != (shape.width, shape.height, 1, false) {
-                            return Err(format!(
-                                "frame {}: depth is not {}×{} 16-bit grey",
-                                r - wk.rows.start,
-                                shape.width,
-                                shape.height
-                            ));
-                        }
-                        Some(d)
-                    } else {
-                        None
-                    };
-                    Ok((c, d))
-                })
-                .collect::<std::result::Result<_, _>>()
-                .map_err(bad)?;
-            let mut ch = Histogram::new(3, 256, 1.0 / 255.0);
-            let mut dh = Histogram::new(1, 65536, 1.0);
-            for (c, d) in &decoded {
-                ch.add_frame(c.narrow.iter().map(|&x| x as usize));
-                if let Some(d) = d {
-                    dh.add_frame(d.wide.iter().map(|&x| x as usize));
-                }
-            }
-            color_hist.merge(&ch);
-            if depth {
-                depth_hist.merge(&dh);
-            }
-
             // Frames → data file.
             let ep_bytes: u64 = wk
                 .rows
@@ -412,18 +360,74 @@ pub fn write_lerobot(
                 }
                 let Some((file_no, enc)) = encoders[k].as_mut() else { unreachable!() };
                 let from = enc.frames as f64 / fps as f64;
-                for (c, d) in &decoded {
-                    match (kind, d) {
-                        (VideoKind::Color, _) => enc.push(&c.narrow)?,
-                        (VideoKind::Depth, Some(d)) => {
-                            let px: Vec<u8> = d.wide.iter().flat_map(|&mm| dq.quantize(mm).to_le_bytes()).collect();
-                            enc.push(&px)?
-                        }
-                        (VideoKind::Depth, None) => unreachable!("depth is decoded whenever it is exported"),
-                    }
-                }
                 let (c, f) = chunk_of(*file_no);
                 videos.push((c as i64, f as i64, from, from + n as f64 / fps as f64));
+            }
+
+            // Decode the frames, a block at a time in parallel (an episode's pixels are never all in
+            // memory): for the image statistics and the video encoders.
+            let decode = |r: usize| -> std::result::Result<(PngFrame, Option<PngFrame>), String> {
+                let c = decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - wk.rows.start))?;
+                if (c.width, c.height, c.channels, c.narrow.is_empty()) != (shape.width, shape.height, 3, false) {
+                    return Err(format!(
+                        "frame {}: colour is {}×{}×{} (the export's first frame is {}×{} RGB, 8-bit)",
+                        r - wk.rows.start,
+                        c.width,
+                        c.height,
+                        c.channels,
+                        shape.width,
+                        shape.height
+                    ));
+                }
+                let d = if depth {
+                    let bytes =
+                        rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - wk.rows.start))?;
+                    let d = decode_png(bytes).map_err(|e| format!("frame {}: depth: {e}", r - wk.rows.start))?;
+                    if (d.width, d.height, d.channels, d.wide.is_empty()) != (shape.width, shape.height, 1, false) {
+                        return Err(format!(
+                            "frame {}: depth is not {}×{} 16-bit grey",
+                            r - wk.rows.start,
+                            shape.width,
+                            shape.height
+                        ));
+                    }
+                    Some(d)
+                } else {
+                    None
+                };
+                Ok((c, d))
+            };
+            let mut ch = Histogram::new(3, 256, 1.0 / 255.0);
+            let mut dh = Histogram::new(1, 65536, 1.0);
+            let mut start = wk.rows.start;
+            while start < wk.rows.end {
+                let end = (start + 64).min(wk.rows.end);
+                let decoded: Vec<(PngFrame, Option<PngFrame>)> =
+                    (start..end).into_par_iter().map(decode).collect::<std::result::Result<_, _>>().map_err(bad)?;
+                for (c, d) in &decoded {
+                    ch.add_u8(&c.narrow);
+                    if let Some(d) = d {
+                        dh.add_u16(&d.wide);
+                    }
+                }
+                for (k, key) in video_keys.iter().enumerate() {
+                    let Some((_, enc)) = encoders[k].as_mut() else { unreachable!() };
+                    for (c, d) in &decoded {
+                        match (key == DEPTH_KEY, d) {
+                            (false, _) => enc.push(&c.narrow)?,
+                            (true, Some(d)) => {
+                                let px: Vec<u8> = d.wide.iter().flat_map(|&mm| dq.quantize(mm).to_le_bytes()).collect();
+                                enc.push(&px)?
+                            }
+                            (true, None) => unreachable!("depth is decoded whenever it is exported"),
+                        }
+                    }
+                }
+                start = end;
+            }
+            color_hist.merge(&ch);
+            if depth {
+                depth_hist.merge(&dh);
             }
 
             // Statistics: the episode's, and its values for the dataset's.

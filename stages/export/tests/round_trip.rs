@@ -9,7 +9,9 @@ use std::path::Path;
 use surgforge_demos::{DemoParams, Episode, ingest_path};
 use surgforge_export::{ImageStorage, LeRobotParams, export_lerobot};
 use surgforge_shard::synthetic::synthetic_episode;
-use surgforge_shard::{DatasetInfo, DatasetInputs, EpisodeInput, PatientEpisodes, Provenance, ShardParams, write_dataset};
+use surgforge_shard::{
+    DatasetInfo, DatasetInputs, EpisodeInput, PatientEpisodes, Provenance, ShardParams, write_dataset,
+};
 
 fn originals() -> Vec<(String, Episode)> {
     let mut v = vec![];
@@ -39,7 +41,8 @@ fn dataset(dir: &Path) {
         extra_files: vec![],
         left_out: vec![],
     };
-    let params = ShardParams { validation_fraction: 0.0, test_fraction: 0.34, train_fraction: 0.66, ..ShardParams::default() };
+    let params =
+        ShardParams { validation_fraction: 0.0, test_fraction: 0.34, train_fraction: 0.66, ..ShardParams::default() };
     write_dataset(&inputs, &params, None, dir).unwrap();
 }
 
@@ -67,7 +70,10 @@ fn compare(export: &Path) -> (f64, f64) {
     assert_eq!(back.len(), orig.len());
     let (mut color_err, mut depth_err) = (0f64, 0f64);
     for (_, o) in &orig {
-        let b = back.iter().find(|b| b.id == format!("lerobot_{}", o.id)).unwrap_or_else(|| panic!("{} not imported", o.id));
+        let b = back
+            .iter()
+            .find(|b| b.id == format!("lerobot_{}", o.id))
+            .unwrap_or_else(|| panic!("{} not imported", o.id));
         assert_eq!(b.frames.len(), o.frames.len(), "{}", o.id);
         // The demos stage turns the state into poses and syncs them onto the frames (a slerp
         // evaluated exactly at each sample): values come back equal to within one f32 ulp.
@@ -81,8 +87,9 @@ fn compare(export: &Path) -> (f64, f64) {
         for (fb, fo) in b.frames.iter().zip(&o.frames) {
             assert_eq!(fb.timestamp_ns, fo.timestamp_ns);
             assert_eq!((fb.color.width, fb.color.height), (fo.color.width, fo.color.height));
-            let e: f64 = fb.color.data.iter().zip(&fo.color.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
-                / fo.color.data.len() as f64;
+            let e: f64 =
+                fb.color.data.iter().zip(&fo.color.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+                    / fo.color.data.len() as f64;
             color_err = color_err.max(e);
             let (db, dq) = (fb.depth.as_ref().unwrap(), fo.depth.as_ref().unwrap());
             for (a, b) in db.data.iter().zip(&dq.data) {
