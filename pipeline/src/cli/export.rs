@@ -19,6 +19,12 @@ pub enum Images {
     Video,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Stats {
+    All,
+    Sample,
+}
+
 #[derive(Subcommand)]
 pub enum ExportCommand {
     /// Write a dataset version as a LeRobot v3.0 dataset that `LeRobotDataset(repo_id, root=OUT)` and
@@ -29,8 +35,9 @@ pub enum ExportCommand {
     /// named values, mm / quaternion xyzw / 0-1 / rad), observation.images.color, observation.images.depth
     /// (16-bit mm PNG, or quantised video), timestamp_ns (the camera clock), timestamp = frame_index / fps,
     /// frame_index, episode_index, index, task_index. meta/episodes carries each episode's patient, scene,
-    /// split and source ids as surgforge/* columns. The dataset is verified first; the export is written
-    /// beside OUT and renamed in (an earlier export at OUT is replaced).
+    /// split and source ids as surgforge/* columns. Each shard is checked against dataset.json's sha256
+    /// as it is read; the export is written beside OUT and renamed in (an earlier export at OUT is
+    /// replaced).
     Lerobot {
         /// A dataset version directory (<out>/dataset/<version>/) or a release.
         #[arg(long, value_name = "DIR")]
@@ -42,6 +49,10 @@ pub enum ExportCommand {
         /// Leave the depth maps out (LeRobot 0.4's policies take 3-channel cameras only).
         #[arg(long)]
         no_depth: bool,
+        /// Image statistics over every frame (`all`, exact) or over the frames LeRobot's writer samples
+        /// (`sample`: len^0.75 per episode, at least 100).
+        #[arg(long, value_enum, default_value = "all")]
+        image_stats: Stats,
         /// Frames per second (default: the camera clock's, rounded).
         #[arg(long)]
         fps: Option<u32>,
@@ -68,6 +79,7 @@ pub fn command(cmd: ExportCommand) -> anyhow::Result<ExitCode> {
         out,
         images,
         no_depth,
+        image_stats,
         fps,
         task,
         robot_type,
@@ -81,6 +93,10 @@ pub fn command(cmd: ExportCommand) -> anyhow::Result<ExitCode> {
             Images::Video => ImageStorage::Video,
         },
         depth: !no_depth,
+        image_stats: match image_stats {
+            Stats::All => surgforge_export::ImageStats::All,
+            Stats::Sample => surgforge_export::ImageStats::Sample,
+        },
         fps,
         ..LeRobotParams::default()
     };

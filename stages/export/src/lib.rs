@@ -14,5 +14,5 @@ pub mod video;
 pub mod write;
 
 pub use error::{ExportError, Result};
-pub use params::{ImageStorage, LeRobotParams, VideoParams};
+pub use params::{ImageStats, ImageStorage, LeRobotParams, VideoParams};
 pub use write::{ExportSummary, LeRobotRelease, export_lerobot, write_lerobot};

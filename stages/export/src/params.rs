@@ -15,6 +15,19 @@ pub enum ImageStorage {
     Video,
 }
 
+/// Which frames the image statistics see.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageStats {
+    /// Every pixel of every frame (exact; decoding every PNG is most of the export's time).
+    #[default]
+    All,
+    /// The frames LeRobot's own writer samples (`sample_indices`: `len^0.75` per episode, at least
+    /// 100, at most 10,000, evenly spaced) and its downsampling of frames ≥ 300 px; the statistics
+    /// over those pixels are still exact.
+    Sample,
+}
+
 /// The video encoder's settings; the defaults are LeRobot's (`encode_video_frames`: libsvtav1,
 /// yuv420p, g = 2, crf = 30, preset 12).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -63,6 +76,7 @@ pub struct LeRobotParams {
     pub images: ImageStorage,
     /// Export the depth maps (`observation.images.depth`) when every episode has them.
     pub depth: bool,
+    pub image_stats: ImageStats,
     /// Frames per second; by default the camera clock's (the median frame interval, rounded).
     pub fps: Option<u32>,
     /// `robot_type` in info.json.
@@ -80,6 +94,7 @@ impl Default for LeRobotParams {
         LeRobotParams {
             images: ImageStorage::Parquet,
             depth: true,
+            image_stats: ImageStats::All,
             fps: None,
             robot_type: "surgforge_kinematic_two_tool".into(),
             task: "Cut around the tumour clockwise from its left with the cauter, then grasp the freed tumour with the grasper and lift it"

@@ -74,26 +74,39 @@ pub fn numeric(columns: &[Vec<f64>], integer: bool) -> Stats {
     s
 }
 
-/// Per-channel pixel histograms of an image feature; a pixel's value is `bin * scale`.
+/// Per-channel pixel histograms of an image feature; a pixel's value is `bin / divisor` (255 for
+/// colour, as LeRobot scales images into [0, 1]; 1 for depth in mm).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Histogram {
     pub bins: Vec<Vec<u64>>,
-    pub scale: f64,
+    pub divisor: f64,
     /// Frames tallied (LeRobot's `count` for images).
     pub frames: u64,
 }
 
 impl Histogram {
-    pub fn new(channels: usize, levels: usize, scale: f64) -> Histogram {
-        Histogram { bins: vec![vec![0; levels]; channels], scale, frames: 0 }
+    pub fn new(channels: usize, levels: usize, divisor: f64) -> Histogram {
+        Histogram { bins: vec![vec![0; levels]; channels], divisor, frames: 0 }
     }
 
-    /// Tallies one frame of interleaved 8-bit samples (`channels` per pixel).
+    /// Tallies one frame of interleaved 8-bit samples (`channels` per pixel): into fixed u32 tables
+    /// (no bounds checks), four interleaved copies per channel so that runs of equal values do not
+    /// wait on one counter, then added to the bins.
     pub fn add_u8(&mut self, samples: &[u8]) {
         let c = self.bins.len();
+        let mut t = vec![[[0u32; 256]; 4]; c];
+        let mut lane = 0;
         for px in samples.chunks_exact(c) {
-            for (bins, &v) in self.bins.iter_mut().zip(px) {
-                bins[v as usize] += 1;
+            for (k, &v) in px.iter().enumerate() {
+                t[k][lane][v as usize] += 1;
+            }
+            lane = (lane + 1) & 3;
+        }
+        for (bins, lanes) in self.bins.iter_mut().zip(&t) {
+            for l in lanes {
+                for (b, &n) in bins.iter_mut().zip(l) {
+                    *b += n as u64;
+                }
             }
         }
         self.frames += 1;
@@ -132,7 +145,7 @@ impl Histogram {
         };
         for bins in &self.bins {
             let n: u64 = bins.iter().sum();
-            let value = |b: usize| b as f64 * self.scale;
+            let value = |b: usize| b as f64 / self.divisor;
             let first = bins.iter().position(|&c| c > 0).unwrap_or(0);
             let last = bins.iter().rposition(|&c| c > 0).unwrap_or(0);
             let mean = bins.iter().enumerate().map(|(b, &c)| value(b) * c as f64).sum::<f64>() / n as f64;
@@ -216,7 +229,7 @@ mod tests {
         #[test]
         fn histogram_stats_equal_sorted_values(px in proptest::collection::vec(0u8..=255, 3..300)) {
             let px: Vec<u8> = px.iter().copied().take(px.len() / 3 * 3).collect();
-            let mut h = Histogram::new(3, 256, 1.0 / 255.0);
+            let mut h = Histogram::new(3, 256, 255.0);
             h.add_u8(&px);
             let hs = h.stats();
             let cols: Vec<Vec<f64>> =

@@ -114,16 +114,16 @@ pub(crate) fn writer<W: Write + Send>(out: W, schema: SchemaRef) -> Result<Arrow
 }
 
 /// One column of frames.
-pub(crate) enum Column {
+pub(crate) enum Column<'a> {
     F32(Vec<f32>),
     I64(Vec<i64>),
     /// Row-major, `n` values per row.
     Vector(Vec<f32>, usize),
     /// PNG bytes and the path `datasets` records (`frame-XXXXXX.png`).
-    Images(Vec<Vec<u8>>, Vec<String>),
+    Images(Vec<&'a [u8]>, Vec<String>),
 }
 
-pub(crate) fn batch(schema: &SchemaRef, columns: Vec<Column>) -> Result<RecordBatch, String> {
+pub(crate) fn batch(schema: &SchemaRef, columns: Vec<Column<'_>>) -> Result<RecordBatch, String> {
     let arrays: Vec<ArrayRef> = columns
         .into_iter()
         .map(|c| -> Result<ArrayRef, String> {
@@ -140,7 +140,7 @@ pub(crate) fn batch(schema: &SchemaRef, columns: Vec<Column>) -> Result<RecordBa
                     .map_err(|e| e.to_string())?,
                 ),
                 Column::Images(bytes, paths) => {
-                    let mut b = BinaryBuilder::with_capacity(bytes.len(), bytes.iter().map(Vec::len).sum());
+                    let mut b = BinaryBuilder::with_capacity(bytes.len(), bytes.iter().map(|b| b.len()).sum());
                     for x in &bytes {
                         b.append_value(x);
                     }

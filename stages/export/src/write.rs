@@ -10,7 +10,7 @@ use surgforge_shard::{DatasetManifest, EpisodeEntry};
 
 use crate::error::{ExportError, Result, io_err};
 use crate::info::{self, Feature, Info, Ordered};
-use crate::params::{ImageStorage, LeRobotParams};
+use crate::params::{ImageStats, ImageStorage, LeRobotParams};
 use crate::shard_read::{ShardRows, read_shard};
 use crate::stats::{self, Histogram, Stats};
 use crate::tables::{self, Column, EpisodeRow};
@@ -85,6 +85,42 @@ fn decode_png(bytes: &[u8]) -> std::result::Result<PngFrame, String> {
     Ok(PngFrame { width: info.width, height: info.height, channels, narrow, wide })
 }
 
+/// LeRobot's `sample_indices(len)`: `round(linspace(0, len - 1, n))` with
+/// `n = max(min(len, 100), min(int(len^0.75), 10000))`.
+pub fn lerobot_sample_indices(len: usize) -> Vec<usize> {
+    let min = len.min(100);
+    let n = min.max(((len as f64).powf(0.75) as usize).min(10_000));
+    if n <= 1 {
+        return vec![0; n.min(len)];
+    }
+    // numpy's linspace: i * step, the last point exactly `len - 1`.
+    let step = (len - 1) as f64 / (n - 1) as f64;
+    (0..n).map(|i| if i == n - 1 { len - 1 } else { (i as f64 * step).round_ties_even() as usize }).collect()
+}
+
+/// LeRobot's `auto_downsample_height_width`: frames under 300 px are kept, larger ones strided to ~150.
+fn lerobot_stride(width: u32, height: u32) -> usize {
+    if width.max(height) < 300 {
+        return 1;
+    }
+    (if width > height { width / 150 } else { height / 150 }).max(1) as usize
+}
+
+/// The samples of a frame that the statistics see, with `stride` in both directions.
+fn strided<T: Copy>(px: &[T], width: usize, channels: usize, stride: usize) -> std::borrow::Cow<'_, [T]> {
+    if stride == 1 {
+        return std::borrow::Cow::Borrowed(px);
+    }
+    let row = width * channels;
+    let mut out = vec![];
+    for y in (0..px.len() / row).step_by(stride) {
+        for x in (0..width).step_by(stride) {
+            out.extend_from_slice(&px[y * row + x * channels..y * row + (x + 1) * channels]);
+        }
+    }
+    std::borrow::Cow::Owned(out)
+}
+
 /// One episode, decoded as far as the statistics and video need.
 struct EpisodeWork<'a> {
     entry: &'a EpisodeEntry,
@@ -142,7 +178,13 @@ pub fn write_lerobot(
 
     // The first frame gives the image size.
     let first = order[0];
-    let first_rows = read_shard(&dataset_dir.join(&first.file))?;
+    let sha = |file: &str| -> Result<&str> {
+        m.files.iter().find(|f| f.path == file).map(|f| f.sha256.as_str()).ok_or_else(|| ExportError::Dataset {
+            path: dj.clone(),
+            reason: format!("episode file {file} is not in its `files`"),
+        })
+    };
+    let first_rows = read_shard(&dataset_dir.join(&first.file), sha(&first.file)?)?;
     let probe = first_rows
         .color
         .get(first.row_start as usize)
@@ -244,7 +286,7 @@ pub fn write_lerobot(
         ["observation.state", "action", CLOCK_KEY, "timestamp", "frame_index", "episode_index", "index", "task_index"];
     let mut all_values: Vec<Vec<Vec<f64>>> =
         numeric_features.iter().map(|f| vec![vec![]; if f.contains('.') || *f == "action" { 16 } else { 1 }]).collect();
-    let mut color_hist = Histogram::new(3, 256, 1.0 / 255.0);
+    let mut color_hist = Histogram::new(3, 256, 255.0);
     let mut depth_hist = Histogram::new(1, 65536, 1.0);
     let mut max_offset = 0f64;
     let mut index = 0i64;
@@ -254,7 +296,7 @@ pub fn write_lerobot(
     while i < order.len() {
         let file = &order[i].file;
         let j = order[i..].iter().position(|e| &e.file != file).map_or(order.len(), |k| i + k);
-        let rows: ShardRows = read_shard(&dataset_dir.join(file))?;
+        let rows: ShardRows = read_shard(&dataset_dir.join(file), sha(file)?)?;
         let work: Vec<EpisodeWork> = order[i..j]
             .iter()
             .map(|e| EpisodeWork { entry: e, rows: e.row_start as usize..(e.row_start + e.length) as usize })
@@ -314,10 +356,13 @@ pub fn write_lerobot(
                 Column::Vector(rows.action[wk.rows.clone()].iter().flatten().copied().collect(), 16),
             ];
             if !video {
-                cols.push(Column::Images(rows.color[wk.rows.clone()].to_vec(), frame_paths.clone()));
+                cols.push(Column::Images(
+                    rows.color[wk.rows.clone()].iter().map(Vec::as_slice).collect(),
+                    frame_paths.clone(),
+                ));
                 if depth {
                     cols.push(Column::Images(
-                        wk.rows.clone().map(|r| rows.depth[r].clone().unwrap_or_default()).collect(),
+                        wk.rows.clone().map(|r| rows.depth[r].as_deref().unwrap_or_default()).collect(),
                         frame_paths,
                     ));
                 }
@@ -397,34 +442,67 @@ pub fn write_lerobot(
                 };
                 Ok((c, d))
             };
-            let mut ch = Histogram::new(3, 256, 1.0 / 255.0);
-            let mut dh = Histogram::new(1, 65536, 1.0);
-            let mut start = wk.rows.start;
-            while start < wk.rows.end {
-                let end = (start + 64).min(wk.rows.end);
-                let decoded: Vec<(PngFrame, Option<PngFrame>)> =
-                    (start..end).into_par_iter().map(decode).collect::<std::result::Result<_, _>>().map_err(bad)?;
-                for (c, d) in &decoded {
-                    ch.add_u8(&c.narrow);
-                    if let Some(d) = d {
-                        dh.add_u16(&d.wide);
-                    }
+            let empty = || (Histogram::new(3, 256, 255.0), Histogram::new(1, if depth { 65536 } else { 1 }, 1.0));
+            // The frames the statistics see (offsets in the episode), and the stride in each frame.
+            let sampled: Vec<usize> = match params.image_stats {
+                ImageStats::All => (0..n).collect(),
+                ImageStats::Sample => lerobot_sample_indices(n),
+            };
+            let stride = match params.image_stats {
+                ImageStats::All => 1,
+                ImageStats::Sample => lerobot_stride(shape.width, shape.height),
+            };
+            let w = shape.width as usize;
+            let tally = |(mut ch, mut dh): (Histogram, Histogram), (c, d): &(PngFrame, Option<PngFrame>)| {
+                ch.add_u8(&strided(&c.narrow, w, 3, stride));
+                if let Some(d) = d {
+                    dh.add_u16(&strided(&d.wide, w, 1, stride));
                 }
-                for (k, key) in video_keys.iter().enumerate() {
-                    let Some((_, enc)) = encoders[k].as_mut() else { unreachable!() };
-                    for (c, d) in &decoded {
-                        match (key == DEPTH_KEY, d) {
-                            (false, _) => enc.push(&c.narrow)?,
-                            (true, Some(d)) => {
-                                let px: Vec<u8> = d.wide.iter().flat_map(|&mm| dq.quantize(mm).to_le_bytes()).collect();
-                                enc.push(&px)?
+                (ch, dh)
+            };
+            let merge = |(mut a, mut b): (Histogram, Histogram), (c, d): (Histogram, Histogram)| {
+                a.merge(&c);
+                b.merge(&d);
+                (a, b)
+            };
+            let (ch, dh) = if video_keys.is_empty() {
+                // Images stay PNG: decode and tally in parallel, keeping no pixels.
+                sampled
+                    .par_iter()
+                    .map(|&f| decode(wk.rows.start + f))
+                    .try_fold(empty, |acc, frame| frame.map(|f| tally(acc, &f)))
+                    .try_reduce(empty, |a, b| Ok(merge(a, b)))
+                    .map_err(bad)?
+            } else {
+                let mut acc = empty();
+                let mut start = wk.rows.start;
+                while start < wk.rows.end {
+                    let end = (start + 64).min(wk.rows.end);
+                    let decoded: Vec<(PngFrame, Option<PngFrame>)> =
+                        (start..end).into_par_iter().map(decode).collect::<std::result::Result<_, _>>().map_err(bad)?;
+                    let first = start - wk.rows.start;
+                    // `sampled` may repeat an index (LeRobot's rounding); tally each occurrence.
+                    for f in sampled.iter().filter(|&&f| f >= first && f < first + decoded.len()) {
+                        acc = tally(acc, &decoded[f - first]);
+                    }
+                    for (k, key) in video_keys.iter().enumerate() {
+                        let Some((_, enc)) = encoders[k].as_mut() else { unreachable!() };
+                        for (c, d) in &decoded {
+                            match (key == DEPTH_KEY, d) {
+                                (false, _) => enc.push(&c.narrow)?,
+                                (true, Some(d)) => {
+                                    let px: Vec<u8> =
+                                        d.wide.iter().flat_map(|&mm| dq.quantize(mm).to_le_bytes()).collect();
+                                    enc.push(&px)?
+                                }
+                                (true, None) => unreachable!("depth is decoded whenever it is exported"),
                             }
-                            (true, None) => unreachable!("depth is decoded whenever it is exported"),
                         }
                     }
+                    start = end;
                 }
-                start = end;
-            }
+                acc
+            };
             color_hist.merge(&ch);
             if depth {
                 depth_hist.merge(&dh);
@@ -589,23 +667,16 @@ fn codec_name(encoder: &str) -> &str {
     }
 }
 
-/// Exports the dataset version in `dataset_dir` to `out` (verified first; written beside `out`, then
-/// renamed in). An `out` that holds an earlier export (meta/info.json) is replaced; any other
-/// non-empty `out` is refused.
+/// Exports the dataset version in `dataset_dir` to `out` (written beside `out`, then renamed in). Each
+/// shard is checked against dataset.json's sha256 as it is read, so a damaged dataset is refused.
+/// An `out` that holds an earlier export (meta/info.json) is replaced; any other non-empty `out` is
+/// refused.
 pub fn export_lerobot(
     dataset_dir: &Path,
     out: &Path,
     params: &LeRobotParams,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<ExportSummary> {
-    let problems = surgforge_shard::verify(dataset_dir);
-    if !problems.is_empty() {
-        let list: Vec<String> = problems.iter().take(5).map(|p| p.to_string()).collect();
-        return Err(ExportError::Dataset {
-            path: dataset_dir.to_path_buf(),
-            reason: format!("does not verify ({} problems): {}", problems.len(), list.join("; ")),
-        });
-    }
     if out.exists() {
         let empty = std::fs::read_dir(out).map_err(io_err(out))?.next().is_none();
         if !empty && !out.join(info::INFO_PATH).is_file() {
@@ -662,5 +733,35 @@ impl surgforge_shard::ReleaseFormat for LeRobotRelease {
             },
             env!("CARGO_PKG_VERSION")
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_indices_are_lerobots() {
+        // lerobot.datasets.compute_stats.sample_indices(n): (length, first six, last three, sum)
+        let want: [(usize, usize, &[usize], &[usize], usize); 7] = [
+            (1, 1, &[0], &[0], 0),
+            (99, 99, &[0, 1, 2, 3, 4, 5], &[96, 97, 98], 4851),
+            (150, 100, &[0, 2, 3, 5, 6, 8], &[146, 147, 149], 7450),
+            (250, 100, &[0, 3, 5, 8, 10, 13], &[244, 246, 249], 12450),
+            (1000, 177, &[0, 6, 11, 17, 23, 28], &[988, 993, 999], 88412),
+            (5000, 594, &[0, 8, 17, 25, 34, 42], &[4982, 4991, 4999], 1484703),
+            (12345, 1171, &[0, 11, 21, 32, 42, 53], &[12323, 12333, 12344], 7227412),
+        ];
+        for (n, len, first, last, sum) in want {
+            let v = lerobot_sample_indices(n);
+            assert_eq!(v.len(), len, "{n}");
+            assert_eq!(&v[..first.len()], first, "{n}");
+            assert_eq!(&v[v.len() - last.len()..], last, "{n}");
+            assert_eq!(v.iter().sum::<usize>(), sum, "{n}");
+        }
+        assert_eq!(lerobot_stride(224, 224), 1);
+        assert_eq!(lerobot_stride(640, 480), 4);
+        let px: Vec<u8> = (0..4 * 4 * 3).map(|i| i as u8).collect();
+        assert_eq!(&*strided(&px, 4, 3, 2), &[0, 1, 2, 6, 7, 8, 24, 25, 26, 30, 31, 32]);
     }
 }
