@@ -16,7 +16,9 @@ pub const NAME: &str = "demos";
 /// The demos stage's version: bump it whenever the same inputs would give different episodes.
 /// 2: split episodes are numbered among the pieces kept (ids were `p-1`, `p-5` when a gap showed on
 /// several streams).
-pub const VERSION: u32 = 2;
+/// 3: a folder with `meta/info.json` is read as a LeRobot v3.0 dataset, each episode a recording
+/// (it was tried as a rosbag2 folder and refused).
+pub const VERSION: u32 = 3;
 /// The stage whose bags (when it made any) are ingested after the patient's own recordings.
 pub const EXPERT_FROM: &str = "expert";
 /// Where the expert stage writes its bags (one rosbag2 folder per episode) inside its directory.
