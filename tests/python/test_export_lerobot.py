@@ -99,7 +99,15 @@ def test_values_equal_the_shards_through_datasets(export, built):
         assert np.array_equal(depth, np.asarray(Image.open(io.BytesIO(s["observation.depth"]["bytes"]))))
 
 
-def test_stats_are_exact(export, built):
+def lerobot_sample_indices(n):
+    """lerobot.datasets.compute_stats.sample_indices."""
+    k = max(min(n, 100), min(int(n**0.75), 10_000))
+    return np.round(np.linspace(0, n - 1, k)).astype(int).tolist()
+
+
+def test_stats_are_exact(export, built, pipeline_bin, tmp_path):
+    """Numeric statistics over every frame equal numpy's; image statistics are numpy's over LeRobot's
+    sample of frames by default, and over every frame with --image-stats all."""
     out, _ = export
     stats = json.loads((out / "meta/stats.json").read_text())
     rows = list(shard_rows(built).values())
@@ -112,13 +120,29 @@ def test_stats_are_exact(export, built):
     np.testing.assert_allclose(s["std"], state.std(0), rtol=1e-9, atol=1e-9)
     for q in ["q01", "q10", "q50", "q90", "q99"]:
         np.testing.assert_array_equal(s[q], np.quantile(state, int(q[1:]) / 100, axis=0))
-    px = np.concatenate([np.asarray(Image.open(io.BytesIO(r["observation.image"]["bytes"])).convert("RGB")).reshape(-1, 3) for r in rows]) / 255.0
-    c = stats["observation.images.color"]
-    assert np.asarray(c["mean"]).shape == (3, 1, 1)
-    np.testing.assert_allclose(np.asarray(c["mean"]).ravel(), px.mean(0), rtol=1e-9)
-    np.testing.assert_allclose(np.asarray(c["std"]).ravel(), px.std(0), rtol=1e-9)
-    np.testing.assert_allclose(np.asarray(c["q50"]).ravel(), np.quantile(px, 0.5, axis=0), rtol=1e-12)
     assert stats["index"]["max"] == [len(rows) - 1]
+
+    def pixels(rs):
+        return np.concatenate([np.asarray(Image.open(io.BytesIO(r["observation.image"]["bytes"])).convert("RGB")).reshape(-1, 3) for r in rs]) / 255.0
+
+    def check(c, px, frames):
+        assert np.asarray(c["mean"]).shape == (3, 1, 1) and c["count"] == [frames]
+        np.testing.assert_allclose(np.asarray(c["mean"]).ravel(), px.mean(0), rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(c["std"]).ravel(), px.std(0), rtol=1e-9)
+        for q in ["q01", "q10", "q50", "q90", "q99"]:
+            np.testing.assert_allclose(np.asarray(c[q]).ravel(), np.quantile(px, int(q[1:]) / 100, axis=0), rtol=1e-12)
+        np.testing.assert_array_equal(np.asarray(c["max"]).ravel(), px.max(0))
+
+    by_episode = {}
+    for (p, e, f), r in sorted(shard_rows(built).items()):
+        by_episode.setdefault((p, e), []).append(r)
+    sampled = [eps[i] for eps in by_episode.values() for i in lerobot_sample_indices(len(eps))]
+    assert len(sampled) < len(rows)
+    check(stats["observation.images.color"], pixels(sampled), len(sampled))
+    every = tmp_path / "every"
+    r = run(pipeline_bin, "export", "lerobot", "--dataset", built / "build/sample/dataset/0.1.0", "--out", every, "--image-stats", "all")
+    assert r.returncode == 0, r.stderr
+    check(json.loads((every / "meta/stats.json").read_text())["observation.images.color"], pixels(rows), len(rows))
 
 
 def test_export_is_reproducible_and_replaces_only_exports(export, built, pipeline_bin, tmp_path):

@@ -49,9 +49,10 @@ pub enum ExportCommand {
         /// Leave the depth maps out (LeRobot 0.4's policies take 3-channel cameras only).
         #[arg(long)]
         no_depth: bool,
-        /// Image statistics over every frame (`all`, exact) or over the frames LeRobot's writer samples
-        /// (`sample`: len^0.75 per episode, at least 100).
-        #[arg(long, value_enum, default_value = "all")]
+        /// Image statistics over the frames LeRobot's writer samples (`sample`: len^0.75 per episode,
+        /// at least 100, frames ≥ 300 px strided to ~150) or over every pixel of every frame (`all`).
+        /// Exact over the pixels they cover either way; numeric features always use every frame.
+        #[arg(long, value_enum, default_value = "sample")]
         image_stats: Stats,
         /// Frames per second (default: the camera clock's, rounded).
         #[arg(long)]

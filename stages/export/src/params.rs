@@ -19,12 +19,13 @@ pub enum ImageStorage {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageStats {
-    /// Every pixel of every frame (exact; decoding every PNG is most of the export's time).
-    #[default]
+    /// Every pixel of every frame (decoding every PNG is then most of the export's time).
     All,
-    /// The frames LeRobot's own writer samples (`sample_indices`: `len^0.75` per episode, at least
-    /// 100, at most 10,000, evenly spaced) and its downsampling of frames ≥ 300 px; the statistics
-    /// over those pixels are still exact.
+    /// The default: the frames LeRobot's own writer samples (`sample_indices`: `len^0.75` per
+    /// episode, at least 100, at most 10,000, evenly spaced) and its downsampling of frames ≥ 300
+    /// px, so the image statistics mean what LeRobot's mean; over those pixels they are exact (no
+    /// histogram approximation of the quantiles). Numeric features always use every frame.
+    #[default]
     Sample,
 }
 
@@ -94,7 +95,7 @@ impl Default for LeRobotParams {
         LeRobotParams {
             images: ImageStorage::Parquet,
             depth: true,
-            image_stats: ImageStats::All,
+            image_stats: ImageStats::Sample,
             fps: None,
             robot_type: "surgforge_kinematic_two_tool".into(),
             task: "Cut around the tumour clockwise from its left with the cauter, then grasp the freed tumour with the grasper and lift it"

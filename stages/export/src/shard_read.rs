@@ -68,14 +68,20 @@ fn list16(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<[f32; 16]>
 /// Reads the shard at `path`, whose sha256 must be `sha256` (dataset.json's): the bytes are hashed
 /// as they are read, so a damaged shard is refused without a second pass over the dataset.
 pub(crate) fn read_shard(path: &Path, sha256: &str) -> Result<ShardRows> {
-    let bytes = std::fs::read(path).map_err(io_err(path))?;
-    if surgforge_shard::input::sha256_hex(&bytes) != sha256 {
+    let bytes = bytes::Bytes::from(std::fs::read(path).map_err(io_err(path))?);
+    // Hash and decode side by side; the rows are used only when the hash matches.
+    let (hash, rows) = rayon::join(|| surgforge_shard::input::sha256_hex(&bytes), || decode(path, bytes.clone()));
+    if hash != sha256 {
         return Err(ExportError::Dataset {
             path: path.to_path_buf(),
             reason: "does not verify: its sha256 differs from dataset.json's (run `pipeline verify`)".into(),
         });
     }
-    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes)).map_err(|e| perr(path, e))?;
+    rows
+}
+
+fn decode(path: &Path, bytes: bytes::Bytes) -> Result<ShardRows> {
+    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes).map_err(|e| perr(path, e))?;
     let roots: Vec<usize> = COLUMNS
         .iter()
         .map(|name| {

@@ -201,7 +201,7 @@ pub fn write_lerobot(
             })
         })?;
     let shape = Shape { width: probe.width, height: probe.height };
-    drop(first_rows);
+    let mut first_rows = Some((first.file.clone(), first_rows));
 
     let names: Vec<String> = surgforge_contract::STATE_NAMES.iter().map(|s| s.to_string()).collect();
     let vector =
@@ -296,7 +296,10 @@ pub fn write_lerobot(
     while i < order.len() {
         let file = &order[i].file;
         let j = order[i..].iter().position(|e| &e.file != file).map_or(order.len(), |k| i + k);
-        let rows: ShardRows = read_shard(&dataset_dir.join(file), sha(file)?)?;
+        let rows: ShardRows = match first_rows.take() {
+            Some((f, rows)) if &f == file => rows,
+            _ => read_shard(&dataset_dir.join(file), sha(file)?)?,
+        };
         let work: Vec<EpisodeWork> = order[i..j]
             .iter()
             .map(|e| EpisodeWork { entry: e, rows: e.row_start as usize..(e.row_start + e.length) as usize })
