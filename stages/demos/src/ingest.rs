@@ -111,12 +111,11 @@ fn write_recording_episodes(
     write_planned(plans, &store, out_dir, written)
 }
 
+/// An episode id, its recording (frames as indices) and the frames.
+type IndexedRecording = (String, Recording<usize, usize>, FrameStore);
+
 /// A LeRobot folder's episodes, each a recording with its frames, named `<id>_<episode>`.
-fn lerobot_recordings(
-    path: &Path,
-    params: &DemoParams,
-    id: &str,
-) -> Result<Vec<(String, Recording<usize, usize>, FrameStore)>> {
+fn lerobot_recordings(path: &Path, params: &DemoParams, id: &str) -> Result<Vec<IndexedRecording>> {
     let m = params.resolved_mapping().map_err(|reason| DemoError::Container { path: path.to_path_buf(), reason })?;
     Ok(crate::lerobot::read_lerobot(path, &params.lerobot, &m)?
         .into_iter()

@@ -150,6 +150,10 @@ fn element_names(info: &Info, feature: &str) -> Option<Vec<String>> {
     f.names.clone()
 }
 
+/// An episode's length, its id (our exports' `surgforge/episode_id`) and, per video key, the chunk,
+/// file and first timestamp of its frames.
+type EpisodeMeta = (i64, Option<String>, BTreeMap<String, (i64, i64, f64)>);
+
 /// One episode's rows.
 #[derive(Default)]
 struct Rows {
@@ -192,7 +196,7 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
     let has_clock = info.features.get("timestamp_ns").is_some_and(|f| f.dtype == "int64");
 
     // Episodes metadata: names and video spans.
-    let mut episodes: BTreeMap<i64, (i64, Option<String>, BTreeMap<String, (i64, i64, f64)>)> = BTreeMap::new();
+    let mut episodes: BTreeMap<i64, EpisodeMeta> = BTreeMap::new();
     for p in parquet_files(&dir.join("meta/episodes"))? {
         for b in read_batches(&p)? {
             let idx = ints(&b, "episode_index", &p)?;

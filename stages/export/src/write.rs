@@ -746,7 +746,8 @@ mod tests {
     #[test]
     fn sample_indices_are_lerobots() {
         // lerobot.datasets.compute_stats.sample_indices(n): (length, first six, last three, sum)
-        let want: [(usize, usize, &[usize], &[usize], usize); 7] = [
+        type Expected<'a> = (usize, usize, &'a [usize], &'a [usize], usize);
+        let want: [Expected; 7] = [
             (1, 1, &[0], &[0], 0),
             (99, 99, &[0, 1, 2, 3, 4, 5], &[96, 97, 98], 4851),
             (150, 100, &[0, 2, 3, 5, 6, 8], &[146, 147, 149], 7450),
