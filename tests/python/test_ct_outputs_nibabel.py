@@ -42,3 +42,25 @@ def test_labels_follow_the_ct_and_record_counts_match(built, case):
         assert entry["volume_ml"] == pytest.approx(count * voxel_ml, rel=1e-9)
     assert record["metrics"]["labels"]["1"]["name"] == "kidney"
     assert record["metrics"]["shape"] == list(labels.shape)
+
+
+def test_segment_writes_what_the_name_says(pipeline_bin, tmp_path):
+    """`pipeline segment --out` gzips a .nii.gz, writes a .nii raw (nibabel opens both, same labels)
+    and refuses any other name without leaving a file."""
+    import subprocess
+
+    ct = REPO / "sample-data/kits23/case_00001/imaging.nii.gz"
+    model = REPO / "sample-data/models/phantom-v2"
+    outs = {}
+    for name in ["pred.nii.gz", "pred.nii"]:
+        out = tmp_path / name
+        r = subprocess.run([pipeline_bin, "segment", "--ct", ct, "--model", model, "--out", out], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert (out.read_bytes()[:2] == b"\x1f\x8b") == name.endswith(".gz")
+        img = nib.load(out)
+        outs[name] = np.asarray(img.dataobj)
+    assert np.array_equal(outs["pred.nii.gz"], outs["pred.nii"]) and outs["pred.nii"].max() >= 1
+    bad = tmp_path / "pred.bin"
+    r = subprocess.run([pipeline_bin, "segment", "--ct", ct, "--model", model, "--out", bad], capture_output=True, text=True)
+    assert r.returncode != 0 and ".nii or .nii.gz" in r.stderr, r.stderr
+    assert not bad.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["pred.nii", "pred.nii.gz"]

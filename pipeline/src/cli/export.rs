@@ -42,6 +42,7 @@ pub enum ExportCommand {
         /// A dataset version directory (<out>/dataset/<version>/) or a release.
         #[arg(long, value_name = "DIR")]
         dataset: PathBuf,
+        /// The folder to write (an earlier export there is replaced; any other non-empty folder is refused).
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
         #[arg(long, value_enum, default_value = "parquet")]

@@ -21,6 +21,8 @@ use surgforge_segment::{InferenceOptions, LabelSpec, Model, SegmentParams, Train
 /// `pipeline segment`: segments `ct` with `model` into `out` (written whole, then renamed into place).
 pub fn segment_file(ct: &Path, model: &Path, out: &Path, opts: &InferenceOptions) -> anyhow::Result<serde_json::Value> {
     let started = std::time::Instant::now();
+    // Refuse an output name that says neither .nii nor .nii.gz before any work is done.
+    nifti::is_gzip(out)?;
     let model = Model::load(model, &cpu_device())?;
     let volume = surgforge_ct::stage::read_ct(ct)?;
     let read_s = started.elapsed().as_secs_f64();
@@ -41,11 +43,11 @@ pub fn segment_file(ct: &Path, model: &Path, out: &Path, opts: &InferenceOptions
     }))
 }
 
+/// Writes the label map as its name says (`.nii.gz` compressed, `.nii` raw; others refused), through
+/// a temporary file renamed into place.
 fn write_labels(out: &Path, labels: &LabelMap) -> anyhow::Result<()> {
-    let name = out.file_name().ok_or_else(|| anyhow::anyhow!("{}: not a file path", out.display()))?;
-    let tmp = out.with_file_name(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
-    nifti::write(&tmp, labels)?;
-    std::fs::rename(&tmp, out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))
+    nifti::write(out, labels)?;
+    Ok(())
 }
 
 /// The patients with provided labels, after running the ct stage for them; their canonical CTs and

@@ -33,4 +33,4 @@ pub use header::{DataType, Extension, HeaderError, NiftiHeader};
 pub use image::{NiftiImage, parse};
 pub use inflate_choice::Inflate;
 pub use reader::{read, read_header, read_hu, read_hu_streaming, read_hu_with};
-pub use writer::{StoredVoxel, encode, write};
+pub use writer::{StoredVoxel, encode, is_gzip, write};
