@@ -67,7 +67,8 @@ def test_parquet_schema_rows_and_metadata(dataset):
                                 "observation.state", "action"]
         assert s.names[13:] == [f"observation.state.{n}" for n in STATE_NAMES]
         assert s.field("observation.image").type == pa.struct([("bytes", pa.binary()), ("path", pa.string())])
-        assert s.field("observation.state").type == pa.list_(pa.field("item", pa.float32(), nullable=False), 16)
+        assert s.field("observation.state").type == pa.list_(pa.field("item", pa.float32()), 16)
+        assert all(f.nullable for f in s), "nullable as `datasets` declares its features"
         assert s.field("timestamp").type == pa.float64()
         hf = json.loads(pf.schema_arrow.metadata[b"huggingface"])
         assert hf["info"]["features"]["observation.image"] == {"_type": "Image"}
@@ -258,3 +259,22 @@ def test_verify_finds_one_flipped_byte(tool, dataset, tmp_path, which):
         assert json.loads(r.stdout), (which, pos)
     target.write_bytes(bytes(data))
     assert tool("verify", rel).returncode == 0
+
+
+def test_datasets_reads_images_and_lists(built):
+    """Hugging Face `datasets` uses our `huggingface` metadata: every shard loads with `Image` features
+    (PIL images) and 16-value float lists (the fields are declared as `datasets` declares them)."""
+    import datasets
+    from PIL import Image
+
+    shards = sorted(str(p) for p in (built / "build/sample/dataset/0.1.0/data").glob("*/*.parquet"))
+    for shard in shards:
+        ds = datasets.load_dataset("parquet", data_files=[shard], split="train")
+        assert isinstance(ds.features["observation.image"], datasets.Image), ds.features["observation.image"]
+        assert isinstance(ds.features["observation.depth"], datasets.Image)
+        state = ds.features["observation.state"]
+        assert getattr(state, "length", None) == 16 and state.feature.dtype == "float32", state
+        row = ds[0]
+        assert isinstance(row["observation.image"], Image.Image) and row["observation.image"].mode == "RGB"
+        assert isinstance(row["observation.depth"], Image.Image)
+        assert len(row["observation.state"]) == 16 and all(isinstance(v, float) for v in row["observation.state"])

@@ -38,29 +38,33 @@ fn image_fields() -> Fields {
     Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)])
 }
 
+/// `datasets`' `List(Value("float32"), length=16)`: a fixed-size list with a nullable `item`.
 fn state_list_type() -> DataType {
-    DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 16)
+    DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, true)), 16)
 }
 
-/// The arrow schema of every shard, with the `huggingface` and `surgforge` metadata.
+/// The arrow schema of every shard, with the `huggingface` and `surgforge` metadata. Every field is
+/// nullable, as Hugging Face `datasets` declares the features it reads them as: it uses the
+/// `huggingface` metadata only for fields equal to its own (so `observation.image` becomes an
+/// `Image`, not a `{bytes, path}` dict). Only `observation.depth` holds nulls.
 pub fn frame_schema() -> SchemaRef {
     let mut fields = vec![
-        Field::new("index", DataType::Int64, false),
-        Field::new("episode_index", DataType::Int64, false),
-        Field::new("frame_index", DataType::Int64, false),
-        Field::new("timestamp", DataType::Float64, false),
-        Field::new("timestamp_ns", DataType::Int64, false),
-        Field::new("episode_id", DataType::Utf8, false),
-        Field::new("patient_id", DataType::Utf8, false),
-        Field::new("scene_id", DataType::Utf8, false),
-        Field::new("split", DataType::Utf8, false),
-        Field::new("observation.image", DataType::Struct(image_fields()), false),
+        Field::new("index", DataType::Int64, true),
+        Field::new("episode_index", DataType::Int64, true),
+        Field::new("frame_index", DataType::Int64, true),
+        Field::new("timestamp", DataType::Float64, true),
+        Field::new("timestamp_ns", DataType::Int64, true),
+        Field::new("episode_id", DataType::Utf8, true),
+        Field::new("patient_id", DataType::Utf8, true),
+        Field::new("scene_id", DataType::Utf8, true),
+        Field::new("split", DataType::Utf8, true),
+        Field::new("observation.image", DataType::Struct(image_fields()), true),
         Field::new("observation.depth", DataType::Struct(image_fields()), true),
-        Field::new("observation.state", state_list_type(), false),
-        Field::new("action", state_list_type(), false),
+        Field::new("observation.state", state_list_type(), true),
+        Field::new("action", state_list_type(), true),
     ];
     for n in STATE_NAMES {
-        fields.push(Field::new(format!("observation.state.{n}"), DataType::Float32, false));
+        fields.push(Field::new(format!("observation.state.{n}"), DataType::Float32, true));
     }
     debug_assert_eq!(fields.len(), frame_features().len());
     // On the arrow schema (not only the file's key-value list), so that pyarrow's
@@ -126,7 +130,7 @@ fn image_struct(
 }
 
 fn state_list(values: Vec<f32>) -> Result<ArrayRef, String> {
-    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    let item = Arc::new(Field::new("item", DataType::Float32, true));
     Ok(Arc::new(
         FixedSizeListArray::try_new(item, 16, Arc::new(Float32Array::from(values)), None).map_err(|e| e.to_string())?,
     ))

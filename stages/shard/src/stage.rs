@@ -26,7 +26,9 @@ pub const NAME: &str = "shard";
 /// 3: the dataset is written patient by patient in bounded memory; the statistics' mean and std are
 /// summed per patient and then in patient order (last digits change), and the version number in
 /// every shard and MCAP follows.
-pub const VERSION: u32 = 3;
+/// 4: every shard field is nullable, as Hugging Face `datasets` declares its features (with `not
+/// null` fields it ignored the `huggingface` metadata and gave images as plain dicts); same values.
+pub const VERSION: u32 = 4;
 /// The patient stages the dataset is made of.
 pub const EPISODES_FROM: &str = surgforge_demos::NAME;
 pub const SCENE_FROM: &str = surgforge_scene::NAME;

@@ -72,6 +72,21 @@ fn parse_sums(text: &str, pr: &mut Problems) -> BTreeMap<String, String> {
     out
 }
 
+/// `t` with every nested field made nullable: shards before version 4 declared their fields
+/// `not null`; the columns are the same.
+fn nullable(t: &arrow_schema::DataType) -> arrow_schema::DataType {
+    use arrow_schema::DataType;
+    let field = |f: &arrow_schema::Field| {
+        std::sync::Arc::new(f.clone().with_data_type(nullable(f.data_type())).with_nullable(true))
+    };
+    match t {
+        DataType::FixedSizeList(f, n) => DataType::FixedSizeList(field(f), *n),
+        DataType::List(f) => DataType::List(field(f)),
+        DataType::Struct(fs) => DataType::Struct(fs.iter().map(|f| field(f)).collect()),
+        other => other.clone(),
+    }
+}
+
 fn check_parquet(bytes: Vec<u8>, path: &str, m: &DatasetManifest, pr: &mut Problems) {
     let builder = match ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes)) {
         Ok(b) => b,
@@ -80,7 +95,11 @@ fn check_parquet(bytes: Vec<u8>, path: &str, m: &DatasetManifest, pr: &mut Probl
     let want = frame_schema();
     let got = builder.schema();
     if got.fields().len() != want.fields().len()
-        || got.fields().iter().zip(want.fields()).any(|(a, b)| a.name() != b.name() || a.data_type() != b.data_type())
+        || got
+            .fields()
+            .iter()
+            .zip(want.fields())
+            .any(|(a, b)| a.name() != b.name() || nullable(a.data_type()) != nullable(b.data_type()))
     {
         pr.add(path, "schema differs from the documented frame schema");
         return;
