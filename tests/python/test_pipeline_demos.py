@@ -64,3 +64,32 @@ def test_inspect_lists_topics_with_counts_and_times(tmp_path, pipeline_bin):
     assert color["first_log_time_ns"] < color["last_log_time_ns"]
     r = run(pipeline_bin, "inspect", tmp_path / "missing.mcap")
     assert r.returncode == 1 and "missing.mcap" in r.stderr
+
+
+def test_work_files_do_not_depend_on_where_the_data_sit(pipeline_bin, tmp_path):
+    """The same manifest and data in two folders give the same demos work files: recordings are named
+    by their path relative to the manifest in the stage's metrics and every episode's report.json."""
+    import shutil
+    import subprocess
+
+    from conftest import REPO
+
+    trees = []
+    for where in ["a", "deeper/b"]:
+        root = tmp_path / where
+        (root / "manifests").mkdir(parents=True)
+        shutil.copy(REPO / "manifests/sample.toml", root / "manifests/sample.toml")
+        shutil.copytree(REPO / "sample-data/demos/case_00001", root / "sample-data/demos/case_00001")
+        shutil.copytree(REPO / "sample-data/kits23/case_00001", root / "sample-data/kits23/case_00001")
+        (root / "sample-data/models").mkdir()
+        (root / "sample-data/models/phantom-v2").symlink_to(REPO / "sample-data/models/phantom-v2")
+        r = subprocess.run([pipeline_bin, "run", "--manifest", root / "manifests/sample.toml", "--patient", "case_00001"],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+        demos = root / "build/sample/work/case_00001/demos"
+        files = {str(p.relative_to(demos)): p.read_bytes() for p in sorted(demos.rglob("report.json"))}
+        metrics = json.loads((demos / "record.json").read_text())["metrics"]
+        assert files and str(root) not in json.dumps(metrics)
+        trees.append((files, metrics))
+    assert trees[0] == trees[1]
+    assert trees[0][1]["episodes"][0]["source"].startswith("../sample-data/demos/case_00001/")

@@ -83,8 +83,22 @@ pub fn ingest_to_dir(path: &Path, params: &DemoParams, out_dir: &Path) -> Result
 /// are `id`, or `id_NN` after a split at a gap). All or nothing: when any episode of the recording
 /// fails, the episodes of it already written are removed again before the error is returned.
 pub fn ingest_to_dir_as(path: &Path, params: &DemoParams, out_dir: &Path, id: &str) -> Result<Vec<WrittenEpisode>> {
+    ingest_to_dir_labelled(path, params, out_dir, id, &path.display().to_string())
+}
+
+/// [`ingest_to_dir_as`] with the name the episodes' reports give the recording (`label`, e.g. its path
+/// relative to the manifest, so the same data in another folder gives the same bytes) instead of
+/// `path`.
+pub fn ingest_to_dir_labelled(
+    path: &Path,
+    params: &DemoParams,
+    out_dir: &Path,
+    id: &str,
+    label: &str,
+) -> Result<Vec<WrittenEpisode>> {
     let mut written = Vec::new();
-    let result = write_recording_episodes(path, params, out_dir, id, &mut written);
+    let relabel = (path.display().to_string(), label.to_string());
+    let result = write_recording_episodes(path, params, out_dir, id, &relabel, &mut written);
     if result.is_err() {
         for w in &written {
             let _ = std::fs::remove_dir_all(&w.dir);
@@ -98,17 +112,18 @@ fn write_recording_episodes(
     params: &DemoParams,
     out_dir: &Path,
     id: &str,
+    relabel: &(String, String),
     written: &mut Vec<WrittenEpisode>,
 ) -> Result<()> {
     if crate::lerobot::is_lerobot_dir(path) {
         for (eid, rec, store) in lerobot_recordings(path, params, id)? {
-            write_planned(plan_episodes(rec, Vec::new(), &eid, params)?, &store, out_dir, written)?;
+            write_planned(plan_episodes(rec, Vec::new(), &eid, params)?, &store, out_dir, relabel, written)?;
         }
         return Ok(());
     }
     let (rec, store, findings) = read_any(path, params, FrameOutput::Png)?;
     let plans = plan_episodes(rec, findings, id, params)?;
-    write_planned(plans, &store, out_dir, written)
+    write_planned(plans, &store, out_dir, relabel, written)
 }
 
 /// An episode id, its recording (frames as indices) and the frames.
@@ -130,6 +145,7 @@ fn write_planned(
     plans: Vec<crate::episode_plan::EpisodePlan>,
     store: &FrameStore,
     out_dir: &Path,
+    (from, to): &(String, String),
     written: &mut Vec<WrittenEpisode>,
 ) -> Result<()> {
     fn png(p: Option<&FramePayload>) -> Option<std::result::Result<Cow<'_, [u8]>, image::ImageError>> {
@@ -139,7 +155,8 @@ fn write_planned(
             FramePayload::Depth(img) => pixels::encode_png_depth(img).map(Cow::Owned),
         })
     }
-    for p in plans {
+    for mut p in plans {
+        p.report.relabel(from, to);
         let actions = actions_from_states(&p.states);
         let timestamps: Vec<i64> = p.frames.iter().map(|f| f.0).collect();
         let content = EpisodeContent {

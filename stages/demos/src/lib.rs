@@ -45,7 +45,7 @@ mod wire_write;
 
 pub use episode::{Episode, Frame, STATE_NAMES, write_episode_dir};
 pub use error::{DecodeError, DemoError, Result};
-pub use ingest::{WrittenEpisode, ingest_path, ingest_to_dir, ingest_to_dir_as, recording_id};
+pub use ingest::{WrittenEpisode, ingest_path, ingest_to_dir, ingest_to_dir_as, ingest_to_dir_labelled, recording_id};
 pub use inspect::{BagSummary, TopicSummary, inspect_bag};
 pub use lerobot::{LeRobotSource, is_lerobot_dir};
 pub use mapping::DemoMapping;

@@ -9,7 +9,21 @@ use std::path::{Path, PathBuf};
 use surgforge_contract::{FileError, Metrics, Patient, Stage, Upstream};
 
 use crate::error::DemoError;
-use crate::ingest::ingest_to_dir_as;
+use crate::ingest::ingest_to_dir_labelled;
+
+/// `path` relative to `base` (`/`-separated, `..` where it leaves `base`), so that work files do
+/// not depend on where the manifest and its data sit; `path` as it is when they share no prefix.
+pub fn relative_label(path: &Path, base: &Path) -> String {
+    let p: Vec<_> = path.components().collect();
+    let b: Vec<_> = base.components().collect();
+    let common = p.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    if common == 0 && !(p.is_empty() || b.is_empty()) {
+        return path.display().to_string();
+    }
+    let mut parts: Vec<String> = vec!["..".to_string(); b.len() - common];
+    parts.extend(p[common..].iter().map(|c| c.as_os_str().to_string_lossy().into_owned()));
+    if parts.is_empty() { ".".to_string() } else { parts.join("/") }
+}
 
 /// The stage's name in manifests and the store.
 pub const NAME: &str = "demos";
@@ -17,7 +31,8 @@ pub const NAME: &str = "demos";
 /// 2: split episodes are numbered among the pieces kept (ids were `p-1`, `p-5` when a gap showed on
 /// several streams).
 /// 3: a folder with `meta/info.json` is read as a LeRobot v3.0 dataset, each episode a recording
-/// (it was tried as a rosbag2 folder and refused).
+/// (it was tried as a rosbag2 folder and refused); recordings are named by their path relative to
+/// the manifest in the metrics and the episodes' reports (they were absolute).
 pub const VERSION: u32 = 3;
 /// The stage whose bags (when it made any) are ingested after the patient's own recordings.
 pub const EXPERT_FROM: &str = "expert";
@@ -72,12 +87,13 @@ impl Stage for DemosStage {
         for source in &inputs.sources {
             // Straight into episodes/ (PNG encoding overlaps the reading), all or nothing per recording.
             let id = format!("{}_{}", inputs.patient_id, crate::ingest::recording_id(source));
-            match ingest_to_dir_as(source, params, &episodes_dir, &id) {
+            let label = relative_label(source, &inputs.base_dir);
+            match ingest_to_dir_labelled(source, params, &episodes_dir, &id, &label) {
                 Ok(written) => {
                     for ep in written {
                         episodes.push(serde_json::json!({
                             "id": ep.id,
-                            "source": source,
+                            "source": label,
                             "scene_id": scene_id,
                             "frames": ep.timestamps_ns.len(),
                             "report": ep.report,
@@ -89,8 +105,9 @@ impl Stage for DemosStage {
                     return Err(FileError::new(path, format!("cannot write: {err}")));
                 }
                 Err(e) => {
+                    let e = e.to_string().replace(&source.display().to_string(), &label);
                     warnings.push(format!("recording not ingested: {e}"));
-                    failed.push(serde_json::json!({ "source": source, "error": e.to_string() }));
+                    failed.push(serde_json::json!({ "source": label, "error": e }));
                 }
             }
         }
@@ -129,4 +146,20 @@ fn expert_bags(expert_dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     }
     v.sort();
     Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::relative_label;
+    use std::path::Path;
+
+    #[test]
+    fn labels_are_relative_to_the_manifest() {
+        let l = |p: &str, b: &str| relative_label(Path::new(p), Path::new(b));
+        assert_eq!(l("/d/m/../sample-data/demos/a.mcap", "/d/m"), "../sample-data/demos/a.mcap");
+        assert_eq!(l("/d/sample-data/demos/a.mcap", "/d/m"), "../sample-data/demos/a.mcap");
+        assert_eq!(l("/d/m/bags/b", "/d/m"), "bags/b");
+        assert_eq!(l("manifests/../build/x", "manifests"), "../build/x");
+        assert_eq!(l("/elsewhere/x", "manifests"), "/elsewhere/x");
+    }
 }

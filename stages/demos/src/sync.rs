@@ -99,6 +99,24 @@ pub struct SyncReport {
     pub findings: Vec<Finding>,
 }
 
+impl SyncReport {
+    /// Names the recording `to` where it said `from` (its path): in `source` and as the prefix of
+    /// the topics and findings that name it (folders and LeRobot datasets use the path as topic).
+    pub fn relabel(&mut self, from: &str, to: &str) {
+        let swap = |s: &mut String| {
+            if let Some(rest) = s.strip_prefix(from) {
+                *s = format!("{to}{rest}");
+            }
+        };
+        swap(&mut self.source);
+        self.topics.iter_mut().for_each(|t| swap(&mut t.topic));
+        for f in &mut self.findings {
+            swap(&mut f.topic);
+            f.detail = f.detail.replace(from, to);
+        }
+    }
+}
+
 /// Statistics of the sample times `times` (sorted).
 pub fn topic_stats(role: &str, topic: &str, times: &[i64]) -> TopicStats {
     let intervals: Vec<f64> = times.windows(2).map(|w| (w[1] - w[0]) as f64).collect();
