@@ -90,8 +90,10 @@ fn timed_files(dir: &Path, exts: &[&str]) -> Result<Vec<(i64, PathBuf)>> {
     Ok(out)
 }
 
-fn scene_pose(m: &DemoMapping, v: &[f64]) -> Pose {
-    let pos = [v[0], v[1], v[2]].map(|x| x * m.position_mm_per_unit);
+/// A pose recorded as `x y z qx qy qz qw` (positions in units of `mm_per_unit` mm) in the scene
+/// frame: the unit change, then the mapping's `to_scene`.
+pub(crate) fn scene_pose(m: &DemoMapping, mm_per_unit: f64, v: &[f64]) -> Pose {
+    let pos = [v[0], v[1], v[2]].map(|x| x * mm_per_unit);
     let (position, orientation) = m.to_scene.apply(&pos, &[v[3], v[4], v[5], v[6]]);
     Pose { position, orientation }
 }
@@ -133,8 +135,8 @@ pub fn read_recording_folder(dir: &Path, m: &DemoMapping) -> Result<Recording> {
         kinematic_only: false,
     };
     for (t, v) in &rows {
-        rec.cauter.samples.push((*t, scene_pose(m, &v[0..7])));
-        rec.grasper.samples.push((*t, scene_pose(m, &v[7..14])));
+        rec.cauter.samples.push((*t, scene_pose(m, m.position_mm_per_unit, &v[0..7])));
+        rec.grasper.samples.push((*t, scene_pose(m, m.position_mm_per_unit, &v[7..14])));
         if let Some(c) = rec.cutting.as_mut() {
             c.samples.push((*t, v[14] > 0.5));
         }

@@ -14,7 +14,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use crate::messages::Pose;
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Float64Type, Int64Type};
 use arrow_array::{Array, ArrayRef, RecordBatch};
@@ -79,16 +78,17 @@ fn bad(path: &Path, reason: impl Into<String>) -> DemoError {
     DemoError::Container { path: path.to_path_buf(), reason: reason.into() }
 }
 
-fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
+/// `dir/*/*.parquet`, sorted (LeRobot's `load_nested_dataset` glob); none when `dir` is missing.
+fn parquet_files(dir: &Path) -> Vec<PathBuf> {
     let mut out = vec![];
-    let Ok(chunks) = std::fs::read_dir(dir) else { return Ok(out) };
+    let Ok(chunks) = std::fs::read_dir(dir) else { return out };
     for c in chunks.flatten() {
         if let Ok(files) = std::fs::read_dir(c.path()) {
             out.extend(files.flatten().map(|f| f.path()).filter(|p| p.extension().is_some_and(|e| e == "parquet")));
         }
     }
     out.sort();
-    Ok(out)
+    out
 }
 
 fn read_batches(path: &Path) -> Result<Vec<RecordBatch>> {
@@ -144,12 +144,6 @@ fn image_bytes(b: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Option<Ve
     Ok((0..s.len()).map(get).collect())
 }
 
-/// The element names of a vector feature (`names` flat, or nested once as some converters write).
-fn element_names(info: &Info, feature: &str) -> Option<Vec<String>> {
-    let f = info.features.get(feature)?;
-    f.names.clone()
-}
-
 /// An episode's length, its id (our exports' `surgforge/episode_id`) and, per video key, the chunk,
 /// file and first timestamp of its frames.
 type EpisodeMeta = (i64, Option<String>, BTreeMap<String, (i64, i64, f64)>);
@@ -179,7 +173,10 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
             format!("[stages.demos.lerobot] state_names has {} names, not 16", src.state_names.len()),
         ));
     }
-    let names = element_names(&info, &src.state_feature)
+    let names = info
+        .features
+        .get(&src.state_feature)
+        .and_then(|f| f.names.clone())
         .ok_or_else(|| bad(&info_path, format!("no vector feature `{}` with element names", src.state_feature)))?;
     let pick: Vec<usize> = src
         .state_names
@@ -197,7 +194,7 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
 
     // Episodes metadata: names and video spans.
     let mut episodes: BTreeMap<i64, EpisodeMeta> = BTreeMap::new();
-    for p in parquet_files(&dir.join("meta/episodes"))? {
+    for p in parquet_files(&dir.join("meta/episodes")) {
         for b in read_batches(&p)? {
             let idx = ints(&b, "episode_index", &p)?;
             let len = ints(&b, "length", &p)?;
@@ -227,7 +224,7 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
 
     // Frames.
     let mut rows: BTreeMap<i64, Rows> = BTreeMap::new();
-    for p in parquet_files(&dir.join("data"))? {
+    for p in parquet_files(&dir.join("data")) {
         for b in read_batches(&p)? {
             let ep = ints(&b, "episode_index", &p)?;
             let frame = ints(&b, "frame_index", &p)?;
@@ -355,11 +352,7 @@ pub(crate) fn read_lerobot(dir: &Path, src: &LeRobotSource, m: &DemoMapping) -> 
             buttons: Vec::new(),
             kinematic_only: false,
         };
-        let pose = |v: &[f64]| {
-            let pos = [v[0], v[1], v[2]].map(|x| x * src.position_mm_per_unit);
-            let (position, orientation) = m.to_scene.apply(&pos, &[v[3], v[4], v[5], v[6]]);
-            Pose { position, orientation }
-        };
+        let pose = |v: &[f64]| crate::folder::scene_pose(m, src.position_mm_per_unit, v);
         for (i, s) in r.state.iter().enumerate() {
             let v: Vec<f64> = pick
                 .iter()

@@ -178,33 +178,36 @@ impl Histogram {
 }
 
 impl Stats {
-    fn vector(&self, v: &[f64], as_int: bool) -> Value {
-        if self.image {
-            Value::Array(v.iter().map(|x| json!([[x]])).collect())
-        } else if as_int {
-            Value::Array(v.iter().map(|x| json!(*x as i64)).collect())
-        } else {
-            json!(v)
-        }
-    }
-
-    /// `(name, value)` pairs in LeRobot's order: min, max, mean, std, count, q01 … q99.
-    pub fn entries(&self) -> Vec<(&'static str, Value)> {
+    /// `(name, values per channel, integer)` in LeRobot's order: min, max, mean, std, count, q01 …
+    /// q99 — the one list that stats.json and the episodes table are both written from. `count` is
+    /// an integer, and so are min and max of an integer feature.
+    pub fn entries(&self) -> Vec<(&'static str, Vec<f64>, bool)> {
         let mut v = vec![
-            ("min", self.vector(&self.min, self.integer)),
-            ("max", self.vector(&self.max, self.integer)),
-            ("mean", self.vector(&self.mean, false)),
-            ("std", self.vector(&self.std, false)),
-            ("count", json!([self.count])),
+            ("min", self.min.clone(), self.integer),
+            ("max", self.max.clone(), self.integer),
+            ("mean", self.mean.clone(), false),
+            ("std", self.std.clone(), false),
+            ("count", vec![self.count as f64], true),
         ];
         for (k, (name, _)) in QUANTILES.iter().enumerate() {
-            v.push((name, self.vector(&self.quantiles[k], false)));
+            v.push((name, self.quantiles[k].clone(), false));
         }
         v
     }
 
+    /// As stats.json holds it: image values per channel as `[[v]]` (shape `[c, 1, 1]`), `count` as
+    /// `[n]`.
     pub fn to_json(&self) -> Value {
-        Value::Object(self.entries().into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+        let value = |name: &str, v: &[f64], integer: bool| -> Value {
+            if integer {
+                Value::Array(v.iter().map(|x| json!(*x as i64)).collect())
+            } else if self.image && name != "count" {
+                Value::Array(v.iter().map(|x| json!([[x]])).collect())
+            } else {
+                json!(v)
+            }
+        };
+        Value::Object(self.entries().into_iter().map(|(k, v, int)| (k.to_string(), value(k, &v, int))).collect())
     }
 }
 

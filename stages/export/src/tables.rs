@@ -222,20 +222,14 @@ pub(crate) fn episodes_batch(
     }
     for (fi, feat) in stat_features.iter().enumerate() {
         let Some(first) = rows.first().map(|r| &r.stats[fi]) else { break };
-        for (si, (stat, _)) in first.entries().into_iter().enumerate() {
+        let entries: Vec<_> = rows.iter().map(|r| r.stats[fi].entries()).collect();
+        for (si, (stat, _, ints)) in first.entries().into_iter().enumerate() {
             let name = format!("stats/{feat}/{stat}");
-            let ints = stat == "count" || (first.integer && (stat == "min" || stat == "max"));
+            let values = |r: usize| entries[r][si].1.clone();
             let array: ArrayRef = if ints {
                 let mut b = list_i64();
-                for r in rows {
-                    let s = &r.stats[fi];
-                    match stat {
-                        "count" => b.values().append_value(s.count as i64),
-                        _ => {
-                            let v = if stat == "min" { &s.min } else { &s.max };
-                            v.iter().for_each(|x| b.values().append_value(*x as i64));
-                        }
-                    }
+                for r in 0..rows.len() {
+                    values(r).iter().for_each(|x| b.values().append_value(*x as i64));
                     b.append(true);
                 }
                 Arc::new(b.finish())
@@ -244,8 +238,8 @@ pub(crate) fn episodes_batch(
                     ListBuilder::new(list_f64()).with_field(element(DataType::List(element(DataType::Float64)))),
                 )
                 .with_field(element(DataType::List(element(DataType::List(element(DataType::Float64))))));
-                for r in rows {
-                    for x in stat_values(&r.stats[fi], si) {
+                for r in 0..rows.len() {
+                    for x in values(r) {
                         b.values().values().values().append_value(x);
                         b.values().values().append(true);
                         b.values().append(true);
@@ -255,8 +249,8 @@ pub(crate) fn episodes_batch(
                 Arc::new(b.finish())
             } else {
                 let mut b = list_f64();
-                for r in rows {
-                    stat_values(&r.stats[fi], si).into_iter().for_each(|x| b.values().append_value(x));
+                for r in 0..rows.len() {
+                    values(r).into_iter().for_each(|x| b.values().append_value(x));
                     b.append(true);
                 }
                 Arc::new(b.finish())
@@ -273,18 +267,6 @@ pub(crate) fn episodes_batch(
         push(format!("surgforge/{name}"), int_col(&|r| r.ours_int[k]));
     }
     RecordBatch::try_new(Arc::new(Schema::new(fields)), arrays).map_err(|e| e.to_string())
-}
-
-/// The values of the `si`-th entry of [`Stats::entries`] (min, max, mean, std, count, q01…q99).
-fn stat_values(s: &Stats, si: usize) -> Vec<f64> {
-    match si {
-        0 => s.min.clone(),
-        1 => s.max.clone(),
-        2 => s.mean.clone(),
-        3 => s.std.clone(),
-        4 => vec![s.count as f64],
-        k => s.quantiles[k - 5].clone(),
-    }
 }
 
 /// `meta/tasks.parquet` as pandas writes `DataFrame({"task_index": …}, index=tasks)`: the task

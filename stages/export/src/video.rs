@@ -129,10 +129,16 @@ impl Encoder {
         Ok(())
     }
 
+    /// Why ffmpeg stopped taking frames: closes its input, waits, and returns its status and stderr.
     fn finish_err(&mut self) -> String {
+        use std::io::Read;
         drop(self.child.stdin.take());
-        match self.child.wait_with_output_ref() {
-            Ok(s) => s,
+        let mut err = String::new();
+        if let Some(mut e) = self.child.stderr.take() {
+            let _ = e.read_to_string(&mut err);
+        }
+        match self.child.wait() {
+            Ok(status) => format!("ffmpeg {status}: {}", err.trim()),
             Err(e) => e.to_string(),
         }
     }
@@ -150,22 +156,6 @@ impl Encoder {
             )));
         }
         Ok(self.path)
-    }
-}
-
-trait WaitRef {
-    fn wait_with_output_ref(&mut self) -> std::io::Result<String>;
-}
-
-impl WaitRef for Child {
-    fn wait_with_output_ref(&mut self) -> std::io::Result<String> {
-        let mut err = String::new();
-        if let Some(mut e) = self.stderr.take() {
-            use std::io::Read;
-            let _ = e.read_to_string(&mut err);
-        }
-        let status = self.wait()?;
-        Ok(format!("ffmpeg {status}: {}", err.trim()))
     }
 }
 

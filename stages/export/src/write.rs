@@ -68,6 +68,9 @@ struct PngFrame {
     wide: Vec<u16>,
 }
 
+/// A shard's PNG as stored (not `surgforge_demos::pixels::decode_rgb_file`, which converts any image to
+/// RGB: the export copies the PNG bytes unchanged, so a frame that is not 8-bit RGB, or depth that is
+/// not 16-bit grey, must be refused rather than converted).
 fn decode_png(bytes: &[u8]) -> std::result::Result<PngFrame, String> {
     let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
     dec.set_transformations(png::Transformations::EXPAND);
@@ -83,6 +86,23 @@ fn decode_png(bytes: &[u8]) -> std::result::Result<PngFrame, String> {
         d => return Err(format!("unsupported PNG bit depth {d:?}")),
     };
     Ok(PngFrame { width: info.width, height: info.height, channels, narrow, wide })
+}
+
+/// The numeric features, in the order of the per-feature value lists the statistics are made from.
+const NUMERIC: [&str; 8] =
+    ["observation.state", "action", CLOCK_KEY, "timestamp", "frame_index", "episode_index", "index", "task_index"];
+
+/// One feature's statistics: of the image histograms, or of its values (`values[k]`, per channel, for
+/// the `k`-th of [`NUMERIC`]); integer features keep integer min and max.
+fn feature_stats(name: &str, f: &Feature, color: &Histogram, depth: &Histogram, values: &[Vec<Vec<f64>>]) -> Stats {
+    match name {
+        COLOR_KEY => color.stats(),
+        DEPTH_KEY => depth.stats(),
+        other => {
+            let k = NUMERIC.iter().position(|n| *n == other).unwrap_or(0);
+            stats::numeric(&values[k], f.dtype == "int64")
+        }
+    }
 }
 
 /// LeRobot's `sample_indices(len)`: `round(linspace(0, len - 1, n))` with
@@ -119,12 +139,6 @@ fn strided<T: Copy>(px: &[T], width: usize, channels: usize, stride: usize) -> s
         }
     }
     std::borrow::Cow::Owned(out)
-}
-
-/// One episode, decoded as far as the statistics and video need.
-struct EpisodeWork<'a> {
-    entry: &'a EpisodeEntry,
-    rows: std::ops::Range<usize>,
 }
 
 struct Shape {
@@ -281,11 +295,11 @@ pub fn write_lerobot(
     let chunk_of = |n: u64| (n / params.chunks_size, n % params.chunks_size);
 
     let mut episode_rows: Vec<EpisodeRow> = vec![];
-    // Every numeric value, per feature and channel, for the exact dataset statistics.
-    let numeric_features =
-        ["observation.state", "action", CLOCK_KEY, "timestamp", "frame_index", "episode_index", "index", "task_index"];
-    let mut all_values: Vec<Vec<Vec<f64>>> =
-        numeric_features.iter().map(|f| vec![vec![]; if f.contains('.') || *f == "action" { 16 } else { 1 }]).collect();
+    // Every numeric value, per feature (NUMERIC's order) and channel, for the exact dataset statistics.
+    let mut all_values: Vec<Vec<Vec<f64>>> = NUMERIC
+        .iter()
+        .map(|n| vec![vec![]; features.iter().find(|(k, _)| k == n).map_or(1, |(_, f)| f.shape[0])])
+        .collect();
     let mut color_hist = Histogram::new(3, 256, 255.0);
     let mut depth_hist = Histogram::new(1, 65536, 1.0);
     let mut max_offset = 0f64;
@@ -300,29 +314,25 @@ pub fn write_lerobot(
             Some((f, rows)) if &f == file => rows,
             _ => read_shard(&dataset_dir.join(file), sha(file)?)?,
         };
-        let work: Vec<EpisodeWork> = order[i..j]
-            .iter()
-            .map(|e| EpisodeWork { entry: e, rows: e.row_start as usize..(e.row_start + e.length) as usize })
-            .collect();
-        for wk in &work {
-            let e = wk.entry;
+        for &e in &order[i..j] {
+            // The episode's rows in the shard.
+            let span = e.row_start as usize..(e.row_start + e.length) as usize;
             let bad = |reason: String| ExportError::Episode { key: e.key.clone(), file: e.file.clone(), reason };
-            if wk.rows.end > rows.episode_index.len() {
-                return Err(bad(format!("rows {:?} past the shard's {} rows", wk.rows, rows.episode_index.len())));
+            if span.end > rows.episode_index.len() {
+                return Err(bad(format!("rows {:?} past the shard's {} rows", span, rows.episode_index.len())));
             }
-            if rows.episode_index[wk.rows.clone()].iter().any(|&x| x != e.episode_index) {
+            if rows.episode_index[span.clone()].iter().any(|&x| x != e.episode_index) {
                 return Err(bad("the shard's episode_index column disagrees with dataset.json".into()));
             }
             let ep = episode_rows.len() as i64;
-            let n = wk.rows.len();
-            let t0 = rows.timestamp_ns[wk.rows.start];
-            for (f, r) in wk.rows.clone().enumerate() {
+            let n = span.len();
+            let t0 = rows.timestamp_ns[span.start];
+            for (f, r) in span.clone().enumerate() {
                 let off = ((rows.timestamp_ns[r] - t0) as f64 * 1e-9 - f as f64 / fps as f64).abs();
                 max_offset = max_offset.max(off);
             }
             // Frames → data file.
-            let ep_bytes: u64 = wk
-                .rows
+            let ep_bytes: u64 = span
                 .clone()
                 .map(|r| {
                     200 + if video {
@@ -355,22 +365,22 @@ pub fn write_lerobot(
             let frame_paths: Vec<String> = (0..n).map(|f| format!("frame-{f:06}.png")).collect();
             let timestamps: Vec<f32> = (0..n).map(|f| (f as f64 / fps as f64) as f32).collect();
             let mut cols = vec![
-                Column::Vector(rows.state[wk.rows.clone()].iter().flatten().copied().collect(), 16),
-                Column::Vector(rows.action[wk.rows.clone()].iter().flatten().copied().collect(), 16),
+                Column::Vector(rows.state[span.clone()].iter().flatten().copied().collect(), 16),
+                Column::Vector(rows.action[span.clone()].iter().flatten().copied().collect(), 16),
             ];
             if !video {
                 cols.push(Column::Images(
-                    rows.color[wk.rows.clone()].iter().map(Vec::as_slice).collect(),
+                    rows.color[span.clone()].iter().map(Vec::as_slice).collect(),
                     frame_paths.clone(),
                 ));
                 if depth {
                     cols.push(Column::Images(
-                        wk.rows.clone().map(|r| rows.depth[r].as_deref().unwrap_or_default()).collect(),
+                        span.clone().map(|r| rows.depth[r].as_deref().unwrap_or_default()).collect(),
                         frame_paths,
                     ));
                 }
             }
-            cols.push(Column::I64(rows.timestamp_ns[wk.rows.clone()].to_vec()));
+            cols.push(Column::I64(rows.timestamp_ns[span.clone()].to_vec()));
             cols.push(Column::F32(timestamps.clone()));
             cols.push(Column::I64((0..n as i64).collect()));
             cols.push(Column::I64(vec![ep; n]));
@@ -386,9 +396,7 @@ pub fn write_lerobot(
             let mut videos = vec![];
             for (k, key) in video_keys.iter().enumerate() {
                 let kind = if key == DEPTH_KEY { VideoKind::Depth } else { VideoKind::Color };
-                let est: u64 = wk
-                    .rows
-                    .clone()
+                let est: u64 = span.clone()
                     .map(|r| if kind == VideoKind::Depth { rows.depth[r].as_ref().map_or(0, |d| d.len() as u64) } else { rows.color[r].len() as u64 } / 4)
                     .sum();
                 let rollover = match &encoders[k] {
@@ -415,11 +423,11 @@ pub fn write_lerobot(
             // Decode the frames, a block at a time in parallel (an episode's pixels are never all in
             // memory): for the image statistics and the video encoders.
             let decode = |r: usize| -> std::result::Result<(PngFrame, Option<PngFrame>), String> {
-                let c = decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - wk.rows.start))?;
+                let c = decode_png(&rows.color[r]).map_err(|e| format!("frame {}: colour: {e}", r - span.start))?;
                 if (c.width, c.height, c.channels, c.narrow.is_empty()) != (shape.width, shape.height, 3, false) {
                     return Err(format!(
                         "frame {}: colour is {}×{}×{} (the export's first frame is {}×{} RGB, 8-bit)",
-                        r - wk.rows.start,
+                        r - span.start,
                         c.width,
                         c.height,
                         c.channels,
@@ -429,12 +437,12 @@ pub fn write_lerobot(
                 }
                 let d = if depth {
                     let bytes =
-                        rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - wk.rows.start))?;
-                    let d = decode_png(bytes).map_err(|e| format!("frame {}: depth: {e}", r - wk.rows.start))?;
+                        rows.depth[r].as_deref().ok_or_else(|| format!("frame {}: no depth", r - span.start))?;
+                    let d = decode_png(bytes).map_err(|e| format!("frame {}: depth: {e}", r - span.start))?;
                     if (d.width, d.height, d.channels, d.wide.is_empty()) != (shape.width, shape.height, 1, false) {
                         return Err(format!(
                             "frame {}: depth is not {}×{} 16-bit grey",
-                            r - wk.rows.start,
+                            r - span.start,
                             shape.width,
                             shape.height
                         ));
@@ -472,18 +480,18 @@ pub fn write_lerobot(
                 // Images stay PNG: decode and tally in parallel, keeping no pixels.
                 sampled
                     .par_iter()
-                    .map(|&f| decode(wk.rows.start + f))
+                    .map(|&f| decode(span.start + f))
                     .try_fold(empty, |acc, frame| frame.map(|f| tally(acc, &f)))
                     .try_reduce(empty, |a, b| Ok(merge(a, b)))
                     .map_err(bad)?
             } else {
                 let mut acc = empty();
-                let mut start = wk.rows.start;
-                while start < wk.rows.end {
-                    let end = (start + 64).min(wk.rows.end);
+                let mut start = span.start;
+                while start < span.end {
+                    let end = (start + 64).min(span.end);
                     let decoded: Vec<(PngFrame, Option<PngFrame>)> =
                         (start..end).into_par_iter().map(decode).collect::<std::result::Result<_, _>>().map_err(bad)?;
-                    let first = start - wk.rows.start;
+                    let first = start - span.start;
                     // `sampled` may repeat an index (LeRobot's rounding); tally each occurrence.
                     for f in sampled.iter().filter(|&&f| f >= first && f < first + decoded.len()) {
                         acc = tally(acc, &decoded[f - first]);
@@ -516,28 +524,17 @@ pub fn write_lerobot(
                 (0..16).map(|k| v.iter().map(|s| s[k] as f64).collect()).collect()
             };
             let per_feature: Vec<Vec<Vec<f64>>> = vec![
-                state_cols(&rows.state[wk.rows.clone()]),
-                state_cols(&rows.action[wk.rows.clone()]),
-                vec![rows.timestamp_ns[wk.rows.clone()].iter().map(|&t| t as f64).collect()],
+                state_cols(&rows.state[span.clone()]),
+                state_cols(&rows.action[span.clone()]),
+                vec![rows.timestamp_ns[span.clone()].iter().map(|&t| t as f64).collect()],
                 vec![timestamps.iter().map(|&t| t as f64).collect()],
                 vec![(0..n).map(|f| f as f64).collect()],
                 vec![vec![ep as f64; n]],
                 vec![(index..index + n as i64).map(|x| x as f64).collect()],
                 vec![vec![0.0; n]],
             ];
-            let mut ep_stats: Vec<Stats> = vec![];
-            for (name, _) in &features {
-                let s = match name.as_str() {
-                    COLOR_KEY => ch.stats(),
-                    DEPTH_KEY => dh.stats(),
-                    other => {
-                        let k = numeric_features.iter().position(|f| *f == other).unwrap_or(0);
-                        let integer = !matches!(other, "observation.state" | "action" | "timestamp");
-                        stats::numeric(&per_feature[k], integer)
-                    }
-                };
-                ep_stats.push(s);
-            }
+            let ep_stats: Vec<Stats> =
+                features.iter().map(|(name, f)| feature_stats(name, f, &ch, &dh, &per_feature)).collect();
             for (k, cols) in per_feature.into_iter().enumerate() {
                 for (c, v) in cols.into_iter().enumerate() {
                     all_values[k][c].extend(v);
@@ -591,19 +588,10 @@ pub fn write_lerobot(
     write_meta(&ep_rel, &tables::table_bytes(&ep_batch).map_err(perr(&ep_rel))?)?;
     let tasks = tables::tasks_batch(std::slice::from_ref(&params.task)).map_err(perr(info::TASKS_PATH))?;
     write_meta(info::TASKS_PATH, &tables::table_bytes(&tasks).map_err(perr(info::TASKS_PATH))?)?;
-    let mut stats_json: Vec<(String, Value)> = vec![];
-    for (name, _) in &features {
-        let s = match name.as_str() {
-            COLOR_KEY => color_hist.stats(),
-            DEPTH_KEY => depth_hist.stats(),
-            other => {
-                let k = numeric_features.iter().position(|f| *f == other).unwrap_or(0);
-                stats::numeric(&all_values[k], !matches!(other, "observation.state" | "action" | "timestamp"))
-            }
-        };
-        stats_json
-            .push((name.clone(), Value::Object(s.entries().into_iter().map(|(k, v)| (k.to_string(), v)).collect())));
-    }
+    let stats_json: Vec<(String, Value)> = features
+        .iter()
+        .map(|(name, f)| (name.clone(), feature_stats(name, f, &color_hist, &depth_hist, &all_values).to_json()))
+        .collect();
     write_meta(info::STATS_PATH, &info::to_json4(&Ordered(stats_json)))?;
     let info = Info {
         codebase_version: info::CODEBASE_VERSION.into(),

@@ -45,3 +45,16 @@ pub(crate) fn read_manifest(dir: &Path) -> Result<(Vec<u8>, DatasetManifest)> {
     let m = serde_json::from_slice(&bytes).map_err(|e| ShardError::Json { path: p.clone(), reason: e.to_string() })?;
     Ok((bytes, m))
 }
+
+/// Every file under `dir`, as `/`-separated paths relative to `root` (unreadable folders are skipped).
+pub(crate) fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
+    let Ok(rd) = std::fs::read_dir(dir) else { return };
+    for e in rd.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            walk(root, &p, out);
+        } else if let Ok(rel) = p.strip_prefix(root) {
+            out.push(rel.to_string_lossy().replace('\\', "/"));
+        }
+    }
+}

@@ -9,7 +9,7 @@ use serde_json::json;
 
 pub use crate::croissant::{CITATIONS, croissant};
 use crate::error::{Result, ShardError, io_err};
-use crate::files::{read_manifest, sha256sums, write_file};
+use crate::files::{read_manifest, sha256sums, walk, write_file};
 use crate::input::sha256_hex;
 use crate::manifest::DatasetManifest;
 use crate::verify::verify;
@@ -25,21 +25,6 @@ pub trait ReleaseFormat: Sync {
     fn write(&self, dataset_dir: &Path, dest: &Path) -> std::result::Result<(), String>;
     /// A section for the dataset card (Markdown, starting with a `## ` heading).
     fn card(&self) -> String;
-}
-
-fn walk_files(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
-    let mut entries: Vec<_> =
-        std::fs::read_dir(dir).map_err(io_err(dir))?.collect::<std::io::Result<_>>().map_err(io_err(dir))?;
-    entries.sort_by_key(|e| e.file_name());
-    for e in entries {
-        let p = e.path();
-        if p.is_dir() {
-            walk_files(root, &p, out)?;
-        } else if let Ok(rel) = p.strip_prefix(root) {
-            out.push(rel.to_string_lossy().replace('\\', "/"));
-        }
-    }
-    Ok(())
 }
 
 /// What [`release`] did.
@@ -197,7 +182,7 @@ pub fn release(
                 reason: format!("release format {}: {reason}", fmt.dir()),
             })?;
             let mut files = vec![];
-            walk_files(&tmp, &dest, &mut files)?;
+            walk(&tmp, &dest, &mut files);
             for rel in files {
                 let p = tmp.join(&rel);
                 let bytes = std::fs::read(&p).map_err(io_err(&p))?;

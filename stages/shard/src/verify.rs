@@ -14,6 +14,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::Serialize;
 
 use crate::croissant::croissant;
+use crate::files::walk;
 use crate::input::sha256_hex;
 use crate::manifest::{DatasetManifest, FORMAT, SCHEMA_VERSION};
 use crate::parquet_shard::frame_schema;
@@ -36,18 +37,6 @@ struct Problems(Vec<Problem>);
 impl Problems {
     fn add(&mut self, path: &str, what: impl Into<String>) {
         self.0.push(Problem { path: path.into(), what: what.into() });
-    }
-}
-
-fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
-    let Ok(rd) = std::fs::read_dir(dir) else { return };
-    for e in rd.flatten() {
-        let p = e.path();
-        if p.is_dir() {
-            walk(root, &p, out);
-        } else if let Ok(rel) = p.strip_prefix(root) {
-            out.push(rel.to_string_lossy().replace('\\', "/"));
-        }
     }
 }
 
