@@ -16,24 +16,23 @@
 //! failure is an [`ExpertError`] naming the file or field.
 
 pub mod bag;
-#[cfg(any(test, feature = "fixture"))]
-pub mod fixture;
-pub mod pose;
-pub mod raster;
-pub mod scene;
 pub mod script;
-pub mod shapes;
 pub mod stage;
-pub mod tools;
+
+// The renderer, the scene and the tool meshes live in the environment's crate (the expert records
+// through the environment); their paths here stay as they were.
+#[cfg(any(test, feature = "fixture"))]
+pub use surgforge_sim::fixture;
+pub use surgforge_sim::{pose, raster, scene, shapes, tools};
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use rayon::prelude::*;
 use serde::Serialize;
 
 pub use raster::{Lighting, Rasteriser, RgbdFrame, View};
-pub use scene::ExpertScene;
+pub use surgforge_sim::{Env, EpisodeMetrics, SimParams};
+pub use surgforge_sim::SimScene as ExpertScene;
 pub use script::{Script, Timeline, ToolSample};
 pub use stage::{ExpertParams, ExpertStage, ExpertStageParams, NAME, VERSION};
 pub use tools::SceneMeshes;
@@ -48,6 +47,8 @@ pub enum ExpertError {
     SceneJson { path: PathBuf, field: String, why: String },
     #[error("scene: {0}")]
     Scene(#[from] surgforge_scene::SceneError),
+    #[error("{0}")]
+    Sim(#[from] surgforge_sim::SimError),
     #[error("the scene cannot be demonstrated: {0}")]
     BadScene(String),
     #[error("parameter {name} = {value}: {why}")]
@@ -85,6 +86,8 @@ pub struct EpisodeSummary {
     pub bytes: u64,
     pub timeline: Timeline,
     pub path_length_mm: f64,
+    /// How the episode went in the environment (every expert episode should succeed).
+    pub sim: EpisodeMetrics,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ExpertError + '_ {
@@ -119,16 +122,49 @@ pub struct WrittenBag {
     pub mcap: PathBuf,
 }
 
-/// Renders every camera frame of `script` (the scene from `camera`) and writes one episode's bag
-/// directory `dir` (replaced if it exists). Frames are rendered 16 at a time over rayon's threads.
+/// The tools' state as the environment has it, for the bag.
+fn env_sample(env: &Env, t_s: f64) -> ToolSample {
+    let p = env.placement();
+    let m = env.metrics();
+    ToolSample {
+        t_s,
+        cauter: p.cauter,
+        grasper: p.grasper,
+        cutting: env.state().cutting(),
+        jaw_rad: p.jaw_rad,
+        path_fraction: m.path_coverage,
+        tumour: p.tumour,
+    }
+}
+
+/// The environment the expert records through: its parameters' camera and tool geometry, the
+/// environment's defaults for everything else (the limits success is judged by).
+pub fn sim_params(params: &ExpertParams) -> SimParams {
+    SimParams {
+        width: params.width,
+        height: params.height,
+        fov_y_deg: params.fov_y_deg,
+        z_near_mm: params.z_near_mm,
+        z_far_mm: params.z_far_mm,
+        tools: params.tool_geometry(),
+        randomise: params.randomise,
+        ..SimParams::default()
+    }
+}
+
+/// Drives `env` with `script` and writes one episode's bag directory `dir` (replaced if it
+/// exists): the environment steps to every tool and camera instant in time order (the script's
+/// state at that instant is the action); tool messages carry the environment's state, camera
+/// frames its rendering (the incision, the tumour where the grasper carries it). `seed` drives the
+/// environment's randomisation. Returns what was written and the episode's metrics.
 pub fn write_episode(
-    scene_meshes: &SceneMeshes,
-    camera: &surgforge_scene::camera::Camera,
+    env: &mut Env,
     script: &Script,
     params: &ExpertParams,
+    seed: u64,
     id: &str,
     dir: &Path,
-) -> Result<WrittenBag, ExpertError> {
+) -> Result<(WrittenBag, EpisodeMetrics), ExpertError> {
     if dir.exists() {
         std::fs::remove_dir_all(dir).map_err(io(dir))?;
     }
@@ -143,40 +179,38 @@ pub fn write_episode(
         tool_samples += 1;
     }
     tool_samples += 1;
-    let view = View::of_camera(camera, params.z_near_mm, params.z_far_mm);
-    let lighting = Lighting::default();
-    let mut next_tool = 0;
-    const BATCH: usize = 16;
-    for first in (0..frames).step_by(BATCH) {
-        let batch: Vec<(i64, RgbdFrame)> = (first..(first + BATCH).min(frames))
-            .into_par_iter()
-            .map_init(Rasteriser::new, |r, i| {
-                let t = frame_time_ns(params.camera_hz, i);
-                let sample = script.sample(seconds(t));
-                let mut frame = RgbdFrame::default();
-                r.render(&view, &scene_meshes.draw_items(&sample), &lighting, &mut frame);
-                (t, frame)
-            })
-            .collect();
-        for (t, frame) in &batch {
-            while next_tool < tool_samples && tool_time_ns(params.tool_hz, next_tool) <= *t {
-                let tt = tool_time_ns(params.tool_hz, next_tool);
-                w.write_tools(&script.sample(seconds(tt)), tt)?;
-                next_tool += 1;
-            }
-            w.write_frame(frame, camera, *t)?;
+    env.reset_to(seed, &script.sample(0.0).state());
+    let mut now = T0_NS;
+    let mut step_to = |env: &mut Env, t: i64| {
+        if t > now {
+            env.step_for(&script.sample(seconds(t)).state(), (t - now) as f64 * 1e-9);
+            now = t;
         }
+    };
+    let mut next_tool = 0;
+    for i in 0..frames {
+        let t = frame_time_ns(params.camera_hz, i);
+        while next_tool < tool_samples && tool_time_ns(params.tool_hz, next_tool) <= t {
+            let tt = tool_time_ns(params.tool_hz, next_tool);
+            step_to(env, tt);
+            w.write_tools(&env_sample(env, seconds(tt)), tt)?;
+            next_tool += 1;
+        }
+        step_to(env, t);
+        env.render();
+        w.write_frame(env.frame(), env.camera(), t)?;
     }
     while next_tool < tool_samples {
         let tt = tool_time_ns(params.tool_hz, next_tool);
-        w.write_tools(&script.sample(seconds(tt)), tt)?;
+        step_to(env, tt);
+        w.write_tools(&env_sample(env, seconds(tt)), tt)?;
         next_tool += 1;
     }
     let (counts, start, end) = w.finish()?;
     let meta = dir.join("metadata.yaml");
     std::fs::write(&meta, bag::metadata_yaml(&file_name, &counts, start, end)).map_err(io(&meta))?;
     let messages = counts.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
-    Ok(WrittenBag { frames, tool_samples, messages, start_ns: start, end_ns: end, mcap })
+    Ok((WrittenBag { frames, tool_samples, messages, start_ns: start, end_ns: end, mcap }, env.metrics()))
 }
 
 /// The expert stage: `episodes` demonstrations of the scene in `scene_dir`, written as rosbag2
@@ -203,16 +237,15 @@ pub fn synth_demos_of(
 ) -> Result<Vec<EpisodeSummary>, ExpertError> {
     params.validate()?;
     std::fs::create_dir_all(out_dir).map_err(io(out_dir))?;
-    let meshes = SceneMeshes::new(scene, params);
-    let camera = scene.recording_camera(params.width, params.height, params.fov_y_deg);
+    let mut env = Env::new(scene.clone(), sim_params(params))?;
     let mut out = Vec::with_capacity(episodes);
     for index in 0..episodes {
         let id = format!("episode_{index:03}");
         let eseed = episode_seed(seed, index);
         let script = Script::plan(scene, params, eseed)?;
         let dir = out_dir.join(&id);
-        let WrittenBag { frames, tool_samples, messages, start_ns, end_ns, mcap } =
-            write_episode(&meshes, &camera, &script, params, &id, &dir)?;
+        let (WrittenBag { frames, tool_samples, messages, start_ns, end_ns, mcap }, sim) =
+            write_episode(&mut env, &script, params, eseed, &id, &dir)?;
         let bytes = std::fs::metadata(&mcap).map_err(io(&mcap))?.len();
         out.push(EpisodeSummary {
             id,
@@ -227,6 +260,7 @@ pub fn synth_demos_of(
             bytes,
             timeline: *script.timeline(),
             path_length_mm: script.path_length_mm(),
+            sim,
         });
     }
     Ok(out)

@@ -23,7 +23,7 @@
 use surgforge_scene::geometry::{V3, add, dist, dot, scale, sub};
 
 use crate::pose::{Rigid, rotation_vector};
-use crate::scene::ExpertScene;
+use crate::ExpertScene;
 use crate::stage::ExpertParams;
 use crate::{ExpertError, SplitMix64};
 
@@ -42,6 +42,19 @@ pub struct ToolSample {
     pub path_fraction: f64,
     /// The tumour mesh's displacement (identity until it is lifted).
     pub tumour: Rigid,
+}
+
+impl ToolSample {
+    /// The 16-value state (the environment's action).
+    pub fn state(&self) -> surgforge_contract::ToolState {
+        let pose = |r: &Rigid| surgforge_contract::Pose { translation: r.translation, rotation: r.quaternion() };
+        surgforge_contract::ToolState::from_parts(&pose(&self.cauter), &pose(&self.grasper), self.cutting, self.jaw_rad)
+    }
+
+    /// What the renderer places: the tools, the jaws and the tumour.
+    pub fn placement(&self) -> surgforge_sim::Placement {
+        surgforge_sim::Placement { cauter: self.cauter, grasper: self.grasper, jaw_rad: self.jaw_rad, tumour: self.tumour }
+    }
 }
 
 /// When each phase starts and ends, seconds.
@@ -159,6 +172,13 @@ impl Script {
             .max_by(|a, b| dot(sub(*a, tc), normal).total_cmp(&dot(sub(*b, tc), normal)))
             .ok_or_else(|| ExpertError::BadScene("the tumour mesh has no vertices".into()))?;
         let grasp_point = add(top, scale(normal, 0.5));
+        // Lift the tumour's whole height along the normal and `lift_height_mm` more, so that its
+        // lowest point ends that far above where its top was.
+        let (lo, hi) = scene.tumour.vertices.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            let h = dot(sub(*v, tc), normal);
+            (lo.min(h), hi.max(h))
+        });
+        let lift_mm = params.lift_height_mm + (hi - lo);
 
         let approach_start = params.hold_s;
         let cut_start = approach_start + move_time(dist(scene.cauter_start.translation, path[0]), move_speed);
@@ -173,7 +193,7 @@ impl Script {
             cauter_start: scene.cauter_start,
             grasper_start: scene.grasper_start,
             grasp_point,
-            lift: scale(normal, params.lift_height_mm),
+            lift: scale(normal, lift_mm),
             jaw_open: params.jaw_open_rad,
             jaw_closed: params.jaw_closed_rad,
             timeline: Timeline {
@@ -203,7 +223,7 @@ impl Script {
         let grasp_arrive = grasp_start + move_time(dist(scene.grasper_start.translation, grasp_point), move_speed);
         let close_end = grasp_arrive + params.jaw_close_s;
         let lift_start = cut_end.max(close_end) + 0.2;
-        let lift_end = lift_start + move_time(params.lift_height_mm, move_speed);
+        let lift_end = lift_start + move_time(lift_mm, move_speed);
         let end = lift_end.max(retreat_end) + params.hold_s;
         let tl = &mut script.timeline;
         (tl.grasp_start, tl.grasp_arrive, tl.close_end, tl.lift_start, tl.lift_end, tl.end) =

@@ -14,7 +14,7 @@ use crate::ExpertError;
 /// The stage's name in manifests and the store.
 pub const NAME: &str = "expert";
 /// Bump whenever the same inputs and parameters would give other bytes.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// The stage whose scene is demonstrated.
 pub const SCENE_FROM: &str = "scene";
 /// Where the bags go inside the stage directory (one rosbag2 folder per episode; the demos stage
@@ -71,7 +71,13 @@ impl Stage for ExpertStage {
         let made = crate::synth_demos(&inputs.scene_dir, spec.episodes, spec.seed, &params.expert, &bags)?;
         let episodes: Vec<serde_json::Value> = made
             .iter()
-            .map(|e| serde_json::json!({ "id": e.id, "frames": e.frames, "messages": e.messages, "bytes": e.bytes }))
+            .map(|e| {
+                serde_json::json!({
+                    "id": e.id, "frames": e.frames, "messages": e.messages, "bytes": e.bytes,
+                    "success": e.sim.success, "failure": e.sim.failure,
+                    "path_coverage": e.sim.path_coverage, "max_penetration_mm": e.sim.max_penetration_mm,
+                })
+            })
             .collect();
         Ok(serde_json::json!({ "episodes": episodes }))
     }
@@ -150,6 +156,9 @@ pub struct ExpertParams {
     pub z_far_mm: f64,
     /// MCAP chunk compression.
     pub compression: ChunkCompression,
+    /// Seeded domain randomisation of what the camera records (light, tissue tint, camera
+    /// jitter); each episode draws its own from its seed. All zero (the default): none.
+    pub randomise: surgforge_sim::Randomisation,
 }
 
 impl Default for ExpertParams {
@@ -179,6 +188,7 @@ impl Default for ExpertParams {
             z_near_mm: 5.0,
             z_far_mm: 2000.0,
             compression: ChunkCompression::Zstd,
+            randomise: surgforge_sim::Randomisation::default(),
         }
     }
 }
@@ -195,6 +205,16 @@ impl ExpertParams {
             fov_y_deg: Some(40.0),
             hold_s: 0.2,
             ..Self::default()
+        }
+    }
+
+    /// The tools' dimensions.
+    pub fn tool_geometry(&self) -> surgforge_sim::ToolGeometry {
+        surgforge_sim::ToolGeometry {
+            shaft_radius_mm: self.shaft_radius_mm,
+            shaft_length_mm: self.shaft_length_mm,
+            tip_length_mm: self.tip_length_mm,
+            jaw_length_mm: self.jaw_length_mm,
         }
     }
 
@@ -256,6 +276,7 @@ impl ExpertParams {
         if self.tool_hz < self.camera_hz {
             return bad("tool_hz", self.tool_hz, "must be at least camera_hz");
         }
+        crate::sim_params(self).validate()?;
         Ok(())
     }
 }

@@ -86,11 +86,20 @@ fn grasper_moves_and_closes_only_after_half_the_path_then_lifts_the_tumour() {
     assert!(closed_seen);
     assert!(tl.grasp_arrive > tl.grasp_start && tl.close_end > tl.grasp_arrive);
     assert!(tl.lift_start >= tl.cut_end && tl.lift_start >= tl.close_end);
-    // Closed at the end; the tumour went up with the grasper, by the lift height.
+    // Closed at the end; the tumour went up with the grasper, by its own height along the normal
+    // and the lift height.
     let end = script.sample(tl.end);
     assert!((end.jaw_rad - params.jaw_closed_rad).abs() < 1e-12);
+    let heights: Vec<f64> = scene
+        .tumour
+        .vertices
+        .iter()
+        .map(|v| surgforge_scene::geometry::dot(sub(*v, scene.tumour_centroid), scene.surface_normal))
+        .collect();
+    let extent = heights.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - heights.iter().copied().fold(f64::INFINITY, f64::min);
     let lift = sub(end.tumour.apply(scene.tumour_centroid), scene.tumour_centroid);
-    assert!((norm(lift) - params.lift_height_mm).abs() < 6.0 * params.noise_mm, "{lift:?}");
+    assert!((norm(lift) - params.lift_height_mm - extent).abs() < 6.0 * params.noise_mm, "{lift:?}");
     let g_lift = sub(end.grasper.translation, script.sample(tl.lift_start).grasper.translation);
     assert!(dist(lift, g_lift) < 4.0 * params.noise_mm, "{lift:?} vs {g_lift:?}");
     // Unmoved before the lift.
@@ -171,4 +180,21 @@ fn sample_preset_bag_size() {
         e.bytes
     );
     assert!(e.bytes < 2_000_000, "{} bytes", e.bytes);
+}
+
+#[test]
+fn every_expert_episode_succeeds_in_the_environment() {
+    // Several phantoms (tumour sizes and sites differ), several seeded styles each.
+    for phantom in [3u64, 4, 5, 6] {
+        let d = tempfile::tempdir().unwrap();
+        let scene_dir = d.path().join("scene");
+        phantom_scene(phantom, &scene_dir).unwrap();
+        let params = ExpertParams { width: 32, height: 32, ..ExpertParams::sample() };
+        for e in synth_demos(&scene_dir, 3, 40 + phantom, &params, &d.path().join("bags")).unwrap() {
+            let m = &e.sim;
+            assert!(m.success, "phantom {phantom} {}: {m:#?}", e.id);
+            assert!(m.path_coverage >= 0.95 && m.healthy_cut_mm == 0.0, "{m:#?}");
+            assert_eq!(m.clamps.speed + m.clamps.rotation + m.clamps.workspace + m.clamps.invalid, 0, "{m:#?}");
+        }
+    }
 }

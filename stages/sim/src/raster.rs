@@ -121,6 +121,16 @@ pub struct DrawItem<'a> {
     pub shading: Shading,
     /// Draw back faces too (open meshes).
     pub double_sided: bool,
+    /// Per-vertex albedo (one per mesh vertex), replacing `shading.albedo` where given: the burnt
+    /// incision and the wound bed are painted this way.
+    pub albedo: Option<&'a [[f32; 3]]>,
+}
+
+impl<'a> DrawItem<'a> {
+    /// A mesh with one shading, single-sided.
+    pub fn new(mesh: &'a RenderMesh, pose: Rigid, shading: Shading) -> Self {
+        DrawItem { mesh, pose, shading, double_sided: false, albedo: None }
+    }
 }
 
 /// The pinhole view: intrinsics (pixels), the scene → optical frame transform, clip depths (mm).
@@ -163,11 +173,16 @@ pub struct Lighting {
     pub diffuse: f32,
     /// RGB8 where nothing is hit.
     pub background: [u8; 3],
+    /// Unit direction from the surface toward a distant light, in the camera's optical frame;
+    /// `None`: a headlight at the optical centre (the endoscope's own light).
+    pub direction: Option<[f32; 3]>,
+    /// Light colour, multiplying the diffuse and specular terms (white = [1, 1, 1]).
+    pub colour: [f32; 3],
 }
 
 impl Default for Lighting {
     fn default() -> Self {
-        Self { ambient: 0.18, diffuse: 0.85, background: [12, 10, 14] }
+        Self { ambient: 0.18, diffuse: 0.85, background: [12, 10, 14], direction: None, colour: [1.0; 3] }
     }
 }
 
@@ -203,6 +218,8 @@ struct Prepared {
     y0: u32,
     x1: u32,
     y1: u32,
+    /// The index of its draw item.
+    item: u16,
 }
 
 /// Reusable buffers; one per rendering thread of the caller.
@@ -212,6 +229,8 @@ pub struct Rasteriser {
     triangles: Vec<Prepared>,
     bins: Vec<Vec<u32>>,
     inv_z: Vec<f32>,
+    /// Per pixel, the index of the draw item seen there (`u16::MAX`: nothing).
+    item_ids: Vec<u16>,
 }
 
 fn edge(a: &ScreenVertex, b: &ScreenVertex, px: i64, py: i64) -> i64 {
@@ -242,6 +261,8 @@ impl Rasteriser {
         out.depth_mm.resize(w * h, 0);
         self.inv_z.clear();
         self.inv_z.resize(w * h, 0.0);
+        self.item_ids.clear();
+        self.item_ids.resize(w * h, u16::MAX);
         if w == 0 || h == 0 {
             return;
         }
@@ -249,6 +270,12 @@ impl Rasteriser {
         self.triangle_stage(view, items);
         self.bin(h);
         self.raster_stage(view, lighting, out);
+    }
+
+    /// Per pixel of the last frame, the index (into the items drawn) of the item seen there;
+    /// `u16::MAX` where nothing was hit.
+    pub fn item_ids(&self) -> &[u16] {
+        &self.item_ids
     }
 
     fn vertex_stage(&mut self, view: &View, items: &[DrawItem<'_>], lighting: &Lighting) {
@@ -263,7 +290,9 @@ impl Rasteriser {
             let (amb, dif) = (lighting.ambient, lighting.diffuse);
             let mesh = item.mesh;
             let double = item.double_sided;
-            let shade = |p: &[f32; 3], n: &[f32; 3]| -> ScreenVertex {
+            let (light, tint) = (lighting.direction, lighting.colour);
+            let albedo = item.albedo.filter(|a| a.len() == mesh.positions.len());
+            let shade = |(i, (p, n)): (usize, (&[f32; 3], &[f32; 3]))| -> ScreenVertex {
                 let c = [
                     r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0],
                     r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1],
@@ -277,16 +306,36 @@ impl Rasteriser {
                 if c[2] < z_near {
                     return ScreenVertex::default();
                 }
-                // Headlight: the light and the eye both sit at the optical centre, so the
-                // Blinn-Phong half vector is the direction to the eye.
                 let len = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-                let mut ndl = -(nc[0] * c[0] + nc[1] * c[1] + nc[2] * c[2]) / len;
-                if double {
-                    ndl = ndl.abs();
-                }
-                let ndl = ndl.max(0.0);
-                let spec = s.specular * ndl.powf(s.shininess);
-                let rgb = s.albedo.map(|a| (a * (amb + dif * ndl) + spec).min(1.0));
+                let a = albedo.map_or(s.albedo, |a| a[i]);
+                let rgb = match light {
+                    // Headlight: the light and the eye both sit at the optical centre, so the
+                    // Blinn-Phong half vector is the direction to the eye.
+                    None => {
+                        let mut ndl = -(nc[0] * c[0] + nc[1] * c[1] + nc[2] * c[2]) / len;
+                        if double {
+                            ndl = ndl.abs();
+                        }
+                        let ndl = ndl.max(0.0);
+                        let spec = s.specular * ndl.powf(s.shininess);
+                        std::array::from_fn(|k| (a[k] * (amb + dif * ndl * tint[k]) + spec * tint[k]).min(1.0))
+                    }
+                    Some(l) => {
+                        let eye = c.map(|x| -x / len);
+                        let mut ndl = nc[0] * l[0] + nc[1] * l[1] + nc[2] * l[2];
+                        let mut sign = 1.0;
+                        if double && nc[0] * eye[0] + nc[1] * eye[1] + nc[2] * eye[2] < 0.0 {
+                            ndl = -ndl;
+                            sign = -1.0;
+                        }
+                        let ndl = ndl.max(0.0);
+                        let h = [l[0] + eye[0], l[1] + eye[1], l[2] + eye[2]];
+                        let hl = (h[0] * h[0] + h[1] * h[1] + h[2] * h[2]).sqrt().max(1e-12);
+                        let ndh = (sign * (nc[0] * h[0] + nc[1] * h[1] + nc[2] * h[2]) / hl).max(0.0);
+                        let spec = if ndl > 0.0 { s.specular * ndh.powf(s.shininess) } else { 0.0 };
+                        std::array::from_fn(|k| (a[k] * (amb + dif * ndl * tint[k]) + spec * tint[k]).min(1.0))
+                    }
+                };
                 let inv_z = 1.0 / c[2];
                 let sx = fx * c[0] * inv_z + cx;
                 let sy = fy * c[1] * inv_z + cy;
@@ -302,7 +351,7 @@ impl Rasteriser {
                 }
             };
             self.vertices.par_extend(
-                mesh.positions.par_iter().zip(mesh.normals.par_iter()).with_min_len(2048).map(|(p, n)| shade(p, n)),
+                mesh.positions.par_iter().zip(mesh.normals.par_iter()).enumerate().with_min_len(2048).map(shade),
             );
         }
     }
@@ -312,7 +361,8 @@ impl Rasteriser {
         let (wmax, hmax) = (view.width as i64 - 1, view.height as i64 - 1);
         let half = 1i64 << (SUB_BITS - 1);
         let mut base = 0usize;
-        for item in items {
+        for (index, item) in items.iter().enumerate() {
+            let index = index.min(u16::MAX as usize - 1) as u16;
             let verts = &self.vertices[base..base + item.mesh.positions.len()];
             let double = item.double_sided;
             let prepare = |t: &[u32; 3]| -> Option<Prepared> {
@@ -342,7 +392,7 @@ impl Rasteriser {
                 if x0 > x1 || y0 > y1 {
                     return None;
                 }
-                Some(Prepared { v, area, x0: x0 as u32, y0: y0 as u32, x1: x1 as u32, y1: y1 as u32 })
+                Some(Prepared { v, area, x0: x0 as u32, y0: y0 as u32, x1: x1 as u32, y1: y1 as u32, item: index })
             };
             self.triangles.par_extend(item.mesh.triangles.par_iter().with_min_len(4096).filter_map(prepare));
             base += item.mesh.positions.len();
@@ -370,12 +420,13 @@ impl Rasteriser {
             .par_chunks_mut(BAND_ROWS * w * 3)
             .zip(out.depth_mm.par_chunks_mut(BAND_ROWS * w))
             .zip(self.inv_z.par_chunks_mut(BAND_ROWS * w))
+            .zip(self.item_ids.par_chunks_mut(BAND_ROWS * w))
             .enumerate()
-            .for_each(|(band, ((rgb, depth), zbuf))| {
+            .for_each(|(band, (((rgb, depth), zbuf), ids))| {
                 let row0 = band * BAND_ROWS;
                 let rows = zbuf.len() / w;
                 for &ti in &bins[band] {
-                    raster_triangle(&tris[ti as usize], row0, rows, w, inv_far, rgb, zbuf);
+                    raster_triangle(&tris[ti as usize], row0, rows, w, inv_far, rgb, zbuf, ids);
                 }
                 for ((px, d), &iz) in rgb.chunks_exact_mut(3).zip(depth.iter_mut()).zip(zbuf.iter()) {
                     if iz > 0.0 {
@@ -390,7 +441,17 @@ impl Rasteriser {
 }
 
 #[inline]
-fn raster_triangle(t: &Prepared, row0: usize, rows: usize, w: usize, inv_far: f32, rgb: &mut [u8], zbuf: &mut [f32]) {
+#[allow(clippy::too_many_arguments)]
+fn raster_triangle(
+    t: &Prepared,
+    row0: usize,
+    rows: usize,
+    w: usize,
+    inv_far: f32,
+    rgb: &mut [u8],
+    zbuf: &mut [f32],
+    ids: &mut [u16],
+) {
     let ya = (t.y0 as usize).max(row0);
     let yb = (t.y1 as usize).min(row0 + rows - 1);
     if ya > yb {
@@ -417,6 +478,7 @@ fn raster_triangle(t: &Prepared, row0: usize, rows: usize, w: usize, inv_far: f3
                 let i = row + x;
                 if iz > zbuf[i] && iz >= inv_far {
                     zbuf[i] = iz;
+                    ids[i] = t.item;
                     let z = 1.0 / iz;
                     for k in 0..3 {
                         let v = (l[0] * a.rgb_over_z[k] + l[1] * b.rgb_over_z[k] + l[2] * c.rgb_over_z[k]) * z;

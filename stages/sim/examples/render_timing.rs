@@ -5,8 +5,8 @@
 
 use std::time::Instant;
 
-use surgforge_expert::fixture::{benchmark_scene, benchmark_view};
-use surgforge_expert::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame};
+use surgforge_sim::fixture::{benchmark_scene, benchmark_view};
+use surgforge_sim::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame};
 
 fn cpu_seconds() -> f64 {
     let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
@@ -21,7 +21,7 @@ fn main() {
     let parts = benchmark_scene();
     let items: Vec<DrawItem<'_>> = parts
         .iter()
-        .map(|(mesh, pose, shading)| DrawItem { mesh, pose: *pose, shading: *shading, double_sided: false })
+        .map(|(mesh, pose, shading)| DrawItem::new(mesh, *pose, *shading))
         .collect();
     let triangles: usize = parts.iter().map(|p| p.0.triangle_count()).sum();
     let view = benchmark_view();

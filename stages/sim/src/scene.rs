@@ -1,4 +1,4 @@
-//! The scene as the expert needs it, read from a scene stage directory (scene.json + meshes).
+//! The scene as the environment and the expert need it, read from a scene stage directory (scene.json + meshes).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -8,12 +8,12 @@ use surgforge_scene::SceneJson;
 use surgforge_scene::camera::Camera;
 use surgforge_scene::geometry::{V3, normalize};
 
-use crate::ExpertError;
+use crate::SimError;
 use crate::pose::{Rigid, quat_to_matrix};
 
 /// Everything the script and the renderer use, scene frame, millimetres.
 #[derive(Debug, Clone)]
-pub struct ExpertScene {
+pub struct SimScene {
     pub scene_id: String,
     /// The scene camera as scene.json gives it.
     pub camera: Camera,
@@ -36,26 +36,26 @@ pub struct ExpertScene {
     pub grasper_start: Rigid,
 }
 
-fn bad(path: &Path, field: &str, why: impl Into<String>) -> ExpertError {
-    ExpertError::SceneJson { path: path.to_path_buf(), field: field.to_string(), why: why.into() }
+fn bad(path: &Path, field: &str, why: impl Into<String>) -> SimError {
+    SimError::SceneJson { path: path.to_path_buf(), field: field.to_string(), why: why.into() }
 }
 
-fn pose(q: [f64; 4], p: V3, path: &Path, field: &str) -> Result<Rigid, ExpertError> {
+fn pose(q: [f64; 4], p: V3, path: &Path, field: &str) -> Result<Rigid, SimError> {
     if (q.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() > 1e-3 {
         return Err(bad(path, &format!("{field}.orientation_xyzw"), "not a unit quaternion"));
     }
     Ok(Rigid::from_quaternion(q, p))
 }
 
-impl ExpertScene {
+impl SimScene {
     /// Reads `dir/scene.json` (through [`SceneJson`]) and the meshes it lists (`<organ>.ply`,
     /// `<kidney>_target.ply`, `<tumour>_target.ply`). Errors name the file and the field.
-    pub fn load(dir: &Path) -> Result<Self, ExpertError> {
+    pub fn load(dir: &Path) -> Result<Self, SimError> {
         let path = dir.join(surgforge_scene::SCENE_FILE);
         let p = path.as_path();
         let doc = SceneJson::read(dir).map_err(|e| bad(&e.path, "", e.problem))?;
         if doc.units != "mm" {
-            return Err(bad(p, "units", "the expert works in millimetres; build the scene with units = \"mm\""));
+            return Err(bad(p, "units", "the environment works in millimetres; build the scene with units = \"mm\""));
         }
         let c = &doc.camera;
         let camera = Camera {
@@ -76,7 +76,7 @@ impl ExpertScene {
         let normal =
             normalize(doc.tumour.surface_normal).ok_or_else(|| bad(p, "tumour.surface_normal", "zero vector"))?;
         let colours = doc.materials.iter().map(|(organ, m)| (organ.clone(), m.colour_rgba)).collect();
-        let read = |stem: &str| -> Result<Mesh, ExpertError> {
+        let read = |stem: &str| -> Result<Mesh, SimError> {
             let f: PathBuf = dir.join(format!("{stem}.ply"));
             surgforge_mesh::read_mesh(&f).map_err(|e| bad(&f, "", e.to_string()))
         };
@@ -89,7 +89,7 @@ impl ExpertScene {
             }
             others.insert(organ.clone(), read(organ)?);
         }
-        Ok(ExpertScene {
+        Ok(SimScene {
             cauter_start: pose(doc.tools.cauter.orientation_xyzw, doc.tools.cauter.position, p, "tools.cauter")?,
             grasper_start: pose(doc.tools.grasper.orientation_xyzw, doc.tools.grasper.position, p, "tools.grasper")?,
             scene_id: doc.scene_id,

@@ -5,14 +5,14 @@ use std::path::Path;
 
 use surgforge_scene::{SceneParams, build_scene};
 
-use crate::ExpertError;
+use crate::SimError;
 use crate::pose::{Rigid, rotation_vector};
 use crate::raster::{RenderMesh, Shading, View};
 use crate::shapes::{frustum, icosphere, square_facing_minus_z};
 
 /// Writes the scene of phantom `seed` (the scene crate's fixture patient) into `dir` (scene.json and
 /// meshes), as the scene stage would with its default parameters.
-pub fn phantom_scene(seed: u64, dir: &Path) -> Result<(), ExpertError> {
+pub fn phantom_scene(seed: u64, dir: &Path) -> Result<(), SimError> {
     let case = surgforge_scene::fixture::phantom_case(seed);
     build_scene(&case.labels, &case.meshes, &case.values, &SceneParams::default(), dir)?;
     Ok(())

@@ -33,7 +33,7 @@ fn render(items: &[DrawItem<'_>]) -> RgbdFrame {
 }
 
 fn item(mesh: &RenderMesh, pose: Rigid) -> DrawItem<'_> {
-    DrawItem { mesh, pose, shading: Shading::lambert([0.8, 0.5, 0.4]), double_sided: false }
+    DrawItem::new(mesh, pose, Shading::lambert([0.8, 0.5, 0.4]))
 }
 
 #[test]

@@ -3,10 +3,49 @@
 
 use crate::pose::Rigid;
 use crate::raster::{DrawItem, RenderMesh, Shading};
-use crate::scene::ExpertScene;
-use crate::script::ToolSample;
+use crate::scene::SimScene;
 use crate::shapes::{cuboid, frustum, merge};
-use crate::stage::ExpertParams;
+
+/// The tools' dimensions, mm.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct ToolGeometry {
+    /// Shaft radius of both tools, mm.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub shaft_radius_mm: f64,
+    /// Shaft length, mm.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub shaft_length_mm: f64,
+    /// The cauter's conical tip, mm.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub tip_length_mm: f64,
+    /// The grasper's jaws, mm.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub jaw_length_mm: f64,
+}
+
+impl Default for ToolGeometry {
+    fn default() -> Self {
+        Self { shaft_radius_mm: 2.5, shaft_length_mm: 70.0, tip_length_mm: 6.0, jaw_length_mm: 9.0 }
+    }
+}
+
+/// Where everything that moves is at one instant: the tool frames (tip at the origin, +z toward
+/// the tumour), the jaw opening and the tumour's displacement from its rest pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub cauter: Rigid,
+    pub grasper: Rigid,
+    pub jaw_rad: f64,
+    pub tumour: Rigid,
+}
+
+/// Per-vertex albedo of the kidney and the tumour (the incision, the wound bed), or none.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Paint<'a> {
+    pub kidney: Option<&'a [[f32; 3]]>,
+    pub tumour: Option<&'a [[f32; 3]]>,
+}
 
 const SEGMENTS: u32 = 16;
 
@@ -25,6 +64,29 @@ pub struct SceneMeshes {
     jaw_length: f64,
     jaw_offset: f64,
     colours: (Shading, Shading, Vec<Shading>),
+    base_colours: (Shading, Shading, Vec<Shading>),
+    tint: [f32; 3],
+}
+
+impl SceneMeshes {
+    /// The kidney's and the tumour's albedo before any tint.
+    pub fn tissue_albedo(&self) -> ([f32; 3], [f32; 3]) {
+        (self.base_colours.0.albedo, self.base_colours.1.albedo)
+    }
+
+    /// Every tissue albedo (kidney, tumour, other organs) is its scene colour × `tint` (domain
+    /// randomisation; [1, 1, 1] = none).
+    pub fn set_tint(&mut self, tint: [f32; 3]) {
+        let apply = |s: &Shading| Shading { albedo: std::array::from_fn(|k| (s.albedo[k] * tint[k]).min(1.0)), ..*s };
+        self.colours =
+            (apply(&self.base_colours.0), apply(&self.base_colours.1), self.base_colours.2.iter().map(apply).collect());
+        self.tint = tint;
+    }
+
+    /// The tint in force.
+    pub fn tint(&self) -> [f32; 3] {
+        self.tint
+    }
 }
 
 const STEEL: Shading = Shading { albedo: [0.72, 0.73, 0.76], specular: 0.35, shininess: 24.0 };
@@ -36,9 +98,9 @@ fn tissue(albedo: [f32; 3]) -> Shading {
 }
 
 impl SceneMeshes {
-    pub fn new(scene: &ExpertScene, params: &ExpertParams) -> Self {
+    pub fn new(scene: &SimScene, geometry: &ToolGeometry) -> Self {
         let (r, tip, shaft, jaw) =
-            (params.shaft_radius_mm, params.tip_length_mm, params.shaft_length_mm, params.jaw_length_mm);
+            (geometry.shaft_radius_mm, geometry.tip_length_mm, geometry.shaft_length_mm, geometry.jaw_length_mm);
         let cauter = frustum(r, r, -tip - shaft, -tip, SEGMENTS);
         let cauter_tip = frustum(r, 0.25, -tip, 0.0, SEGMENTS);
         let mut grasper = frustum(r, r, -jaw - shaft, -jaw - 0.6 * r, SEGMENTS);
@@ -62,15 +124,24 @@ impl SceneMeshes {
             jaw: RenderMesh::flat(&jaw_mesh),
             jaw_length: jaw,
             jaw_offset: half / 2.0,
+            base_colours: colours.clone(),
             colours,
+            tint: [1.0; 3],
         }
     }
 
     /// The draw list at one instant: organs, the tumour where the grasper has moved it, the tools.
-    pub fn draw_items(&self, s: &ToolSample) -> Vec<DrawItem<'_>> {
-        let item = |mesh, pose, shading| DrawItem { mesh, pose, shading, double_sided: false };
-        let mut items =
-            vec![item(&self.kidney, Rigid::IDENTITY, self.colours.0), item(&self.tumour, s.tumour, self.colours.1)];
+    pub fn draw_items(&self, s: &Placement) -> Vec<DrawItem<'_>> {
+        self.painted_items(s, Paint::default())
+    }
+
+    /// [`Self::draw_items`] with the kidney and tumour painted per vertex where `paint` says.
+    pub fn painted_items<'a>(&'a self, s: &Placement, paint: Paint<'a>) -> Vec<DrawItem<'a>> {
+        let item = DrawItem::new;
+        let mut items = vec![
+            DrawItem { albedo: paint.kidney, ..item(&self.kidney, Rigid::IDENTITY, self.colours.0) },
+            DrawItem { albedo: paint.tumour, ..item(&self.tumour, s.tumour, self.colours.1) },
+        ];
         for ((_, m), c) in self.others.iter().zip(&self.colours.2) {
             items.push(item(m, Rigid::IDENTITY, *c));
         }

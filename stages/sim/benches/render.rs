@@ -5,14 +5,14 @@
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use surgforge_expert::fixture::{benchmark_scene, benchmark_view};
-use surgforge_expert::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame, View};
+use surgforge_sim::fixture::{benchmark_scene, benchmark_view};
+use surgforge_sim::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame, View};
 
 fn bench(c: &mut Criterion) {
     let parts = benchmark_scene();
     let items: Vec<DrawItem<'_>> = parts
         .iter()
-        .map(|(mesh, pose, shading)| DrawItem { mesh, pose: *pose, shading: *shading, double_sided: false })
+        .map(|(mesh, pose, shading)| DrawItem::new(mesh, *pose, *shading))
         .collect();
     let triangles: usize = parts.iter().map(|p| p.0.triangle_count()).sum();
     let view = benchmark_view();
