@@ -11,6 +11,7 @@ pub mod inspect;
 pub mod mesh;
 pub mod run;
 pub mod segmenter;
+pub mod sim;
 pub mod status;
 pub mod submit;
 pub mod synth;
@@ -276,6 +277,13 @@ pub enum Command {
         #[command(subcommand)]
         command: export::ExportCommand,
     },
+    /// The steppable tumour-removal environment: replay recorded episodes through it (success or
+    /// the failure's reason, path coverage, healthy tissue cut, penetration), or render the scripted
+    /// expert's run in a scene as PNG frames.
+    Sim {
+        #[command(subcommand)]
+        command: sim::SimCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -379,6 +387,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         }
         Command::Guidance { command } => guidance::command(command),
         Command::Export { command } => export::command(command),
+        Command::Sim { command } => sim::command(command),
     }
 }
 

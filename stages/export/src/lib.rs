@@ -7,7 +7,7 @@
 pub mod error;
 pub use surgforge_demos::lerobot_info as info;
 pub mod params;
-mod shard_read;
+pub mod shard_read;
 pub mod stats;
 mod tables;
 pub mod video;
@@ -15,4 +15,5 @@ pub mod write;
 
 pub use error::{ExportError, Result};
 pub use params::{ImageStats, ImageStorage, LeRobotParams, VideoParams};
+pub use shard_read::{EpisodeRows, read_episodes};
 pub use write::{ExportSummary, LeRobotRelease, export_lerobot, write_lerobot};

@@ -122,3 +122,56 @@ fn decode(path: &Path, bytes: bytes::Bytes) -> Result<ShardRows> {
     }
     Ok(rows)
 }
+
+/// One episode of a dataset version, as its shard holds it (images left out).
+#[derive(Debug, Clone)]
+pub struct EpisodeRows {
+    pub entry: surgforge_shard::EpisodeEntry,
+    /// Camera stamps, ns.
+    pub timestamp_ns: Vec<i64>,
+    pub state: Vec<[f32; 16]>,
+    pub action: Vec<[f32; 16]>,
+}
+
+/// The episodes of the version in `dataset_dir` whose keys (`<patient>/<episode>`) are in `keys`
+/// (every episode when `keys` is empty), in dataset.json's order; each shard is checked against
+/// dataset.json's sha256 as it is read. An unknown key is an error naming it.
+pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeRows>> {
+    let dj = dataset_dir.join("dataset.json");
+    let bytes = std::fs::read(&dj).map_err(io_err(&dj))?;
+    let m: surgforge_shard::DatasetManifest = serde_json::from_slice(&bytes)
+        .map_err(|e| ExportError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
+    for k in keys {
+        if !m.episodes.iter().any(|e| &e.key == k || format!("{}/{}", e.patient_id, e.episode_id) == *k) {
+            return Err(ExportError::Dataset { path: dj.clone(), reason: format!("no episode {k:?} (keys are <patient>/<episode>)") });
+        }
+    }
+    let wanted: Vec<&surgforge_shard::EpisodeEntry> =
+        m.episodes.iter().filter(|e| keys.is_empty() || keys.contains(&e.key)).collect();
+    let mut out = Vec::with_capacity(wanted.len());
+    let mut cache: Option<(String, ShardRows)> = None;
+    for e in wanted {
+        if cache.as_ref().map(|(f, _)| f != &e.file).unwrap_or(true) {
+            let sha = m.files.iter().find(|f| f.path == e.file).map(|f| f.sha256.clone()).ok_or_else(|| {
+                ExportError::Dataset { path: dj.clone(), reason: format!("episode file {} is not in its `files`", e.file) }
+            })?;
+            cache = Some((e.file.clone(), read_shard(&dataset_dir.join(&e.file), &sha)?));
+        }
+        let rows = &cache.as_ref().expect("read above").1;
+        let (a, b) = (e.row_start as usize, (e.row_start + e.length) as usize);
+        if b > rows.state.len() {
+            return Err(ExportError::Episode {
+                key: e.key.clone(),
+                file: e.file.clone(),
+                reason: format!("rows {a}..{b} but the shard has {}", rows.state.len()),
+            });
+        }
+        out.push(EpisodeRows {
+            entry: e.clone(),
+            timestamp_ns: rows.timestamp_ns[a..b].to_vec(),
+            state: rows.state[a..b].to_vec(),
+            action: rows.action[a..b].to_vec(),
+        });
+    }
+    Ok(out)
+}

@@ -48,8 +48,10 @@ fn pose(q: [f64; 4], p: V3, path: &Path, field: &str) -> Result<Rigid, SimError>
 }
 
 impl SimScene {
-    /// Reads `dir/scene.json` (through [`SceneJson`]) and the meshes it lists (`<organ>.ply`,
-    /// `<kidney>_target.ply`, `<tumour>_target.ply`). Errors name the file and the field.
+    /// Reads `dir/scene.json` (through [`SceneJson`]) and the meshes it lists (`<kidney>_target`,
+    /// `<tumour>_target` and the other organs, each as `.ply`, else `.obj`, else `.stl`; other organs
+    /// that are absent are left out, as a dataset's copy of the scene leaves them). Errors name the
+    /// file and the field.
     pub fn load(dir: &Path) -> Result<Self, SimError> {
         let path = dir.join(surgforge_scene::SCENE_FILE);
         let p = path.as_path();
@@ -76,8 +78,13 @@ impl SimScene {
         let normal =
             normalize(doc.tumour.surface_normal).ok_or_else(|| bad(p, "tumour.surface_normal", "zero vector"))?;
         let colours = doc.materials.iter().map(|(organ, m)| (organ.clone(), m.colour_rgba)).collect();
+        // A scene stage directory has every organ as PLY; a dataset's copy of it has the simulated
+        // bodies as OBJ and STL only (and no other organs): the first format present is read.
+        let find = |stem: &str| -> Option<PathBuf> {
+            ["ply", "obj", "stl"].iter().map(|ext| dir.join(format!("{stem}.{ext}"))).find(|f| f.is_file())
+        };
         let read = |stem: &str| -> Result<Mesh, SimError> {
-            let f: PathBuf = dir.join(format!("{stem}.ply"));
+            let f = find(stem).unwrap_or_else(|| dir.join(format!("{stem}.ply")));
             surgforge_mesh::read_mesh(&f).map_err(|e| bad(&f, "", e.to_string()))
         };
         let kidney = read(&doc.kidney_target())?;
@@ -87,7 +94,9 @@ impl SimScene {
             if *organ == doc.kidney.organ || *organ == doc.tumour.organ || organ.ends_with("_target") {
                 continue;
             }
-            others.insert(organ.clone(), read(organ)?);
+            if find(organ).is_some() {
+                others.insert(organ.clone(), read(organ)?);
+            }
         }
         Ok(SimScene {
             cauter_start: pose(doc.tools.cauter.orientation_xyzw, doc.tools.cauter.position, p, "tools.cauter")?,

@@ -2,70 +2,70 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 4368000000
+    nanoseconds: 4968000000
   starting_time:
     nanoseconds_since_epoch: 1700000000000000000
-  message_count: 2584
+  message_count: 2938
   topics_with_message_count:
-    - topic_metadata:
-        name: /camera/color/image_raw
-        type: sensor_msgs/msg/Image
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 132
-    - topic_metadata:
-        name: /camera/depth/image_raw
-        type: sensor_msgs/msg/Image
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 132
-    - topic_metadata:
-        name: /camera/color/camera_info
-        type: sensor_msgs/msg/CameraInfo
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 132
-    - topic_metadata:
-        name: /tools/cauter/pose
-        type: geometry_msgs/msg/PoseStamped
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 547
-    - topic_metadata:
-        name: /tools/grasper/pose
-        type: geometry_msgs/msg/PoseStamped
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 547
-    - topic_metadata:
-        name: /tools/grasper/jaw
-        type: sensor_msgs/msg/JointState
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 547
-    - topic_metadata:
-        name: /tools/cauter/cutting
-        type: std_msgs/msg/Bool
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 547
-  compression_format: ""
-  compression_mode: ""
+  - topic_metadata:
+      name: /camera/color/image_raw
+      type: sensor_msgs/msg/Image
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 150
+  - topic_metadata:
+      name: /camera/depth/image_raw
+      type: sensor_msgs/msg/Image
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 150
+  - topic_metadata:
+      name: /camera/color/camera_info
+      type: sensor_msgs/msg/CameraInfo
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 150
+  - topic_metadata:
+      name: /tools/cauter/pose
+      type: geometry_msgs/msg/PoseStamped
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 622
+  - topic_metadata:
+      name: /tools/grasper/pose
+      type: geometry_msgs/msg/PoseStamped
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 622
+  - topic_metadata:
+      name: /tools/grasper/jaw
+      type: sensor_msgs/msg/JointState
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 622
+  - topic_metadata:
+      name: /tools/cauter/cutting
+      type: std_msgs/msg/Bool
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 622
+  compression_format: ''
+  compression_mode: ''
   relative_file_paths:
-    - episode_000_0.mcap
+  - episode_000_0.mcap
   files:
-    - path: episode_000_0.mcap
-      starting_time:
-        nanoseconds_since_epoch: 1700000000000000000
-      duration:
-        nanoseconds: 4368000000
-      message_count: 2584
-  custom_data: ~
-  ros_distro: ""
+  - path: episode_000_0.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1700000000000000000
+    duration:
+      nanoseconds: 4968000000
+    message_count: 2938
+  custom_data: null
+  ros_distro: ''

@@ -2,70 +2,70 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 4800000000
+    nanoseconds: 5568000000
   starting_time:
     nanoseconds_since_epoch: 1700000000000000000
-  message_count: 2839
+  message_count: 3292
   topics_with_message_count:
-    - topic_metadata:
-        name: /camera/color/image_raw
-        type: sensor_msgs/msg/Image
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 145
-    - topic_metadata:
-        name: /camera/depth/image_raw
-        type: sensor_msgs/msg/Image
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 145
-    - topic_metadata:
-        name: /camera/color/camera_info
-        type: sensor_msgs/msg/CameraInfo
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 145
-    - topic_metadata:
-        name: /tools/cauter/pose
-        type: geometry_msgs/msg/PoseStamped
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 601
-    - topic_metadata:
-        name: /tools/grasper/pose
-        type: geometry_msgs/msg/PoseStamped
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 601
-    - topic_metadata:
-        name: /tools/grasper/jaw
-        type: sensor_msgs/msg/JointState
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 601
-    - topic_metadata:
-        name: /tools/cauter/cutting
-        type: std_msgs/msg/Bool
-        serialization_format: cdr
-        offered_qos_profiles: []
-        type_description_hash: ""
-      message_count: 601
-  compression_format: ""
-  compression_mode: ""
+  - topic_metadata:
+      name: /camera/color/image_raw
+      type: sensor_msgs/msg/Image
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 168
+  - topic_metadata:
+      name: /camera/depth/image_raw
+      type: sensor_msgs/msg/Image
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 168
+  - topic_metadata:
+      name: /camera/color/camera_info
+      type: sensor_msgs/msg/CameraInfo
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 168
+  - topic_metadata:
+      name: /tools/cauter/pose
+      type: geometry_msgs/msg/PoseStamped
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 697
+  - topic_metadata:
+      name: /tools/grasper/pose
+      type: geometry_msgs/msg/PoseStamped
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 697
+  - topic_metadata:
+      name: /tools/grasper/jaw
+      type: sensor_msgs/msg/JointState
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 697
+  - topic_metadata:
+      name: /tools/cauter/cutting
+      type: std_msgs/msg/Bool
+      serialization_format: cdr
+      offered_qos_profiles: []
+      type_description_hash: ''
+    message_count: 697
+  compression_format: ''
+  compression_mode: ''
   relative_file_paths:
-    - episode_000_0.mcap
+  - episode_000_0.mcap
   files:
-    - path: episode_000_0.mcap
-      starting_time:
-        nanoseconds_since_epoch: 1700000000000000000
-      duration:
-        nanoseconds: 4800000000
-      message_count: 2839
-  custom_data: ~
-  ros_distro: ""
+  - path: episode_000_0.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1700000000000000000
+    duration:
+      nanoseconds: 5568000000
+    message_count: 3292
+  custom_data: null
+  ros_distro: ''
