@@ -52,7 +52,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let summaries = synth_demos(&scene_dir, episodes, seed, &params, &out.join("bags"))?;
     let scene = ExpertScene::load(&scene_dir)?;
-    let meshes = SceneMeshes::new(&scene, &params);
+    let meshes = SceneMeshes::new(&scene, &params.tool_geometry());
     let camera = scene.recording_camera(params.width, params.height, params.fov_y_deg);
     let view = View::of_camera(&camera, params.z_near_mm, params.z_far_mm);
     let mut expected = Vec::new();
@@ -75,7 +75,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let frames: Vec<_> = (0..s.frames)
             .map(|k| {
                 let t = frame_time_ns(params.camera_hz, k);
-                r.render(&view, &meshes.draw_items(&at(t)), &Lighting::default(), &mut f);
+                r.render(&view, &meshes.draw_items(&at(t).placement()), &Lighting::default(), &mut f);
                 let c = (f.height / 2 * f.width + f.width / 2) as usize;
                 json!({
                     "t_ns": t,

@@ -42,10 +42,22 @@ impl PyEnv {
         Ok(PyEnv { env })
     }
 
-    /// Starts an episode (seeded randomisation); returns (rgb, depth, state).
-    fn reset<'py>(&mut self, py: Python<'py>, seed: u64) -> Frame<'py> {
-        self.env.reset(seed);
-        frame(py, &mut self.env)
+    /// Starts an episode (seeded randomisation) at the start poses, or at `state` (16 values);
+    /// returns (rgb, depth, state).
+    #[pyo3(signature = (seed, state=None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: u64, state: Option<Vec<f32>>) -> PyResult<Frame<'py>> {
+        match state {
+            None => {
+                self.env.reset(seed);
+            }
+            Some(s) => {
+                let s: [f32; 16] = s
+                    .try_into()
+                    .map_err(|v: Vec<f32>| PyValueError::new_err(format!("a state has 16 values, not {}", v.len())))?;
+                self.env.reset_to(seed, &ToolState(s));
+            }
+        }
+        Ok(frame(py, &mut self.env))
     }
 
     /// One control step with a 16-value action; returns (rgb, depth, state, done, metrics JSON).

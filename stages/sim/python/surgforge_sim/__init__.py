@@ -16,6 +16,9 @@ export can be evaluated here unchanged):
 An action is the next 16-value state (the dataset's ``action``); the environment clamps it to the
 workspace and the tools' speed limits and counts the clamps in ``info["clamps"]``.
 
+``reset(seed=s, options={"state": x})`` starts at the 16-value state ``x`` (a recorded episode's
+first state) instead of the tools' start poses.
+
 Reward is sparse: 1 on the step that completes the task, 0 otherwise. ``terminated`` is true on
 success and on every failure but the time limit, which is ``truncated``; ``info`` holds the
 episode's metrics (``success``, ``failure``, ``path_coverage``, ``max_path_deviation_mm``,
@@ -85,7 +88,8 @@ class SurgforgeEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         s = int(self.np_random.integers(0, 2**63 - 1)) if seed is None else int(seed) & (2**64 - 1)
-        obs = self._obs(*self._env.reset(s))
+        state = None if not options or options.get("state") is None else np.asarray(options["state"], dtype=np.float32)
+        obs = self._obs(*self._env.reset(s, None if state is None else state.reshape(16).tolist()))
         self._ended = False
         return obs, json.loads(self._env.metrics())
 
