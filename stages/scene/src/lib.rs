@@ -535,8 +535,22 @@ pub fn build_scene(
     let base = place(labels, meshes, label_values, params, "base")?;
     let mut listed = Vec::new();
     let mut variant_metrics = Vec::new();
-    for index in 1..=params.variants {
-        let v = variants::make_variant(labels, meshes, label_values, params, &base, index)?;
+    let reshaped = params
+        .size_variants
+        .iter()
+        .enumerate()
+        .map(|(i, &f)| (variants::Reshape::Size(f), format!("size-{:02}", i + 1)))
+        .chain((1..=params.shape_variants).map(|n| (variants::Reshape::Shape(n), format!("shape-{n:02}"))));
+    let all: Vec<(u32, Option<(variants::Reshape, String)>)> = (1..=params.variants)
+        .map(|i| (i, None))
+        .chain(reshaped.enumerate().map(|(k, r)| (params.variants + 1 + k as u32, Some(r))))
+        .collect();
+    for (index, reshape) in &all {
+        let index = *index;
+        let v = match reshape {
+            None => variants::make_variant(labels, meshes, label_values, params, &base, index)?,
+            Some((r, id)) => variants::make_reshaped(labels, meshes, label_values, params, &base, *r, index, id)?,
+        };
         let dir_name = format!("variants/{}", v.placement.scene_id);
         let info = v.info.clone();
         let rec =
@@ -546,6 +560,8 @@ pub fn build_scene(
             "scene_id": v.placement.scene_id,
             "exposed_surface_fraction": v.placement.exposed_fraction,
             "shift_mm": rec.variant.as_ref().map(|v| v.shift_mm),
+            "kind": rec.variant.as_ref().and_then(|v| v.kind.clone()),
+            "tumour_volume_ml": v.placement.record.tumour.volume_ml,
         }));
     }
     write_placement(&base, meshes, params, out_dir, |r| {
@@ -553,7 +569,7 @@ pub fn build_scene(
         r.variants = Some(listed);
     })?;
     Ok(json!({
-        "scenes": 1 + params.variants,
+        "scenes": 1 + all.len(),
         "side": base.side,
         "kidney_components": base.selection.kidneys.len(),
         "tumour_components": base.selection.tumours.len(),

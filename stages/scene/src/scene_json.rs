@@ -256,6 +256,30 @@ pub struct VariantJson {
     #[schemars(inner(range(min = -1, max = 1)))]
     pub rotation_xyzw: [f64; 4],
     pub base_scene_id: String,
+    /// `position` (moved along the surface), `size` (scaled at its site) or `shape` (elongated
+    /// and lobulated at its site).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("enum" = ["position", "size", "shape"]))]
+    pub kind: Option<String>,
+    /// Size and shape variants: the uniform scale about the tumour's centre.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f64>,
+    /// The volume-preserving stretch along `elongation_axis` (1: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elongation: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elongation_axis: Option<[f64; 3]>,
+    /// Radial bumps: the surface pushed out by amplitude · max(0, u·direction)^4.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lobes: Option<Vec<LobeJson>>,
+}
+
+/// One lobe of a shape variant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[schemars(deny_unknown_fields)]
+pub struct LobeJson {
+    pub direction: [f64; 3],
+    pub amplitude: f64,
 }
 
 /// A variant as the base scene lists it.

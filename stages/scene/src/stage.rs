@@ -277,6 +277,13 @@ pub struct SceneParams {
     pub variant_max_shift_mm: f64,
     /// Spin each moved tumour by a random angle about the new surface normal. Default true.
     pub variant_spin: bool,
+    /// Size variants: the tumour scaled about its centre by each factor, at its own site
+    /// (`size-NN`, in the order given). Default none.
+    #[schemars(inner(range(min = 0.3, max = 3.0)))]
+    pub size_variants: Vec<f64>,
+    /// Shape variants: seeded elongated and lobulated tumours at their own site (`shape-NN`;
+    /// the stretch and the lobes are drawn from `variant_seed` and NN). Default 0.
+    pub shape_variants: u32,
     /// How the variants' kidney and tumour are re-meshed after the tumour is moved in the label map.
     /// Default: the mesh stage's defaults with `decimate_ratio` 0.5.
     pub variant_mesh: MeshParams,
@@ -310,6 +317,8 @@ impl Default for SceneParams {
             variant_min_shift_mm: 8.0,
             variant_max_shift_mm: 35.0,
             variant_spin: true,
+            size_variants: Vec::new(),
+            shape_variants: 0,
             variant_mesh: MeshParams { decimate_ratio: 0.5, ..MeshParams::default() },
         }
     }
@@ -397,6 +406,9 @@ impl SceneParams {
             {
                 return bad("materials.colour_rgba", format!("{organ}: {c:?}"), "every component must lie in [0, 1]");
             }
+        }
+        if let Some(f) = self.size_variants.iter().find(|f| !(f.is_finite() && (0.3..=3.0).contains(*f))) {
+            return bad("size_variants", f.to_string(), "each scale must lie in [0.3, 3]");
         }
         self.variant_mesh.validate().map_err(|e| SceneError::InvalidParameter {
             name: "variant_mesh",

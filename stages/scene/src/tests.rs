@@ -160,6 +160,43 @@ fn variants_place_with_every_check() {
 }
 
 #[test]
+fn size_and_shape_variants_change_the_tumour_and_keep_contact() {
+    let c = case(2);
+    let params = SceneParams { size_variants: vec![0.8, 1.3], shape_variants: 2, variant_seed: 3, ..SceneParams::default() };
+    let base = place(&c.labels, &c.meshes, &c.values, &params, "base").unwrap();
+    let v0 = base.record.tumour.volume_ml;
+    for (i, f) in [0.8f64, 1.3].into_iter().enumerate() {
+        let id = format!("size-{:02}", i + 1);
+        let v = variants::make_reshaped(&c.labels, &c.meshes, &c.values, &params, &base, variants::Reshape::Size(f), 1, &id)
+            .unwrap();
+        assert_eq!(v.placement.scene_id, id);
+        check_placement(&v.placement, &c.labels);
+        let ratio = v.placement.record.tumour.volume_ml / v0;
+        // Voxelised: within a voxel layer of the exact scale³.
+        assert!((ratio / f.powi(3) - 1.0).abs() < 0.3, "{id}: volume × {ratio} for scale {f}");
+        assert_eq!(v.info.kind.as_deref(), Some("size"));
+    }
+    let shapes: Vec<_> = (1..=2)
+        .map(|n| {
+            let v = variants::make_reshaped(
+                &c.labels, &c.meshes, &c.values, &params, &base, variants::Reshape::Shape(n), 2 + n, &format!("shape-{n:02}"),
+            )
+            .unwrap();
+            check_placement(&v.placement, &c.labels);
+            assert!(v.info.elongation.unwrap() > 1.2 && !v.info.lobes.as_ref().unwrap().is_empty());
+            v.placement.tumour.vertices.clone()
+        })
+        .collect();
+    assert_ne!(shapes[0], shapes[1], "two seeded shapes differ");
+    // The deformation's inverse is exact.
+    let d = variants::deform_of(variants::Reshape::Shape(1), [1.0, 2.0, 3.0], 9);
+    for p in [[4.0, -2.0, 7.5], [1.0, 2.0, 13.0], [-20.0, 5.0, 3.0]] {
+        let back = d.inverse(d.forward(p));
+        assert!(dist(back, p) < 1e-9, "{p:?} -> {back:?}");
+    }
+}
+
+#[test]
 fn metres_scale_everything_and_keep_the_origin() {
     let c = case(3);
     let mm = place(&c.labels, &c.meshes, &c.values, &SceneParams::default(), "base").unwrap();

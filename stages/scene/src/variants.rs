@@ -21,7 +21,7 @@ use surgforge_mesh::{Mesh, mesh_organ};
 use crate::geometry::{
     M3, V3, add, apply, axis_angle, dist, dot, mat_mul, mat_vec, rotation_between, scale, sub, transpose,
 };
-use crate::scene_json::VariantJson;
+use crate::scene_json::{LobeJson, VariantJson};
 use crate::{SceneError, SceneParams, ScenePlacement, inverse_affine, place, voxel_of};
 
 /// Draws per variant before giving up.
@@ -54,6 +54,57 @@ pub struct Motion {
     pub to: V3,
 }
 
+/// A change of the tumour's size and shape about its centre (CT world mm): a uniform scale, a
+/// volume-preserving stretch by `elongation` along `axis`, then radial lobes — the surface pushed
+/// out by `amplitude · max(0, u·direction)^4` along each lobe's direction. Invertible in closed
+/// form (the lobes scale radially), so the label map is stamped by inverse mapping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Deform {
+    pub centre: V3,
+    pub scale: f64,
+    pub axis: V3,
+    pub elongation: f64,
+    /// (unit direction, amplitude)
+    pub lobes: Vec<(V3, f64)>,
+}
+
+impl Deform {
+    pub fn identity(centre: V3) -> Self {
+        Deform { centre, scale: 1.0, axis: [0.0, 0.0, 1.0], elongation: 1.0, lobes: Vec::new() }
+    }
+
+    fn lobe_factor(&self, u: V3) -> f64 {
+        1.0 + self.lobes.iter().map(|(d, a)| a * dot(u, *d).max(0.0).powi(4)).sum::<f64>()
+    }
+
+    /// The deformed position of `x`.
+    pub fn forward(&self, x: V3) -> V3 {
+        let y = sub(x, self.centre);
+        let along = dot(y, self.axis);
+        let perp = sub(y, scale(self.axis, along));
+        let lin = scale(add(scale(self.axis, along * self.elongation), scale(perp, 1.0 / self.elongation.sqrt())), self.scale);
+        let r = dot(lin, lin).sqrt();
+        if r == 0.0 {
+            return self.centre;
+        }
+        add(self.centre, scale(lin, self.lobe_factor(scale(lin, 1.0 / r))))
+    }
+
+    /// The position whose deformed position is `z`.
+    pub fn inverse(&self, z: V3) -> V3 {
+        let w = sub(z, self.centre);
+        let r = dot(w, w).sqrt();
+        if r == 0.0 {
+            return self.centre;
+        }
+        let lin = scale(w, 1.0 / self.lobe_factor(scale(w, 1.0 / r)));
+        let along = dot(lin, self.axis);
+        let perp = sub(lin, scale(self.axis, along));
+        let y = scale(add(scale(self.axis, along / self.elongation), scale(perp, self.elongation.sqrt())), 1.0 / self.scale);
+        add(self.centre, y)
+    }
+}
+
 /// The label map with the tumour moved by `motion`; `None` when it would leave the grid.
 pub fn move_tumour(
     labels: &LabelMap,
@@ -62,7 +113,21 @@ pub fn move_tumour(
     tumour_value: u8,
     motion: &Motion,
 ) -> Option<LabelMap> {
+    reshape_tumour(labels, base, kidney_value, tumour_value, motion, None)
+}
+
+/// [`move_tumour`] with the tumour also reshaped by `deform` (applied before the motion).
+pub fn reshape_tumour(
+    labels: &LabelMap,
+    base: &ScenePlacement,
+    kidney_value: u8,
+    tumour_value: u8,
+    motion: &Motion,
+    deform: Option<&Deform>,
+) -> Option<LabelMap> {
     let Motion { from, normal, rotation: ref r, to } = *motion;
+    let fwd = |w: V3| deform.map_or(w, |d| d.forward(w));
+    let back = |w: V3| deform.map_or(w, |d| d.inverse(w));
     let sel = &base.selection;
     let inv = inverse_affine(labels);
     let [nx, ny, nz] = labels.dims;
@@ -75,10 +140,24 @@ pub fn move_tumour(
         let w = labels.world([(q % nx) as f64, ((q / nx) % ny) as f64, (q / (nx * ny)) as f64]);
         // Heal the old site: below the contact line's plane it was kidney, above it outside.
         out.data[q] = if dot(sub(w, from), normal) < 0.0 { kidney_value } else { 0 };
-        let m = add(mat_vec(r, sub(w, from)), to);
-        for a in 0..3 {
-            lo[a] = lo[a].min(m[a]);
-            hi[a] = hi[a].max(m[a]);
+        // Each voxel's corners, so that a growing tumour's box covers it.
+        let mut grow = |p: V3| {
+            let m = add(mat_vec(r, sub(fwd(p), from)), to);
+            for a in 0..3 {
+                lo[a] = lo[a].min(m[a]);
+                hi[a] = hi[a].max(m[a]);
+            }
+        };
+        grow(w);
+        if deform.is_some() {
+            for c in 0..8 {
+                let f = |bit: usize| if c & bit == 0 { -0.5 } else { 0.5 };
+                grow(labels.world([
+                    (q % nx) as f64 + f(1),
+                    ((q / nx) % ny) as f64 + f(2),
+                    (q / (nx * ny)) as f64 + f(4),
+                ]));
+            }
         }
     }
     // Voxel range of the moved tumour's box (the 8 corners through the inverse affine), padded.
@@ -106,7 +185,7 @@ pub fn move_tumour(
         for j in ilo[1]..=ihi[1] {
             for i in ilo[0]..=ihi[0] {
                 let w = labels.world([i as f64, j as f64, k as f64]);
-                let pre = add(mat_vec(&rt, sub(w, to)), from);
+                let pre = back(add(mat_vec(&rt, sub(w, to)), from));
                 if let Some(q) = voxel_of(labels, &inv, pre)
                     && sel.tumour_ids[q] == sel.tumour
                 {
@@ -204,6 +283,11 @@ pub fn make_variant(
                     spin_deg: spin.to_degrees(),
                     rotation_xyzw: quat,
                     base_scene_id: base.scene_id.clone(),
+                    kind: Some("position".into()),
+                    scale: None,
+                    elongation: None,
+                    elongation_axis: None,
+                    lobes: None,
                 };
                 return Ok(Variant { placement, meshes: vm, info });
             }
@@ -211,4 +295,94 @@ pub fn make_variant(
         }
     }
     Err(SceneError::VariantFailed { index, tries: MAX_TRIES, last })
+}
+
+/// What a reshaped variant changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reshape {
+    /// The tumour scaled by this about its centre, at its site.
+    Size(f64),
+    /// The `n`-th seeded shape (1-based): elongated and lobulated, at its site, the same volume
+    /// roughly.
+    Shape(u32),
+}
+
+/// The tumour's centre in CT world mm (the base scene's solid centroid, back from the scene frame).
+fn centre_world(base: &ScenePlacement, per_mm: f64) -> V3 {
+    to_world(base, base.tumour_centroid, per_mm)
+}
+
+/// The deformation of a [`Reshape`]: sizes exact, shapes drawn from (`variant_seed`, n).
+pub fn deform_of(reshape: Reshape, centre: V3, seed: u64) -> Deform {
+    match reshape {
+        Reshape::Size(f) => Deform { scale: f, ..Deform::identity(centre) },
+        Reshape::Shape(n) => {
+            let mut rng = SplitMix(seed ^ u64::from(n).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x05A7_E5EE_D000_0002);
+            let unit = |rng: &mut SplitMix| loop {
+                let v = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+                let l = dot(v, v).sqrt();
+                if l > 0.2 && l <= 1.0 {
+                    break scale(v, 1.0 / l);
+                }
+            };
+            let axis = unit(&mut rng);
+            let elongation = rng.range(1.25, 1.6);
+            let lobes = (0..3 + rng.below(3)).map(|_| (unit(&mut rng), rng.range(0.15, 0.35))).collect();
+            Deform { centre, scale: 1.0, axis, elongation, lobes }
+        }
+    }
+}
+
+/// Makes a reshaped variant of `base` with scene id `scene_id`: the tumour deformed in the label map
+/// at its own site (old voxels healed as a moved tumour's are), re-meshed and placed again.
+pub fn make_reshaped(
+    labels: &LabelMap,
+    meshes: &BTreeMap<String, Mesh>,
+    label_values: &BTreeMap<String, u8>,
+    params: &SceneParams,
+    base: &ScenePlacement,
+    reshape: Reshape,
+    index: u32,
+    scene_id: &str,
+) -> Result<Variant, SceneError> {
+    let s = params.units.per_mm();
+    let kv = label_values[&params.kidney_organ];
+    let tv = label_values[&params.tumour_organ];
+    let site = to_world(base, base.site, s);
+    let deform = deform_of(reshape, centre_world(base, s), params.variant_seed);
+    let motion = Motion { from: site, normal: base.normal, rotation: Rigid3::IDENTITY, to: site };
+    let fail = |last: String| SceneError::VariantFailed { index, tries: 1, last };
+    let moved = reshape_tumour(labels, base, kv, tv, &motion, Some(&deform))
+        .ok_or_else(|| fail("the reshaped tumour would leave the grid".into()))?;
+    let mut vm = meshes.clone();
+    let remesh = |value: u8| mesh_organ(&moved, value, &params.variant_mesh).map(|m| m.mesh);
+    vm.insert(params.kidney_organ.clone(), remesh(kv).map_err(|e| fail(e.to_string()))?);
+    vm.insert(params.tumour_organ.clone(), remesh(tv).map_err(|e| fail(e.to_string()))?);
+    let placement = place(&moved, &vm, label_values, params, scene_id).map_err(|e| fail(e.to_string()))?;
+    let info = VariantJson {
+        index,
+        seed: params.variant_seed,
+        attempt: 0,
+        from_site_ct_mm: site,
+        to_site_ct_mm: site,
+        shift_mm: 0.0,
+        spin_deg: 0.0,
+        rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        base_scene_id: base.scene_id.clone(),
+        kind: Some(match reshape {
+            Reshape::Size(_) => "size".into(),
+            Reshape::Shape(_) => "shape".into(),
+        }),
+        scale: Some(deform.scale),
+        elongation: Some(deform.elongation),
+        elongation_axis: Some(deform.axis),
+        lobes: Some(deform.lobes.iter().map(|(d, a)| LobeJson { direction: *d, amplitude: *a }).collect()),
+    };
+    Ok(Variant { placement, meshes: vm, info })
+}
+
+/// The identity rotation.
+struct Rigid3;
+impl Rigid3 {
+    const IDENTITY: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 }
