@@ -128,7 +128,7 @@ pub fn replay(env: &mut Env, stamps_ns: &[i64], states: &[[f32; 16]], actions: &
 fn print_metrics(key: &str, m: &EpisodeMetrics) {
     let outcome = if m.success { "success".to_string() } else { m.failure.map_or("running", |f| f.as_str()).to_string() };
     println!(
-        "{key:<32} {outcome:<20} coverage {:>5.1} %  deviation {:>5.2} mm  healthy cut {:>5.1} mm  penetration {:>4.1} mm  {:>5.1} s",
+        "{key:<44} {outcome:<18} coverage {:>5.1} %  deviation {:>5.2} mm  healthy cut {:>5.1} mm  penetration {:>4.1} mm  {:>5.1} s",
         100.0 * m.path_coverage,
         m.max_path_deviation_mm,
         m.healthy_cut_mm,

@@ -38,15 +38,20 @@ pub const VERSION: u32 = 3;
 pub const EXPERT_FROM: &str = "expert";
 /// Where the expert stage writes its bags (one rosbag2 folder per episode) inside its directory.
 pub const EXPERT_BAGS_DIR: &str = "bags";
+/// Where its demonstrations of the scene's variants go: `variants/<variant id>/episode_NNN/`.
+pub const EXPERT_VARIANTS_DIR: &str = "variants";
 /// Where the episodes go inside the stage directory.
 pub const EPISODES_DIR: &str = "episodes";
 
 pub use crate::params::DemoParams;
 
-/// What the stage reads: the recordings, in order (the patient's, then the expert's bags).
+/// What the stage reads: the recordings, in order (the patient's, then the expert's bags of the
+/// scene, then the expert's bags of each variant).
 pub struct DemosInputs {
     pub patient_id: String,
     pub sources: Vec<PathBuf>,
+    /// The expert's demonstrations of the scene's variants: (variant id, its rosbag2 folders).
+    pub variant_sources: Vec<(String, Vec<PathBuf>)>,
     /// The manifest's directory: recordings are recorded relative to it.
     pub base_dir: PathBuf,
 }
@@ -73,20 +78,47 @@ impl Stage for DemosStage {
     fn inputs(patient: &Patient, _params: &DemoParams, upstream: &Upstream) -> Result<DemosInputs, FileError> {
         let expert = upstream.dir(EXPERT_FROM).map_err(|e| FileError::new("", e))?;
         let mut sources = patient.demos.to_vec();
-        sources.extend(expert_bags(expert).map_err(|e| FileError::new(expert, e))?);
-        Ok(DemosInputs { patient_id: patient.id.to_string(), sources, base_dir: patient.base_dir.to_path_buf() })
+        sources.extend(expert_bags(&expert.join(EXPERT_BAGS_DIR)).map_err(|e| FileError::new(expert, e))?);
+        let mut variant_sources = Vec::new();
+        let variants = expert.join(EXPERT_VARIANTS_DIR);
+        if variants.is_dir() {
+            let mut names: Vec<String> = std::fs::read_dir(&variants)
+                .map_err(|e| FileError::new(&variants, e))?
+                .filter_map(|e| e.ok())
+                .filter(|e| e.path().is_dir())
+                .filter_map(|e| e.file_name().to_str().map(str::to_string))
+                .collect();
+            names.sort();
+            for name in names {
+                let dir = variants.join(&name);
+                variant_sources.push((name, expert_bags(&dir).map_err(|e| FileError::new(&dir, e))?));
+            }
+        }
+        Ok(DemosInputs {
+            patient_id: patient.id.to_string(),
+            sources,
+            variant_sources,
+            base_dir: patient.base_dir.to_path_buf(),
+        })
     }
 
     fn run(inputs: &DemosInputs, params: &DemoParams, out_dir: &Path) -> Result<Metrics, FileError> {
         let episodes_dir = out_dir.join(EPISODES_DIR);
         std::fs::create_dir_all(&episodes_dir).map_err(|e| FileError::new(&episodes_dir, e))?;
-        let scene_id = format!("{}_base", inputs.patient_id);
+        let base = format!("{}_base", inputs.patient_id);
         let mut episodes = Vec::new();
         let mut failed = Vec::new();
         let mut warnings = Vec::new();
-        for source in &inputs.sources {
+        let all = inputs.sources.iter().map(|s| (s, base.clone(), format!("{}_", inputs.patient_id))).chain(
+            inputs.variant_sources.iter().flat_map(|(variant, bags)| {
+                bags.iter().map(move |s| {
+                    (s, format!("{}_{variant}", inputs.patient_id), format!("{}_{variant}_", inputs.patient_id))
+                })
+            }),
+        );
+        for (source, scene_id, prefix) in all {
             // Straight into episodes/ (PNG encoding overlaps the reading), all or nothing per recording.
-            let id = format!("{}_{}", inputs.patient_id, crate::ingest::recording_id(source));
+            let id = format!("{prefix}{}", crate::ingest::recording_id(source));
             let label = relative_label(source, &inputs.base_dir);
             match ingest_to_dir_labelled(source, params, &episodes_dir, &id, &label) {
                 Ok(written) => {
@@ -111,29 +143,45 @@ impl Stage for DemosStage {
                 }
             }
         }
-        if inputs.sources.is_empty() {
+        if inputs.sources.is_empty() && inputs.variant_sources.is_empty() {
             warnings.push("no demonstrations listed for this patient (`demos` in the manifest)".to_string());
         }
         Ok(serde_json::json!({ "episodes": episodes, "failed": failed, "warnings": warnings }))
     }
 }
 
-/// The episode ids a committed demos stage lists in its metrics, in order, and their directories.
-pub fn committed_episodes(demos_dir: &Path, metrics: &Metrics) -> Result<Vec<(String, PathBuf)>, FileError> {
+/// An episode a committed demos stage lists.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommittedEpisode {
+    pub id: String,
+    pub dir: PathBuf,
+    /// `<patient>_base`, or `<patient>_<variant>` for the expert's demonstrations of a variant.
+    pub scene_id: String,
+}
+
+/// The episodes a committed demos stage lists in its metrics, in order, with their directories
+/// and scenes.
+pub fn committed_episodes(demos_dir: &Path, metrics: &Metrics) -> Result<Vec<CommittedEpisode>, FileError> {
     let record = demos_dir.join("record.json");
     let list =
         metrics["episodes"].as_array().ok_or_else(|| FileError::new(&record, "metrics have no `episodes` list"))?;
     let mut out = Vec::with_capacity(list.len());
     for (i, ep) in list.iter().enumerate() {
         let id = ep["id"].as_str().ok_or_else(|| FileError::new(&record, format!("episodes[{i}] has no id")))?;
-        out.push((id.to_string(), demos_dir.join(EPISODES_DIR).join(id)));
+        let scene_id =
+            ep["scene_id"].as_str().ok_or_else(|| FileError::new(&record, format!("episodes[{i}] has no scene_id")))?;
+        out.push(CommittedEpisode {
+            id: id.to_string(),
+            dir: demos_dir.join(EPISODES_DIR).join(id),
+            scene_id: scene_id.to_string(),
+        });
     }
     Ok(out)
 }
 
-/// The rosbag2 folders the expert stage wrote (its `bags/`), sorted.
-fn expert_bags(expert_dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    let bags = expert_dir.join(EXPERT_BAGS_DIR);
+/// The rosbag2 folders in `bags` (the expert stage's `bags/` or `variants/<id>/`), sorted.
+fn expert_bags(bags: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let bags = bags.to_path_buf();
     if !bags.exists() {
         return Ok(Vec::new());
     }

@@ -63,23 +63,40 @@ impl Stage for ExpertStage {
     }
 
     fn run(inputs: &ExpertInputs, params: &ExpertStageParams, out_dir: &Path) -> Result<Metrics, ExpertError> {
-        let Some(spec) = &params.synthetic else {
-            return Ok(serde_json::json!({ "episodes": [] }));
-        };
-        let bags = out_dir.join(BAGS_DIR);
-        std::fs::create_dir_all(&bags).map_err(|source| ExpertError::Io { path: bags.clone(), source })?;
-        let made = crate::synth_demos(&inputs.scene_dir, spec.episodes, spec.seed, &params.expert, &bags)?;
-        let episodes: Vec<serde_json::Value> = made
-            .iter()
-            .map(|e| {
-                serde_json::json!({
-                    "id": e.id, "frames": e.frames, "messages": e.messages, "bytes": e.bytes,
-                    "success": e.sim.success, "failure": e.sim.failure,
-                    "path_coverage": e.sim.path_coverage, "max_penetration_mm": e.sim.max_penetration_mm,
-                })
+        let summary = |scene: &str, e: &crate::EpisodeSummary| {
+            serde_json::json!({
+                "id": e.id, "scene_id": scene, "frames": e.frames, "messages": e.messages, "bytes": e.bytes,
+                "success": e.sim.success, "failure": e.sim.failure,
+                "path_coverage": e.sim.path_coverage, "max_penetration_mm": e.sim.max_penetration_mm,
             })
-            .collect();
-        Ok(serde_json::json!({ "episodes": episodes }))
+        };
+        let mut episodes = Vec::new();
+        if let Some(spec) = &params.synthetic {
+            let bags = out_dir.join(BAGS_DIR);
+            std::fs::create_dir_all(&bags).map_err(|source| ExpertError::Io { path: bags.clone(), source })?;
+            for e in crate::synth_demos(&inputs.scene_dir, spec.episodes, spec.seed, &params.expert, &bags)? {
+                episodes.push(summary("base", &e));
+            }
+        }
+        // Every variant of the scene, whatever the patient's own demonstrations are.
+        let n = params.expert.variant_episodes as usize;
+        if n > 0 {
+            let doc = surgforge_scene::SceneJson::read(&inputs.scene_dir)
+                .map_err(|e| ExpertError::SceneJson { path: e.path, field: "variants".into(), why: e.problem })?;
+            let seed = params.synthetic.map_or(params.expert.variant_seed, |s| s.seed);
+            for v in doc.variants.unwrap_or_default() {
+                let dir = out_dir.join(surgforge_demos::stage::EXPERT_VARIANTS_DIR).join(&v.scene_id);
+                let vseed = seed ^ surgforge_contract::SplitMix64(v.scene_id.bytes().fold(0u64, |h, b| {
+                    h.wrapping_mul(0x100_0000_01B3) ^ u64::from(b)
+                }))
+                .next_u64();
+                for e in crate::synth_demos(&inputs.scene_dir.join(&v.dir), n, vseed, &params.expert, &dir)? {
+                    episodes.push(summary(&v.scene_id, &e));
+                }
+            }
+        }
+        let failed = episodes.iter().filter(|e| e["success"] != true).count();
+        Ok(serde_json::json!({ "episodes": episodes, "unsuccessful": failed }))
     }
 }
 
@@ -156,6 +173,12 @@ pub struct ExpertParams {
     pub z_far_mm: f64,
     /// MCAP chunk compression.
     pub compression: ChunkCompression,
+    /// Expert demonstrations of each tumour variant of the scene (position, size, shape), for every
+    /// patient, besides its own demonstrations (0: variants are not demonstrated).
+    pub variant_episodes: u32,
+    /// Seed of the variants' demonstrations for patients without synthetic demonstrations (those
+    /// with `demos = { synthetic = … }` use its seed); each variant's is drawn from it and its id.
+    pub variant_seed: u64,
     /// Seeded domain randomisation of what the camera records (light, tissue tint, camera
     /// jitter); each episode draws its own from its seed. All zero (the default): none.
     pub randomise: surgforge_sim::Randomisation,
@@ -188,6 +211,8 @@ impl Default for ExpertParams {
             z_near_mm: 5.0,
             z_far_mm: 2000.0,
             compression: ChunkCompression::Zstd,
+            variant_episodes: 1,
+            variant_seed: 0,
             randomise: surgforge_sim::Randomisation::default(),
         }
     }

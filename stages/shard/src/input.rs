@@ -3,6 +3,7 @@
 //! through, loaded only while that patient's shard is written) or built from an in-memory
 //! [`Episode`].
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -72,9 +73,10 @@ pub struct PatientEpisodes {
 pub enum EpisodeSource {
     /// Built already (tests, in-process callers); each episode's `patient_id` is the patient's.
     Memory(Vec<EpisodeInput>),
-    /// Directories written by `surgforge_demos::write_episode_dir`, with the scene stage's directory
-    /// whose kidney and tumour every episode's MCAP shows (`None`: no scene geometry).
-    Dirs { scene_id: String, episode_dirs: Vec<PathBuf>, scene_dir: Option<PathBuf> },
+    /// Directories written by `surgforge_demos::write_episode_dir`, each with the id of its scene;
+    /// `scene_dirs` maps a scene id to the scene stage's directory whose kidney and tumour its
+    /// episodes' MCAPs show (a scene id without one: no scene geometry).
+    Dirs { episodes: Vec<(PathBuf, String)>, scene_dirs: BTreeMap<String, PathBuf> },
 }
 
 /// An episode's id and length, known before its frames are read.
@@ -107,9 +109,9 @@ impl PatientEpisodes {
             EpisodeSource::Memory(eps) => {
                 Ok(eps.iter().map(|e| EpisodeMeta { episode_id: e.episode_id.clone(), frames: e.frames() }).collect())
             }
-            EpisodeSource::Dirs { episode_dirs, .. } => episode_dirs
+            EpisodeSource::Dirs { episodes, .. } => episodes
                 .iter()
-                .map(|dir| {
+                .map(|(dir, _)| {
                     let m =
                         surgforge_demos::episode::read_episode_json(dir).map_err(|e| dir_err(dir, e.to_string()))?;
                     if !m.has_color {
@@ -126,16 +128,18 @@ impl PatientEpisodes {
     pub(crate) fn load(&self, with_scene: bool) -> Result<Vec<EpisodeInput>> {
         let mut eps = match &self.source {
             EpisodeSource::Memory(eps) => eps.clone(),
-            EpisodeSource::Dirs { scene_id, episode_dirs, scene_dir } => {
-                let scene = match scene_dir {
-                    Some(d) if with_scene => Some(Arc::new(SceneGeometry::read(d)?)),
-                    _ => None,
-                };
-                episode_dirs
+            EpisodeSource::Dirs { episodes, scene_dirs } => {
+                let mut scenes: BTreeMap<&str, Arc<SceneGeometry>> = BTreeMap::new();
+                if with_scene {
+                    for (id, d) in scene_dirs {
+                        scenes.insert(id.as_str(), Arc::new(SceneGeometry::read(d)?));
+                    }
+                }
+                episodes
                     .iter()
-                    .map(|dir| {
+                    .map(|(dir, scene_id)| {
                         let mut e = EpisodeInput::from_episode_dir(&self.patient_id, scene_id, dir)?;
-                        e.scene = scene.clone();
+                        e.scene = scenes.get(scene_id.as_str()).cloned();
                         Ok(e)
                     })
                     .collect::<Result<Vec<_>>>()?

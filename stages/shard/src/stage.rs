@@ -79,24 +79,47 @@ impl DatasetStage for ShardStage {
             }
             let doc = SceneJson::read(&scene.dir).map_err(|e| FileError::new(&e.path, e.problem))?;
             // Episodes and meshes are read while this patient's shard is written, not here.
-            let episode_dirs = surgforge_demos::stage::committed_episodes(&demos.dir, &demos.metrics()?)?
-                .into_iter()
-                .map(|(_, dir)| dir)
-                .collect();
+            let episodes: Vec<(PathBuf, String)> =
+                surgforge_demos::stage::committed_episodes(&demos.dir, &demos.metrics()?)?
+                    .into_iter()
+                    .map(|e| (e.dir, e.scene_id))
+                    .collect();
+            // The base scene and each variant the episodes show, copied into the version.
+            let base_id = format!("{}_base", patient.id);
+            let mut scene_dirs = BTreeMap::new();
+            scene_dirs.insert(base_id.clone(), scene.dir.clone());
+            let mut copies = vec![(scene.dir.clone(), format!("scenes/{}", patient.id), doc)];
+            let variants: Vec<_> = copies[0].2.variants.clone().unwrap_or_default();
+            for v in variants {
+                let id = format!("{}_{}", patient.id, v.scene_id);
+                if !episodes.iter().any(|(_, s)| *s == id) {
+                    continue;
+                }
+                let dir = scene.dir.join(&v.dir);
+                let vdoc = SceneJson::read(&dir).map_err(|e| FileError::new(&e.path, e.problem))?;
+                scene_dirs.insert(id, dir.clone());
+                copies.push((dir, format!("scenes/{}/{}", patient.id, v.dir), vdoc));
+            }
+            for (_, s) in &episodes {
+                if !scene_dirs.contains_key(s) {
+                    return Err(FileError::new(
+                        demos.dir.join("record.json"),
+                        format!("an episode shows scene {s:?}, which the scene stage did not write"),
+                    ));
+                }
+            }
             patients.push(PatientEpisodes {
                 patient_id: patient.id.clone(),
-                source: EpisodeSource::Dirs {
-                    scene_id: format!("{}_base", patient.id),
-                    episode_dirs,
-                    scene_dir: Some(scene.dir.clone()),
-                },
+                source: EpisodeSource::Dirs { episodes, scene_dirs },
             });
-            for name in scene_files(&doc) {
-                let source = scene.dir.join(&name);
-                if !source.exists() {
-                    return Err(FileError::new(&source, "listed by scene.json but missing"));
+            for (dir, dest, doc) in &copies {
+                for name in scene_files(doc) {
+                    let source = dir.join(&name);
+                    if !source.exists() {
+                        return Err(FileError::new(&source, "listed by scene.json but missing"));
+                    }
+                    extra_files.push(ExtraFile { dest: format!("{dest}/{name}"), source });
                 }
-                extra_files.push(ExtraFile { dest: format!("scenes/{}/{name}", patient.id), source });
             }
         }
         let provenance = Provenance {
