@@ -39,8 +39,11 @@ def test_bags_become_episodes_and_a_broken_one_is_named(tmp_path, pipeline_bin):
     assert any("c_truncated.mcap" in w for w in warnings), warnings
     stage = tmp_path / "out/work/case_00000/demos"
     record = json.loads((stage / "record.json").read_text())["metrics"]
-    ids = sorted(e["id"] for e in record["episodes"])
+    ids = sorted(e["id"] for e in record["episodes"] if e["scene_id"] == "case_00000_base")
     assert ids == ["case_00000_a", "case_00000_b_rosbag2"]
+    # And the expert's demonstration of each variant scene.
+    assert sorted(e["scene_id"] for e in record["episodes"] if e["id"] not in ids) == [
+        "case_00000_shape-01", "case_00000_size-01", "case_00000_variant-01"]
     for ep in ids:
         rows = list(csv.DictReader(open(stage / "episodes" / ep / "states.csv")))
         assert len(rows) == N

@@ -18,7 +18,15 @@ def test_run_release_verify(built, pipeline_bin):
     dataset = built / "build/sample/dataset/0.1.0"
     manifest = json.loads((dataset / "dataset.json").read_text())
     assert manifest["name"] == "sample" and manifest["version"] == "0.1.0"
-    assert len(manifest["episodes"]) == 4, "three shipped bags and one made by the expert stage"
+    # Three shipped bags and one made by the expert stage for the patients' scenes, and one expert
+    # demonstration of each of the 3 variants of each of the 4 patients.
+    assert len(manifest["episodes"]) == 16
+    scenes = {e["scene_id"].split("_", 2)[-1] for e in manifest["episodes"]}
+    assert scenes == {"base", "variant-01", "size-01", "shape-01"}, scenes
+    for e in manifest["episodes"]:
+        suffix = e["scene_id"].removeprefix(e["patient_id"] + "_")
+        where = dataset / "scenes" / e["patient_id"] / ("" if suffix == "base" else f"variants/{suffix}")
+        assert json.loads((where / "scene.json").read_text())["scene_id"] == ("base" if suffix == "base" else suffix)
     rows = 0
     for f in sorted(dataset.glob("data/*/*.parquet")):
         t = pq.read_table(f)
@@ -26,7 +34,7 @@ def test_run_release_verify(built, pipeline_bin):
         rows += t.num_rows
     assert rows == manifest["totals"]["frames"] == sum(e["length"] for e in manifest["episodes"])
     mcaps = sorted(dataset.glob("mcap/**/*.mcap"))
-    assert len(mcaps) == 4
+    assert len(mcaps) == 16
     with open(mcaps[0], "rb") as f:
         summary = make_reader(f).get_summary()
         assert summary is not None and summary.statistics.message_count > 0

@@ -24,7 +24,7 @@ def test_scene_matches_the_phantom_and_the_schema(built, case):
     scene_dir = built / "build/sample/work" / case / "scene"
     truth = json.loads((REPO / "sample-data/kits23" / case / "phantom.json").read_text())["truth"]
     all_scenes = list(scenes(scene_dir))
-    assert len(all_scenes) == 2, "the sample manifest asks for one variant"
+    assert len(all_scenes) == 4, "the sample manifest asks for a moved, a grown and a reshaped tumour"
     ids = set()
     for d in all_scenes:
         scene = json.loads((d / "scene.json").read_text())

@@ -7,17 +7,15 @@
 //! Without `--scene`, a scene is made from a phantom in `OUT/scene`. Bags go to `OUT/bags/`;
 //! `OUT/expected.json` lists, per episode, the summary, every tool sample as written (metres,
 //! quaternion x y z w, jaw radians, cutting) and per camera frame its stamp and pixel checksums
-//! (sum of RGB bytes, sum of depth mm, count of non-zero depth, the centre pixel).
+//! (sum of RGB bytes, sum of depth mm, count of non-zero depth, the centre pixel), as the
+//! environment produced them (a second run of it, not the bags read back).
 
 use std::path::PathBuf;
 
 use serde_json::json;
 use surgforge_expert::bag::ros_pose;
 use surgforge_expert::fixture::phantom_scene;
-use surgforge_expert::{
-    ExpertParams, ExpertScene, Lighting, Rasteriser, RgbdFrame, SceneMeshes, Script, View, episode_seed, frame_time_ns,
-    synth_demos, tool_time_ns,
-};
+use surgforge_expert::{Env, Event, ExpertParams, ExpertScene, Script, drive, episode_seed, sim_params, synth_demos};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -52,41 +50,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let summaries = synth_demos(&scene_dir, episodes, seed, &params, &out.join("bags"))?;
     let scene = ExpertScene::load(&scene_dir)?;
-    let meshes = SceneMeshes::new(&scene, &params.tool_geometry());
     let camera = scene.recording_camera(params.width, params.height, params.fov_y_deg);
-    let view = View::of_camera(&camera, params.z_near_mm, params.z_far_mm);
+    // What the bags should hold: the environment driven again by the same script, its events
+    // recorded here instead of by the bag writer.
+    let mut env = Env::new(scene.clone(), sim_params(&params))?;
     let mut expected = Vec::new();
     for (i, s) in summaries.iter().enumerate() {
-        let script = Script::plan(&scene, &params, episode_seed(seed, i))?;
-        let at = |t: i64| script.sample((t - surgforge_expert::T0_NS) as f64 * 1e-9);
-        let tools: Vec<_> = (0..s.tool_samples)
-            .map(|k| {
-                let t = tool_time_ns(params.tool_hz, k);
-                let x = at(t);
-                let flat = |p: &surgforge_expert::pose::Rigid| {
-                    let q = ros_pose(p);
-                    [q.position.to_vec(), q.orientation.to_vec()].concat()
-                };
-                json!({"t_ns": t, "cauter": flat(&x.cauter), "grasper": flat(&x.grasper), "jaw": x.jaw_rad, "cutting": x.cutting})
-            })
-            .collect();
-        let mut r = Rasteriser::new();
-        let mut f = RgbdFrame::default();
-        let frames: Vec<_> = (0..s.frames)
-            .map(|k| {
-                let t = frame_time_ns(params.camera_hz, k);
-                r.render(&view, &meshes.draw_items(&at(t).placement()), &Lighting::default(), &mut f);
-                let c = (f.height / 2 * f.width + f.width / 2) as usize;
-                json!({
-                    "t_ns": t,
-                    "rgb_sum": f.rgb.iter().map(|&v| u64::from(v)).sum::<u64>(),
-                    "depth_sum": f.depth_mm.iter().map(|&v| u64::from(v)).sum::<u64>(),
-                    "depth_nonzero": f.depth_mm.iter().filter(|&&v| v > 0).count(),
-                    "center_rgb": f.rgb[3 * c..3 * c + 3].to_vec(),
-                    "center_depth": f.depth_mm[c],
-                })
-            })
-            .collect();
+        let eseed = episode_seed(seed, i);
+        let script = Script::plan(&scene, &params, eseed)?;
+        let (mut tools, mut frames) = (Vec::new(), Vec::new());
+        let flat = |p: &surgforge_expert::pose::Rigid| {
+            let q = ros_pose(p);
+            [q.position.to_vec(), q.orientation.to_vec()].concat()
+        };
+        drive(&mut env, &script, &params, eseed, |e| {
+            match e {
+                Event::Tools(t, x) => tools.push(
+                    json!({"t_ns": t, "cauter": flat(&x.cauter), "grasper": flat(&x.grasper), "jaw": x.jaw_rad, "cutting": x.cutting}),
+                ),
+                Event::Frame(t, f, _) => {
+                    let c = (f.height / 2 * f.width + f.width / 2) as usize;
+                    frames.push(json!({
+                        "t_ns": t,
+                        "rgb_sum": f.rgb.iter().map(|&v| u64::from(v)).sum::<u64>(),
+                        "depth_sum": f.depth_mm.iter().map(|&v| u64::from(v)).sum::<u64>(),
+                        "depth_nonzero": f.depth_mm.iter().filter(|&&v| v > 0).count(),
+                        "center_rgb": f.rgb[3 * c..3 * c + 3].to_vec(),
+                        "center_depth": f.depth_mm[c],
+                    }))
+                }
+            }
+            Ok(())
+        })?;
         expected.push(json!({"summary": s, "tools": tools, "frames": frames, "camera_k": [camera.fx, camera.fy, camera.cx, camera.cy]}));
         println!(
             "{}: {} frames, {} tool samples, {} bytes, {:.2} s",

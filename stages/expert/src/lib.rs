@@ -152,11 +152,67 @@ pub fn sim_params(params: &ExpertParams) -> SimParams {
     }
 }
 
-/// Drives `env` with `script` and writes one episode's bag directory `dir` (replaced if it
-/// exists): the environment steps to every tool and camera instant in time order (the script's
-/// state at that instant is the action); tool messages carry the environment's state, camera
-/// frames its rendering (the incision, the tumour where the grasper carries it). `seed` drives the
-/// environment's randomisation. Returns what was written and the episode's metrics.
+/// One instant of a demonstration as the environment produced it, in time order (at equal times
+/// the tools come first).
+pub enum Event<'a> {
+    /// A tool sample: its stamp and the environment's state then.
+    Tools(i64, ToolSample),
+    /// A camera frame: its stamp, what the environment rendered and its camera.
+    Frame(i64, &'a RgbdFrame, &'a surgforge_scene::camera::Camera),
+}
+
+/// The number of camera frames and tool samples of a demonstration of `script`.
+pub fn episode_counts(script: &Script, params: &ExpertParams) -> (usize, usize) {
+    let frames = (script.duration_s() * params.camera_hz).floor() as usize + 1;
+    let last_frame_ns = frame_time_ns(params.camera_hz, frames - 1);
+    let mut tool_samples = 0;
+    while tool_time_ns(params.tool_hz, tool_samples) < last_frame_ns {
+        tool_samples += 1;
+    }
+    (frames, tool_samples + 1)
+}
+
+/// Drives `env` with `script`: the environment steps to every tool and camera instant in time order
+/// (the script's state at that instant is the action), and `on` gets each tool sample (the
+/// environment's state) and each camera frame (its rendering: the incision, the tumour where the
+/// grasper carries it). `seed` drives the environment's randomisation. Returns the episode's
+/// metrics.
+pub fn drive(
+    env: &mut Env,
+    script: &Script,
+    params: &ExpertParams,
+    seed: u64,
+    mut on: impl FnMut(Event<'_>) -> Result<(), ExpertError>,
+) -> Result<EpisodeMetrics, ExpertError> {
+    let (frames, tool_samples) = episode_counts(script, params);
+    env.reset_to(seed, &script.sample(0.0).state());
+    let mut now = T0_NS;
+    let mut step_to = |env: &mut Env, t: i64| {
+        if t > now {
+            env.step_for(&script.sample(seconds(t)).state(), (t - now) as f64 * 1e-9);
+            now = t;
+        }
+    };
+    let mut next_tool = 0;
+    for i in 0..=frames {
+        let frame_t = (i < frames).then(|| frame_time_ns(params.camera_hz, i));
+        while next_tool < tool_samples && frame_t.is_none_or(|t| tool_time_ns(params.tool_hz, next_tool) <= t) {
+            let tt = tool_time_ns(params.tool_hz, next_tool);
+            step_to(env, tt);
+            on(Event::Tools(tt, env_sample(env, seconds(tt))))?;
+            next_tool += 1;
+        }
+        if let Some(t) = frame_t {
+            step_to(env, t);
+            env.render();
+            on(Event::Frame(t, env.frame(), env.camera()))?;
+        }
+    }
+    Ok(env.metrics())
+}
+
+/// Drives `env` with `script` ([`drive`]) and writes one episode's bag directory `dir` (replaced if
+/// it exists). Returns what was written and the episode's metrics.
 pub fn write_episode(
     env: &mut Env,
     script: &Script,
@@ -172,45 +228,16 @@ pub fn write_episode(
     let file_name = format!("{id}_0.mcap");
     let mcap = dir.join(&file_name);
     let mut w = bag::EpisodeBagWriter::create(&mcap, params.compression)?;
-    let frames = (script.duration_s() * params.camera_hz).floor() as usize + 1;
-    let last_frame_ns = frame_time_ns(params.camera_hz, frames - 1);
-    let mut tool_samples = 0;
-    while tool_time_ns(params.tool_hz, tool_samples) < last_frame_ns {
-        tool_samples += 1;
-    }
-    tool_samples += 1;
-    env.reset_to(seed, &script.sample(0.0).state());
-    let mut now = T0_NS;
-    let mut step_to = |env: &mut Env, t: i64| {
-        if t > now {
-            env.step_for(&script.sample(seconds(t)).state(), (t - now) as f64 * 1e-9);
-            now = t;
-        }
-    };
-    let mut next_tool = 0;
-    for i in 0..frames {
-        let t = frame_time_ns(params.camera_hz, i);
-        while next_tool < tool_samples && tool_time_ns(params.tool_hz, next_tool) <= t {
-            let tt = tool_time_ns(params.tool_hz, next_tool);
-            step_to(env, tt);
-            w.write_tools(&env_sample(env, seconds(tt)), tt)?;
-            next_tool += 1;
-        }
-        step_to(env, t);
-        env.render();
-        w.write_frame(env.frame(), env.camera(), t)?;
-    }
-    while next_tool < tool_samples {
-        let tt = tool_time_ns(params.tool_hz, next_tool);
-        step_to(env, tt);
-        w.write_tools(&env_sample(env, seconds(tt)), tt)?;
-        next_tool += 1;
-    }
+    let (frames, tool_samples) = episode_counts(script, params);
+    let metrics = drive(env, script, params, seed, |e| match e {
+        Event::Tools(t, s) => w.write_tools(&s, t),
+        Event::Frame(t, f, camera) => w.write_frame(f, camera, t),
+    })?;
     let (counts, start, end) = w.finish()?;
     let meta = dir.join("metadata.yaml");
     std::fs::write(&meta, bag::metadata_yaml(&file_name, &counts, start, end)).map_err(io(&meta))?;
     let messages = counts.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
-    Ok((WrittenBag { frames, tool_samples, messages, start_ns: start, end_ns: end, mcap }, env.metrics()))
+    Ok((WrittenBag { frames, tool_samples, messages, start_ns: start, end_ns: end, mcap }, metrics))
 }
 
 /// The expert stage: `episodes` demonstrations of the scene in `scene_dir`, written as rosbag2

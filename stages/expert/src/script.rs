@@ -12,8 +12,9 @@
 //!    passed the path's rightmost image point (the grasper's side), the grasper moves from its
 //!    start pose (right of the tumour) to the top of the tumour (its surface point furthest
 //!    along the kidney's outward normal), jaws open, then closes them to `jaw_closed_rad`;
-//! 5. after the cut completes (and the jaws have closed) the grasper lifts by `lift_height_mm`
-//!    along the outward normal; the tumour moves rigidly with it from then on; the cauter
+//! 5. after the cut completes (and the jaws have closed) the grasper lifts the tumour's height
+//!    plus `lift_height_mm` along the outward normal, moving aside toward its own side by 0.6 of
+//!    that (so the wound bed shows); the tumour moves rigidly with it from then on; the cauter
 //!    retreats to its start pose after the cut;
 //! 6. hold still for `hold_s`.
 //!
@@ -179,6 +180,13 @@ impl Script {
             (lo.min(h), hi.max(h))
         });
         let lift_mm = params.lift_height_mm + (hi - lo);
+        // Up along the normal by that, and aside toward the grasper's side by 0.6 of it, as a
+        // surgeon retracts: the wound bed is then in view of the camera.
+        let side = sub(scene.grasper_start.translation, tc);
+        let side = sub(side, scale(normal, dot(side, normal)));
+        let side_len = dot(side, side).sqrt();
+        let aside = if side_len > 1e-9 { scale(side, 0.6 / side_len) } else { [0.0; 3] };
+        let lift = scale(add(normal, aside), lift_mm);
 
         let approach_start = params.hold_s;
         let cut_start = approach_start + move_time(dist(scene.cauter_start.translation, path[0]), move_speed);
@@ -193,7 +201,7 @@ impl Script {
             cauter_start: scene.cauter_start,
             grasper_start: scene.grasper_start,
             grasp_point,
-            lift: scale(normal, lift_mm),
+            lift,
             jaw_open: params.jaw_open_rad,
             jaw_closed: params.jaw_closed_rad,
             timeline: Timeline {
@@ -223,7 +231,7 @@ impl Script {
         let grasp_arrive = grasp_start + move_time(dist(scene.grasper_start.translation, grasp_point), move_speed);
         let close_end = grasp_arrive + params.jaw_close_s;
         let lift_start = cut_end.max(close_end) + 0.2;
-        let lift_end = lift_start + move_time(lift_mm, move_speed);
+        let lift_end = lift_start + move_time(dot(lift, lift).sqrt(), move_speed);
         let end = lift_end.max(retreat_end) + params.hold_s;
         let tl = &mut script.timeline;
         (tl.grasp_start, tl.grasp_arrive, tl.close_end, tl.lift_start, tl.lift_end, tl.end) =

@@ -99,7 +99,9 @@ fn grasper_moves_and_closes_only_after_half_the_path_then_lifts_the_tumour() {
     let extent = heights.iter().copied().fold(f64::NEG_INFINITY, f64::max)
         - heights.iter().copied().fold(f64::INFINITY, f64::min);
     let lift = sub(end.tumour.apply(scene.tumour_centroid), scene.tumour_centroid);
-    assert!((norm(lift) - params.lift_height_mm - extent).abs() < 6.0 * params.noise_mm, "{lift:?}");
+    let up = surgforge_scene::geometry::dot(lift, scene.surface_normal);
+    assert!((up - params.lift_height_mm - extent).abs() < 6.0 * params.noise_mm, "{lift:?}");
+    assert!(norm(lift) > up + 1.0, "and aside: {lift:?}");
     let g_lift = sub(end.grasper.translation, script.sample(tl.lift_start).grasper.translation);
     assert!(dist(lift, g_lift) < 4.0 * params.noise_mm, "{lift:?} vs {g_lift:?}");
     // Unmoved before the lift.
