@@ -41,4 +41,4 @@ def test_scene_matches_the_phantom_and_the_schema(built, case):
             name = node.get("filename")
             if name:
                 assert (d / name).exists(), f"{d.name}: SOFA references missing {name}"
-    assert len(ids) == 2, "each variant has its own id"
+    assert len(ids) == 4, "each variant has its own id"

@@ -132,6 +132,10 @@ pub struct Script {
     jaw_closed: f64,
     timeline: Timeline,
     cauter_tremor: (Tremor, Tremor),
+    /// Drifts off the path and back during the cut: (start s, duration s, peak offset mm).
+    deviations: Vec<(f64, f64, f64)>,
+    tumour_centre: V3,
+    normal: V3,
     grasper_tremor: (Tremor, Tremor),
 }
 
@@ -218,6 +222,9 @@ impl Script {
                 grasp_start_fraction,
             },
             cauter_tremor,
+            deviations: Vec::new(),
+            tumour_centre: [0.0; 3],
+            normal: [0.0; 3],
             grasper_tremor,
         };
         // The first instant the cauter has covered the start fraction (arc length is monotone).
@@ -236,6 +243,19 @@ impl Script {
         let tl = &mut script.timeline;
         (tl.grasp_start, tl.grasp_arrive, tl.close_end, tl.lift_start, tl.lift_end, tl.end) =
             (grasp_start, grasp_arrive, close_end, lift_start, lift_end, end);
+        // Deviations and corrections (a stream of their own, so that the rest of the episode is drawn
+        // as without them): 0..=deviations of them, each drifting outward from the tumour by up to
+        // deviation_mm over 0.4–0.8 s and coming back, starting somewhere in the cut.
+        let mut drng = SplitMix64(episode_seed ^ 0xDE71_A710_0000_0001);
+        let count = if params.deviations == 0 { 0 } else { drng.below(params.deviations as usize + 1) };
+        for _ in 0..count {
+            let duration = drng.range(0.4, 0.8).min(0.5 * cut_duration);
+            let start = cut_start + drng.uniform() * (cut_duration - duration).max(0.0);
+            let peak = params.deviation_mm * drng.range(0.5, 1.0);
+            script.deviations.push((start, duration, peak));
+        }
+        script.tumour_centre = tc;
+        script.normal = normal;
         Ok(script)
     }
 
@@ -311,6 +331,31 @@ impl Script {
         }
     }
 
+    /// The off-path drift at `t` of a tip at `p`: a raised-cosine bump (out and back) outward from
+    /// the tumour, in the plane across the kidney's normal.
+    fn deviation(&self, p: V3, t: f64) -> V3 {
+        let mut out = [0.0; 3];
+        for &(start, duration, peak) in &self.deviations {
+            let u = (t - start) / duration;
+            if !(0.0..=1.0).contains(&u) {
+                continue;
+            }
+            let r = sub(p, self.tumour_centre);
+            let r = sub(r, scale(self.normal, dot(r, self.normal)));
+            let l = dot(r, r).sqrt();
+            if l > 1e-9 {
+                let bump = (std::f64::consts::PI * u).sin().powi(2);
+                out = add(out, scale(r, peak * bump / l));
+            }
+        }
+        out
+    }
+
+    /// The episode's deviations from the path: (start s, duration s, peak offset mm).
+    pub fn deviations(&self) -> &[(f64, f64, f64)] {
+        &self.deviations
+    }
+
     fn grasper_base(&self, t: f64) -> V3 {
         let tl = &self.timeline;
         if t < tl.lift_start {
@@ -336,6 +381,7 @@ impl Script {
         let tl = &self.timeline;
         let t = t.clamp(0.0, tl.end);
         let (cpos, path_fraction) = self.cauter_base(t);
+        let cpos = add(cpos, self.deviation(cpos, t));
         let cauter = Self::with_tremor(&self.cauter_start, cpos, &self.cauter_tremor, t);
         let grasper = self.grasper_pose(t);
         let jaw_rad = self.jaw_open

@@ -135,6 +135,13 @@ pub struct ExpertParams {
     /// RMS of the smooth orientation noise, degrees.
     #[schemars(range(min = 0))]
     pub noise_deg: f64,
+    /// Seeded deviations and corrections during the cut: each episode has 0..=this many drifts
+    /// off the path (outward, a smooth bump out and back over 0.4–0.8 s) as a human's hand makes.
+    pub deviations: u32,
+    /// Peak offset of a deviation, mm (each draws 0.5–1 × this); keep it under the environment's
+    /// 2 mm cut tolerance so that the expert still cuts the whole path.
+    #[schemars(range(min = 0))]
+    pub deviation_mm: f64,
     /// Each episode's speeds are scaled by a seeded factor in [1 − j, 1 + j].
     #[schemars(range(min = 0), extend("exclusiveMaximum" = 0.5))]
     pub speed_jitter: f64,
@@ -198,6 +205,8 @@ impl Default for ExpertParams {
             noise_mm: 0.3,
             noise_deg: 0.5,
             speed_jitter: 0.1,
+            deviations: 2,
+            deviation_mm: 1.0,
             grasper_start_fraction: 0.6,
             jaw_open_rad: 0.7,
             jaw_closed_rad: 0.12,
@@ -270,6 +279,7 @@ impl ExpertParams {
             ("noise_mm", self.noise_mm),
             ("noise_deg", self.noise_deg),
             ("lift_height_mm", self.lift_height_mm),
+            ("deviation_mm", self.deviation_mm),
             ("hold_s", self.hold_s),
             ("jaw_closed_rad", self.jaw_closed_rad),
         ];

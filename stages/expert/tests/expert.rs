@@ -24,7 +24,7 @@ fn scene_dir() -> &'static Path {
 }
 
 fn quiet() -> ExpertParams {
-    ExpertParams { noise_mm: 0.0, noise_deg: 0.0, speed_jitter: 0.0, ..ExpertParams::sample() }
+    ExpertParams { noise_mm: 0.0, noise_deg: 0.0, speed_jitter: 0.0, deviations: 0, ..ExpertParams::sample() }
 }
 
 #[test]
@@ -197,6 +197,36 @@ fn every_expert_episode_succeeds_in_the_environment() {
             assert!(m.success, "phantom {phantom} {}: {m:#?}", e.id);
             assert!(m.path_coverage >= 0.95 && m.healthy_cut_mm == 0.0, "{m:#?}");
             assert_eq!(m.clamps.speed + m.clamps.rotation + m.clamps.workspace + m.clamps.invalid, 0, "{m:#?}");
+        }
+    }
+}
+
+#[test]
+fn deviations_drift_off_the_path_and_come_back() {
+    let scene = ExpertScene::load(scene_dir()).unwrap();
+    let params = ExpertParams { deviations: 3, deviation_mm: 1.5, ..quiet() };
+    // Some seed gives at least one deviation; find it.
+    let (seed, script) = (0..20u64)
+        .map(|s| (s, Script::plan(&scene, &params, s).unwrap()))
+        .find(|(_, sc)| !sc.deviations().is_empty())
+        .expect("a seed with deviations");
+    let quiet_script = Script::plan(&scene, &quiet(), seed).unwrap();
+    let devs = script.deviations().to_vec();
+    for (k, &(start, duration, peak)) in devs.iter().enumerate() {
+        let mid = script.sample(start + duration / 2.0).cauter.translation;
+        let on = quiet_script.sample(start + duration / 2.0).cauter.translation;
+        let off = dist(mid, on);
+        assert!(peak <= 1.5 && peak >= 0.75);
+        let alone = devs.iter().enumerate().all(|(j, &(s, d, _))| j == k || s + d < start || s > start + duration);
+        if alone {
+            assert!((off - peak).abs() < 1e-6, "{off} vs {peak}");
+        } else {
+            assert!(off <= devs.iter().map(|d| d.2).sum::<f64>() + 1e-6);
+        }
+        // Back on the path after it.
+        let after = start + duration + 1e-3;
+        if alone && after < script.timeline().cut_end && devs.iter().all(|&(s, d, _)| after > s + d || after < s) {
+            assert!(dist(script.sample(after).cauter.translation, quiet_script.sample(after).cauter.translation) < 1e-3);
         }
     }
 }

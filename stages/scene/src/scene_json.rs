@@ -35,7 +35,7 @@ pub struct SceneJson {
     #[schemars(range(min = 1))]
     pub stage_version: u32,
     /// `base`, or `variant-NN`.
-    #[schemars(regex(pattern = r"^(base|variant-[0-9]{2,})$"))]
+    #[schemars(regex(pattern = r"^(base|(variant|size|shape)-[0-9]{2,})$"))]
     pub scene_id: String,
     /// `mm` or `m`.
     #[schemars(extend("enum" = ["mm", "m"]))]

@@ -15,7 +15,7 @@ use crate::SceneError;
 /// The stage's name in manifests and the store.
 pub const NAME: &str = "scene";
 /// The stage's version: bump it whenever the same inputs and parameters would give other bytes.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// The stage whose label map the scene reads (tumour and kidney components, contact).
 pub const LABELS_FROM: &str = "segment";
