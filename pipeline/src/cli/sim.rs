@@ -71,7 +71,8 @@ pub enum SimCommand {
 }
 
 fn parse_offset(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    let v: Vec<f64> =
+        s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
     match v[..] {
         [x, y, z] if v.iter().all(|a| a.is_finite()) => Ok([x, y, z]),
         _ => Err(format!("{s:?}: want three finite numbers X,Y,Z")),
@@ -96,7 +97,13 @@ fn scene_dir(dataset: &Path, patient: &str, scene_id: &str) -> PathBuf {
 }
 
 /// Replays `states[0]` then `actions` (stepping to each next stamp), then holds the last action.
-pub fn replay(env: &mut Env, stamps_ns: &[i64], states: &[[f32; 16]], actions: &[[f32; 16]], offset: [f64; 3]) -> EpisodeMetrics {
+pub fn replay(
+    env: &mut Env,
+    stamps_ns: &[i64],
+    states: &[[f32; 16]],
+    actions: &[[f32; 16]],
+    offset: [f64; 3],
+) -> EpisodeMetrics {
     let shift = |s: &[f32; 16]| {
         let mut s = ToolState(*s);
         for k in 0..3 {
@@ -126,7 +133,8 @@ pub fn replay(env: &mut Env, stamps_ns: &[i64], states: &[[f32; 16]], actions: &
 }
 
 fn print_metrics(key: &str, m: &EpisodeMetrics) {
-    let outcome = if m.success { "success".to_string() } else { m.failure.map_or("running", |f| f.as_str()).to_string() };
+    let outcome =
+        if m.success { "success".to_string() } else { m.failure.map_or("running", |f| f.as_str()).to_string() };
     println!(
         "{key:<44} {outcome:<18} coverage {:>5.1} %  deviation {:>5.2} mm  healthy cut {:>5.1} mm  penetration {:>4.1} mm  {:>5.1} s",
         100.0 * m.path_coverage,
@@ -214,7 +222,8 @@ pub fn command(cmd: SimCommand) -> anyhow::Result<ExitCode> {
             match render(&scene, &out, seed, every, p) {
                 Ok((frames, m)) => {
                     if json {
-                        let v = serde_json::json!({ "scene": scene, "out": out, "frames_written": frames, "metrics": m });
+                        let v =
+                            serde_json::json!({ "scene": scene, "out": out, "frames_written": frames, "metrics": m });
                         println!("{}", serde_json::to_string_pretty(&v)?);
                     } else {
                         print_metrics(&scene.display().to_string(), &m);

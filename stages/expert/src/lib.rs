@@ -31,10 +31,10 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 pub use raster::{Lighting, Rasteriser, RgbdFrame, View};
-pub use surgforge_sim::{Env, EpisodeMetrics, SimParams};
-pub use surgforge_sim::SimScene as ExpertScene;
 pub use script::{Script, Timeline, ToolSample};
 pub use stage::{ExpertParams, ExpertStage, ExpertStageParams, NAME, VERSION};
+pub use surgforge_sim::SimScene as ExpertScene;
+pub use surgforge_sim::{Env, EpisodeMetrics, SimParams};
 pub use tools::SceneMeshes;
 
 /// The first camera frame's stamp of every episode, ns (fixed so that bags are reproducible).
@@ -154,6 +154,7 @@ pub fn sim_params(params: &ExpertParams) -> SimParams {
 
 /// One instant of a demonstration as the environment produced it, in time order (at equal times
 /// the tools come first).
+#[allow(clippy::large_enum_variant)] // handed to a callback, never stored
 pub enum Event<'a> {
     /// A tool sample: its stamp and the environment's state then.
     Tools(i64, ToolSample),

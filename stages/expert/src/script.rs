@@ -23,8 +23,8 @@
 
 use surgforge_scene::geometry::{V3, add, dist, dot, scale, sub};
 
-use crate::pose::{Rigid, rotation_vector};
 use crate::ExpertScene;
+use crate::pose::{Rigid, rotation_vector};
 use crate::stage::ExpertParams;
 use crate::{ExpertError, SplitMix64};
 
@@ -54,7 +54,12 @@ impl ToolSample {
 
     /// What the renderer places: the tools, the jaws and the tumour.
     pub fn placement(&self) -> surgforge_sim::Placement {
-        surgforge_sim::Placement { cauter: self.cauter, grasper: self.grasper, jaw_rad: self.jaw_rad, tumour: self.tumour }
+        surgforge_sim::Placement {
+            cauter: self.cauter,
+            grasper: self.grasper,
+            jaw_rad: self.jaw_rad,
+            tumour: self.tumour,
+        }
     }
 }
 

@@ -81,15 +81,19 @@ impl Stage for ExpertStage {
         // Every variant of the scene, whatever the patient's own demonstrations are.
         let n = params.expert.variant_episodes as usize;
         if n > 0 {
-            let doc = surgforge_scene::SceneJson::read(&inputs.scene_dir)
-                .map_err(|e| ExpertError::SceneJson { path: e.path, field: "variants".into(), why: e.problem })?;
+            let doc = surgforge_scene::SceneJson::read(&inputs.scene_dir).map_err(|e| ExpertError::SceneJson {
+                path: e.path,
+                field: "variants".into(),
+                why: e.problem,
+            })?;
             let seed = params.synthetic.map_or(params.expert.variant_seed, |s| s.seed);
             for v in doc.variants.unwrap_or_default() {
                 let dir = out_dir.join(surgforge_demos::stage::EXPERT_VARIANTS_DIR).join(&v.scene_id);
-                let vseed = seed ^ surgforge_contract::SplitMix64(v.scene_id.bytes().fold(0u64, |h, b| {
-                    h.wrapping_mul(0x100_0000_01B3) ^ u64::from(b)
-                }))
-                .next_u64();
+                let vseed = seed
+                    ^ surgforge_contract::SplitMix64(
+                        v.scene_id.bytes().fold(0u64, |h, b| h.wrapping_mul(0x100_0000_01B3) ^ u64::from(b)),
+                    )
+                    .next_u64();
                 for e in crate::synth_demos(&inputs.scene_dir.join(&v.dir), n, vseed, &params.expert, &dir)? {
                     episodes.push(summary(&v.scene_id, &e));
                 }

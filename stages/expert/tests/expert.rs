@@ -216,7 +216,7 @@ fn deviations_drift_off_the_path_and_come_back() {
         let mid = script.sample(start + duration / 2.0).cauter.translation;
         let on = quiet_script.sample(start + duration / 2.0).cauter.translation;
         let off = dist(mid, on);
-        assert!(peak <= 1.5 && peak >= 0.75);
+        assert!((0.75..=1.5).contains(&peak));
         let alone = devs.iter().enumerate().all(|(j, &(s, d, _))| j == k || s + d < start || s > start + duration);
         if alone {
             assert!((off - peak).abs() < 1e-6, "{off} vs {peak}");
@@ -226,7 +226,9 @@ fn deviations_drift_off_the_path_and_come_back() {
         // Back on the path after it.
         let after = start + duration + 1e-3;
         if alone && after < script.timeline().cut_end && devs.iter().all(|&(s, d, _)| after > s + d || after < s) {
-            assert!(dist(script.sample(after).cauter.translation, quiet_script.sample(after).cauter.translation) < 1e-3);
+            assert!(
+                dist(script.sample(after).cauter.translation, quiet_script.sample(after).cauter.translation) < 1e-3
+            );
         }
     }
 }

@@ -143,7 +143,10 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
         .map_err(|e| ExportError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
     for k in keys {
         if !m.episodes.iter().any(|e| &e.key == k || format!("{}/{}", e.patient_id, e.episode_id) == *k) {
-            return Err(ExportError::Dataset { path: dj.clone(), reason: format!("no episode {k:?} (keys are <patient>/<episode>)") });
+            return Err(ExportError::Dataset {
+                path: dj.clone(),
+                reason: format!("no episode {k:?} (keys are <patient>/<episode>)"),
+            });
         }
     }
     let wanted: Vec<&surgforge_shard::EpisodeEntry> =
@@ -153,7 +156,10 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
     for e in wanted {
         if cache.as_ref().map(|(f, _)| f != &e.file).unwrap_or(true) {
             let sha = m.files.iter().find(|f| f.path == e.file).map(|f| f.sha256.clone()).ok_or_else(|| {
-                ExportError::Dataset { path: dj.clone(), reason: format!("episode file {} is not in its `files`", e.file) }
+                ExportError::Dataset {
+                    path: dj.clone(),
+                    reason: format!("episode file {} is not in its `files`", e.file),
+                }
             })?;
             cache = Some((e.file.clone(), read_shard(&dataset_dir.join(&e.file), &sha)?));
         }

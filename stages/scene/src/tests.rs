@@ -162,13 +162,23 @@ fn variants_place_with_every_check() {
 #[test]
 fn size_and_shape_variants_change_the_tumour_and_keep_contact() {
     let c = case(2);
-    let params = SceneParams { size_variants: vec![0.8, 1.3], shape_variants: 2, variant_seed: 3, ..SceneParams::default() };
+    let params =
+        SceneParams { size_variants: vec![0.8, 1.3], shape_variants: 2, variant_seed: 3, ..SceneParams::default() };
     let base = place(&c.labels, &c.meshes, &c.values, &params, "base").unwrap();
     let v0 = base.record.tumour.volume_ml;
     for (i, f) in [0.8f64, 1.3].into_iter().enumerate() {
         let id = format!("size-{:02}", i + 1);
-        let v = variants::make_reshaped(&c.labels, &c.meshes, &c.values, &params, &base, variants::Reshape::Size(f), 1, &id)
-            .unwrap();
+        let v = variants::make_reshaped(
+            &c.labels,
+            &c.meshes,
+            &c.values,
+            &params,
+            &base,
+            variants::Reshape::Size(f),
+            1,
+            &id,
+        )
+        .unwrap();
         assert_eq!(v.placement.scene_id, id);
         check_placement(&v.placement, &c.labels);
         let ratio = v.placement.record.tumour.volume_ml / v0;
@@ -179,7 +189,14 @@ fn size_and_shape_variants_change_the_tumour_and_keep_contact() {
     let shapes: Vec<_> = (1..=2)
         .map(|n| {
             let v = variants::make_reshaped(
-                &c.labels, &c.meshes, &c.values, &params, &base, variants::Reshape::Shape(n), 2 + n, &format!("shape-{n:02}"),
+                &c.labels,
+                &c.meshes,
+                &c.values,
+                &params,
+                &base,
+                variants::Reshape::Shape(n),
+                2 + n,
+                &format!("shape-{n:02}"),
             )
             .unwrap();
             check_placement(&v.placement, &c.labels);

@@ -82,7 +82,10 @@ impl Deform {
         let y = sub(x, self.centre);
         let along = dot(y, self.axis);
         let perp = sub(y, scale(self.axis, along));
-        let lin = scale(add(scale(self.axis, along * self.elongation), scale(perp, 1.0 / self.elongation.sqrt())), self.scale);
+        let lin = scale(
+            add(scale(self.axis, along * self.elongation), scale(perp, 1.0 / self.elongation.sqrt())),
+            self.scale,
+        );
         let r = dot(lin, lin).sqrt();
         if r == 0.0 {
             return self.centre;
@@ -100,7 +103,10 @@ impl Deform {
         let lin = scale(w, 1.0 / self.lobe_factor(scale(w, 1.0 / r)));
         let along = dot(lin, self.axis);
         let perp = sub(lin, scale(self.axis, along));
-        let y = scale(add(scale(self.axis, along / self.elongation), scale(perp, self.elongation.sqrt())), 1.0 / self.scale);
+        let y = scale(
+            add(scale(self.axis, along / self.elongation), scale(perp, self.elongation.sqrt())),
+            1.0 / self.scale,
+        );
         add(self.centre, y)
     }
 }
@@ -335,6 +341,7 @@ pub fn deform_of(reshape: Reshape, centre: V3, seed: u64) -> Deform {
 
 /// Makes a reshaped variant of `base` with scene id `scene_id`: the tumour deformed in the label map
 /// at its own site (old voxels healed as a moved tumour's are), re-meshed and placed again.
+#[allow(clippy::too_many_arguments)] // the same inputs as make_variant, plus what to change and the id
 pub fn make_reshaped(
     labels: &LabelMap,
     meshes: &BTreeMap<String, Mesh>,

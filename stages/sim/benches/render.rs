@@ -10,10 +10,8 @@ use surgforge_sim::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame, View};
 
 fn bench(c: &mut Criterion) {
     let parts = benchmark_scene();
-    let items: Vec<DrawItem<'_>> = parts
-        .iter()
-        .map(|(mesh, pose, shading)| DrawItem::new(mesh, *pose, *shading))
-        .collect();
+    let items: Vec<DrawItem<'_>> =
+        parts.iter().map(|(mesh, pose, shading)| DrawItem::new(mesh, *pose, *shading)).collect();
     let triangles: usize = parts.iter().map(|p| p.0.triangle_count()).sum();
     let view = benchmark_view();
     let mut r = Rasteriser::new();

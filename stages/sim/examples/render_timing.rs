@@ -19,10 +19,8 @@ fn cpu_seconds() -> f64 {
 fn main() {
     let n: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(500);
     let parts = benchmark_scene();
-    let items: Vec<DrawItem<'_>> = parts
-        .iter()
-        .map(|(mesh, pose, shading)| DrawItem::new(mesh, *pose, *shading))
-        .collect();
+    let items: Vec<DrawItem<'_>> =
+        parts.iter().map(|(mesh, pose, shading)| DrawItem::new(mesh, *pose, *shading)).collect();
     let triangles: usize = parts.iter().map(|p| p.0.triangle_count()).sum();
     let view = benchmark_view();
     let mut r = Rasteriser::new();

@@ -38,7 +38,12 @@ fn main() {
     let actions: Vec<ToolState> = (0..steps)
         .map(|k| {
             let p = path[k % path.len()];
-            ToolState::from_parts(&pose(p, scene.cauter_start.quaternion()), &pose(g.translation, g.quaternion()), true, 0.7)
+            ToolState::from_parts(
+                &pose(p, scene.cauter_start.quaternion()),
+                &pose(g.translation, g.quaternion()),
+                true,
+                0.7,
+            )
         })
         .collect();
     let start = ToolState::from_parts(

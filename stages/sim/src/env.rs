@@ -336,7 +336,10 @@ impl Env {
         let (cauter, grasper) = (state.cauter(), state.grasper());
         let finite = state.iter().all(|v| v.is_finite());
         let (c, g) = if finite {
-            (Rigid::from_quaternion(cauter.rotation, cauter.translation), Rigid::from_quaternion(grasper.rotation, grasper.translation))
+            (
+                Rigid::from_quaternion(cauter.rotation, cauter.translation),
+                Rigid::from_quaternion(grasper.rotation, grasper.translation),
+            )
         } else {
             (self.scene.cauter_start, self.scene.grasper_start)
         };
@@ -365,8 +368,9 @@ impl Env {
         };
         // Domain randomisation, all from one stream.
         let r = p.randomise;
-        let mut rng = SplitMix64(seed ^ 0x5EED_0F_E17);
-        let mut factor = |x: f64| -> [f32; 3] { std::array::from_fn(|_| (1.0 + x * (2.0 * rng.uniform() - 1.0)) as f32) };
+        let mut rng = SplitMix64(seed ^ 0x0005_EED0_FE17);
+        let mut factor =
+            |x: f64| -> [f32; 3] { std::array::from_fn(|_| (1.0 + x * (2.0 * rng.uniform() - 1.0)) as f32) };
         let tint = factor(r.tissue_tint);
         let light_colour = factor(r.light_colour);
         let mut rng = SplitMix64(seed ^ 0xC0FF_EE00);

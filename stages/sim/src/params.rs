@@ -187,10 +187,10 @@ impl SimParams {
         if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
             return bad("width", f64::from(self.width.min(self.height)), "image sides must be 1..=8192");
         }
-        if let Some(f) = self.fov_y_deg {
-            if !(f > 1.0 && f < 170.0) {
-                return bad("fov_y_deg", f, "must be in (1, 170)");
-            }
+        if let Some(f) = self.fov_y_deg
+            && !(f > 1.0 && f < 170.0)
+        {
+            return bad("fov_y_deg", f, "must be in (1, 170)");
         }
         if self.grasp_jaw_rad >= self.jaw_max_rad {
             return bad("grasp_jaw_rad", self.grasp_jaw_rad, "must be below jaw_max_rad");
@@ -199,7 +199,11 @@ impl SimParams {
             return bad("randomise.light_angle_deg", self.randomise.light_angle_deg, "must be at most 80");
         }
         if self.randomise.light_colour > 0.5 || self.randomise.tissue_tint > 0.5 {
-            return bad("randomise.light_colour", self.randomise.light_colour.max(self.randomise.tissue_tint), "colour factors must be at most 0.5");
+            return bad(
+                "randomise.light_colour",
+                self.randomise.light_colour.max(self.randomise.tissue_tint),
+                "colour factors must be at most 0.5",
+            );
         }
         Ok(())
     }

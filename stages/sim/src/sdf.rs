@@ -199,8 +199,9 @@ impl MeshDistance {
             let ext: V3 = std::array::from_fn(|k| hi[k] - lo[k]);
             let axis = (0..3).max_by(|&a, &b| ext[a].total_cmp(&ext[b])).unwrap_or(0);
             let mid = (start + end) / 2;
-            self.order[start..end]
-                .select_nth_unstable_by(mid - start, |&a, &b| centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis]));
+            self.order[start..end].select_nth_unstable_by(mid - start, |&a, &b| {
+                centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis])
+            });
             let left = self.nodes.len();
             self.nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], first: 0, count: 0 });
             self.nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], first: 0, count: 0 });

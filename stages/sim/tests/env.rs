@@ -298,7 +298,7 @@ fn the_incision_and_the_lifted_tumour_are_rendered() {
     let lifted = env.render().clone();
     let cam = env.camera().clone();
     let [u, v] = cam.project(scene.tumour_centroid).unwrap();
-    let i = (v as usize * cam.width as usize + u as usize) as usize;
+    let i = v as usize * cam.width as usize + u as usize;
     assert!(lifted.depth_mm[i] < cut.depth_mm[i], "the tumour is nearer the camera once lifted");
     let changed = lifted.rgb.iter().zip(&cut.rgb).filter(|(a, b)| a != b).count();
     assert!(changed > 300, "{changed} bytes changed");
@@ -345,4 +345,3 @@ fn randomisation_changes_the_picture_by_seed_and_only_then() {
     assert_eq!(p1, p2, "no randomisation: the seed changes nothing");
     assert!(norm(sub(e.camera().position, plain.camera().position)) > 0.0);
 }
-

@@ -18,6 +18,8 @@ struct PyEnv {
 
 /// (rgb bytes, depth bytes as little-endian u16, state)
 type Frame<'py> = (Bound<'py, PyBytes>, Bound<'py, PyBytes>, Vec<f32>);
+/// A step's result: (rgb, depth, state, done, metrics JSON).
+type StepResult<'py> = (Bound<'py, PyBytes>, Bound<'py, PyBytes>, Vec<f32>, bool, String);
 
 fn frame<'py>(py: Python<'py>, env: &mut Env) -> Frame<'py> {
     let state = env.state().0.to_vec();
@@ -63,12 +65,7 @@ impl PyEnv {
     /// One control step with a 16-value action; returns (rgb, depth, state, done, metrics JSON).
     /// With `render=False` the images are empty bytes.
     #[pyo3(signature = (action, render=true))]
-    fn step<'py>(
-        &mut self,
-        py: Python<'py>,
-        action: Vec<f32>,
-        render: bool,
-    ) -> PyResult<(Bound<'py, PyBytes>, Bound<'py, PyBytes>, Vec<f32>, bool, String)> {
+    fn step<'py>(&mut self, py: Python<'py>, action: Vec<f32>, render: bool) -> PyResult<StepResult<'py>> {
         let a: [f32; 16] = action
             .try_into()
             .map_err(|v: Vec<f32>| PyValueError::new_err(format!("an action has 16 values, not {}", v.len())))?;
