@@ -86,10 +86,22 @@ pub fn synth_demos(
                     if json {
                         println!(
                             "{}",
-                            serde_json::json!({"patient": p.id, "episode": e.id, "dir": e.dir, "frames": e.frames, "bytes": e.bytes})
+                            serde_json::json!({"patient": p.id, "episode": e.id, "dir": e.dir, "frames": e.frames, "bytes": e.bytes, "sim": e.sim})
                         );
                     } else {
-                        println!("{} {}: {} frames, {} bytes in {}", p.id, e.id, e.frames, e.bytes, e.dir.display());
+                        let outcome = if e.sim.success {
+                            "succeeded in the environment".to_string()
+                        } else {
+                            format!("FAILED in the environment ({})", e.sim.failure.map_or("not done", |f| f.as_str()))
+                        };
+                        println!(
+                            "{} {}: {} frames, {} bytes in {}; {outcome}",
+                            p.id,
+                            e.id,
+                            e.frames,
+                            e.bytes,
+                            e.dir.display()
+                        );
                     }
                 }
             }
