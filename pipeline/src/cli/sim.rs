@@ -253,29 +253,29 @@ fn render(scene: &Path, out: &Path, seed: u64, every: usize, p: SimParams) -> an
     let script = surgforge_expert::Script::plan(env.scene(), &expert, seed)
         .map_err(|e| anyhow::anyhow!("{}: {e}", scene.display()))?;
     std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
-    env.reset_to(seed, &script.sample(0.0).state());
-    let dt = 1.0 / expert.camera_hz;
-    let frames = (script.duration_s() / dt).floor() as usize + 1;
-    let mut written = 0;
-    for i in 0..frames {
-        if i > 0 {
-            env.step_for(&script.sample(i as f64 * dt).state(), dt);
-        }
+    // The frames the expert's bag of this scene and seed would hold.
+    let (mut index, mut written) = (0usize, 0usize);
+    surgforge_expert::drive(&mut env, &script, &expert, seed, |event| {
+        let surgforge_expert::Event::Frame(_, f, _) = event else { return Ok(()) };
+        let i = index;
+        index += 1;
         if i % every != 0 {
-            continue;
+            return Ok(());
         }
-        let f = env.render().clone();
-        let rgb = surgforge_demos::pixels::RgbImage { width: f.width, height: f.height, data: f.rgb };
-        let depth = surgforge_demos::pixels::DepthImage { width: f.width, height: f.height, data: f.depth_mm };
+        let rgb = surgforge_demos::pixels::RgbImage { width: f.width, height: f.height, data: f.rgb.clone() };
+        let depth = surgforge_demos::pixels::DepthImage { width: f.width, height: f.height, data: f.depth_mm.clone() };
         for (name, bytes) in [
-            (format!("frame_{i:04}.png"), surgforge_demos::pixels::encode_png_rgb(&rgb)?),
-            (format!("depth_{i:04}.png"), surgforge_demos::pixels::encode_png_depth(&depth)?),
+            (format!("frame_{i:04}.png"), surgforge_demos::pixels::encode_png_rgb(&rgb)),
+            (format!("depth_{i:04}.png"), surgforge_demos::pixels::encode_png_depth(&depth)),
         ] {
             let path = out.join(name);
-            std::fs::write(&path, bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            let io = |source| surgforge_expert::ExpertError::Io { path: path.clone(), source };
+            std::fs::write(&path, bytes.map_err(|e| io(std::io::Error::other(e)))?).map_err(io)?;
         }
         written += 1;
-    }
+        Ok(())
+    })
+    .map_err(|e| anyhow::anyhow!("{}: {e}", scene.display()))?;
     let m = env.metrics();
     let path = out.join("metrics.json");
     std::fs::write(&path, serde_json::to_vec_pretty(&m)?).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;

@@ -105,14 +105,14 @@ impl Stage for DemosStage {
     fn run(inputs: &DemosInputs, params: &DemoParams, out_dir: &Path) -> Result<Metrics, FileError> {
         let episodes_dir = out_dir.join(EPISODES_DIR);
         std::fs::create_dir_all(&episodes_dir).map_err(|e| FileError::new(&episodes_dir, e))?;
-        let base = format!("{}_base", inputs.patient_id);
+        let base = scene_id(&inputs.patient_id, None);
         let mut episodes = Vec::new();
         let mut failed = Vec::new();
         let mut warnings = Vec::new();
         let all = inputs.sources.iter().map(|s| (s, base.clone(), format!("{}_", inputs.patient_id))).chain(
             inputs.variant_sources.iter().flat_map(|(variant, bags)| {
                 bags.iter().map(move |s| {
-                    (s, format!("{}_{variant}", inputs.patient_id), format!("{}_{variant}_", inputs.patient_id))
+                    (s, scene_id(&inputs.patient_id, Some(variant)), format!("{}_{variant}_", inputs.patient_id))
                 })
             }),
         );
@@ -150,6 +150,12 @@ impl Stage for DemosStage {
     }
 }
 
+/// The dataset's id of a patient's scene: `<patient>_base`, or `<patient>_<variant>` for one of
+/// its variants (scene.json `variants[].scene_id`).
+pub fn scene_id(patient: &str, variant: Option<&str>) -> String {
+    format!("{patient}_{}", variant.unwrap_or("base"))
+}
+
 /// An episode a committed demos stage lists.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CommittedEpisode {
@@ -181,12 +187,11 @@ pub fn committed_episodes(demos_dir: &Path, metrics: &Metrics) -> Result<Vec<Com
 
 /// The rosbag2 folders in `bags` (the expert stage's `bags/` or `variants/<id>/`), sorted.
 fn expert_bags(bags: &Path) -> std::io::Result<Vec<PathBuf>> {
-    let bags = bags.to_path_buf();
     if !bags.exists() {
         return Ok(Vec::new());
     }
     let mut v = Vec::new();
-    for entry in std::fs::read_dir(&bags)? {
+    for entry in std::fs::read_dir(bags)? {
         let path = entry?.path();
         if path.is_dir() {
             v.push(path);

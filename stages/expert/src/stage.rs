@@ -197,6 +197,8 @@ pub struct ExpertParams {
 
 impl Default for ExpertParams {
     fn default() -> Self {
+        // The tools are the environment's.
+        let tools = surgforge_sim::ToolGeometry::default();
         Self {
             cut_speed_mm_s: 10.0,
             move_speed_mm_s: 30.0,
@@ -217,10 +219,10 @@ impl Default for ExpertParams {
             jaw_close_s: 0.5,
             lift_height_mm: 30.0,
             hold_s: 0.3,
-            shaft_radius_mm: 2.5,
-            shaft_length_mm: 70.0,
-            tip_length_mm: 6.0,
-            jaw_length_mm: 9.0,
+            shaft_radius_mm: tools.shaft_radius_mm,
+            shaft_length_mm: tools.shaft_length_mm,
+            tip_length_mm: tools.tip_length_mm,
+            jaw_length_mm: tools.jaw_length_mm,
             z_near_mm: 5.0,
             z_far_mm: 2000.0,
             compression: ChunkCompression::Zstd,

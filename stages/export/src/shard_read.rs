@@ -32,6 +32,9 @@ const COLUMNS: [&str; 7] = [
     "action",
 ];
 
+/// The columns [`read_shard_columns`] leaves out without `images`.
+const IMAGE_COLUMNS: [&str; 2] = ["observation.image", "observation.depth"];
+
 fn perr(path: &Path, reason: impl ToString) -> ExportError {
     ExportError::Parquet { path: path.to_path_buf(), reason: reason.to_string() }
 }
@@ -68,9 +71,15 @@ fn list16(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<[f32; 16]>
 /// Reads the shard at `path`, whose sha256 must be `sha256` (dataset.json's): the bytes are hashed
 /// as they are read, so a damaged shard is refused without a second pass over the dataset.
 pub(crate) fn read_shard(path: &Path, sha256: &str) -> Result<ShardRows> {
+    read_shard_columns(path, sha256, true)
+}
+
+/// [`read_shard`], with the image columns left undecoded (`color` and `depth` empty) unless `images`.
+fn read_shard_columns(path: &Path, sha256: &str, images: bool) -> Result<ShardRows> {
     let bytes = bytes::Bytes::from(std::fs::read(path).map_err(io_err(path))?);
     // Hash and decode side by side; the rows are used only when the hash matches.
-    let (hash, rows) = rayon::join(|| surgforge_shard::input::sha256_hex(&bytes), || decode(path, bytes.clone()));
+    let (hash, rows) =
+        rayon::join(|| surgforge_shard::input::sha256_hex(&bytes), || decode(path, bytes.clone(), images));
     if hash != sha256 {
         return Err(ExportError::Dataset {
             path: path.to_path_buf(),
@@ -80,10 +89,11 @@ pub(crate) fn read_shard(path: &Path, sha256: &str) -> Result<ShardRows> {
     rows
 }
 
-fn decode(path: &Path, bytes: bytes::Bytes) -> Result<ShardRows> {
+fn decode(path: &Path, bytes: bytes::Bytes, images: bool) -> Result<ShardRows> {
     let builder = ParquetRecordBatchReaderBuilder::try_new(bytes).map_err(|e| perr(path, e))?;
     let roots: Vec<usize> = COLUMNS
         .iter()
+        .filter(|name| images || !IMAGE_COLUMNS.contains(name))
         .map(|name| {
             builder
                 .schema()
@@ -113,14 +123,28 @@ fn decode(path: &Path, bytes: bytes::Bytes) -> Result<ShardRows> {
                 .ok_or_else(|| perr(path, format!("`{name}` is not an image struct")))?;
             blobs(col, path, name)
         };
-        for (i, c) in image("observation.image")?.into_iter().enumerate() {
-            rows.color.push(c.ok_or_else(|| perr(path, format!("row {i} of a batch has no colour image")))?);
+        if images {
+            for (i, c) in image("observation.image")?.into_iter().enumerate() {
+                rows.color.push(c.ok_or_else(|| perr(path, format!("row {i} of a batch has no colour image")))?);
+            }
+            rows.depth.extend(image("observation.depth")?);
         }
-        rows.depth.extend(image("observation.depth")?);
         rows.state.extend(list16(&batch, "observation.state", path)?);
         rows.action.extend(list16(&batch, "action", path)?);
     }
     Ok(rows)
+}
+
+/// What `dataset_dir/dataset.json` holds: its path, its bytes and the manifest; an error names it.
+pub(crate) type DatasetJson = (std::path::PathBuf, Vec<u8>, surgforge_shard::DatasetManifest);
+
+/// Reads `dataset_dir/dataset.json`.
+pub(crate) fn read_dataset_json(dataset_dir: &Path) -> Result<DatasetJson> {
+    let dj = dataset_dir.join("dataset.json");
+    let bytes = std::fs::read(&dj).map_err(io_err(&dj))?;
+    let m = serde_json::from_slice(&bytes)
+        .map_err(|e| ExportError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
+    Ok((dj, bytes, m))
 }
 
 /// One episode of a dataset version, as its shard holds it (images left out).
@@ -137,10 +161,7 @@ pub struct EpisodeRows {
 /// (every episode when `keys` is empty), in dataset.json's order; each shard is checked against
 /// dataset.json's sha256 as it is read. An unknown key is an error naming it.
 pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeRows>> {
-    let dj = dataset_dir.join("dataset.json");
-    let bytes = std::fs::read(&dj).map_err(io_err(&dj))?;
-    let m: surgforge_shard::DatasetManifest = serde_json::from_slice(&bytes)
-        .map_err(|e| ExportError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
+    let (dj, _, m) = read_dataset_json(dataset_dir)?;
     for k in keys {
         if !m.episodes.iter().any(|e| &e.key == k || format!("{}/{}", e.patient_id, e.episode_id) == *k) {
             return Err(ExportError::Dataset {
@@ -161,7 +182,7 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
                     reason: format!("episode file {} is not in its `files`", e.file),
                 }
             })?;
-            cache = Some((e.file.clone(), read_shard(&dataset_dir.join(&e.file), &sha)?));
+            cache = Some((e.file.clone(), read_shard_columns(&dataset_dir.join(&e.file), &sha, false)?));
         }
         let rows = &cache.as_ref().expect("read above").1;
         let (a, b) = (e.row_start as usize, (e.row_start + e.length) as usize);

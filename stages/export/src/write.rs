@@ -6,7 +6,7 @@ use parquet::arrow::ArrowWriter;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Value, json};
-use surgforge_shard::{DatasetManifest, EpisodeEntry};
+use surgforge_shard::EpisodeEntry;
 
 use crate::error::{ExportError, Result, io_err};
 use crate::info::{self, Feature, Info, Ordered};
@@ -154,10 +154,7 @@ pub fn write_lerobot(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<ExportSummary> {
     params.validate().map_err(ExportError::Params)?;
-    let dj = dataset_dir.join("dataset.json");
-    let bytes = std::fs::read(&dj).map_err(io_err(&dj))?;
-    let m: DatasetManifest = serde_json::from_slice(&bytes)
-        .map_err(|e| ExportError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
+    let (dj, bytes, m) = crate::shard_read::read_dataset_json(dataset_dir)?;
     if m.episodes.is_empty() {
         return Err(ExportError::Dataset { path: dj, reason: "the version has no episodes".into() });
     }

@@ -85,13 +85,13 @@ impl DatasetStage for ShardStage {
                     .map(|e| (e.dir, e.scene_id))
                     .collect();
             // The base scene and each variant the episodes show, copied into the version.
-            let base_id = format!("{}_base", patient.id);
+            let scene_id = |variant: Option<&str>| surgforge_demos::stage::scene_id(&patient.id, variant);
             let mut scene_dirs = BTreeMap::new();
-            scene_dirs.insert(base_id.clone(), scene.dir.clone());
+            scene_dirs.insert(scene_id(None), scene.dir.clone());
+            let variants = doc.variants.clone().unwrap_or_default();
             let mut copies = vec![(scene.dir.clone(), format!("scenes/{}", patient.id), doc)];
-            let variants: Vec<_> = copies[0].2.variants.clone().unwrap_or_default();
             for v in variants {
-                let id = format!("{}_{}", patient.id, v.scene_id);
+                let id = scene_id(Some(&v.scene_id));
                 if !episodes.iter().any(|(_, s)| *s == id) {
                     continue;
                 }

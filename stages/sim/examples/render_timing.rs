@@ -5,16 +5,8 @@
 
 use std::time::Instant;
 
-use surgforge_sim::fixture::{benchmark_scene, benchmark_view};
+use surgforge_sim::fixture::{benchmark_scene, benchmark_view, cpu_seconds};
 use surgforge_sim::raster::{DrawItem, Lighting, Rasteriser, RgbdFrame};
-
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let after = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
-    let f: Vec<f64> = after.split_whitespace().map(|x| x.parse().unwrap_or(0.0)).collect();
-    // utime and stime are fields 14 and 15 of the line (11 and 12 after the command name), in ticks.
-    (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
-}
 
 fn main() {
     let n: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(500);

@@ -8,14 +8,8 @@
 use std::time::Instant;
 
 use surgforge_contract::{Pose, ToolState};
+use surgforge_sim::fixture::cpu_seconds;
 use surgforge_sim::{Env, SimParams};
-
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let after = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
-    let f: Vec<f64> = after.split_whitespace().map(|x| x.parse().unwrap_or(0.0)).collect();
-    (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
-}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

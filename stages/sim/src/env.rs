@@ -32,7 +32,7 @@ use crate::pose::{Rigid, rotation_vector};
 use crate::raster::{Lighting, Rasteriser, RgbdFrame, View};
 use crate::scene::SimScene;
 use crate::sdf::MeshDistance;
-use crate::tools::{Paint, Placement, SceneMeshes};
+use crate::tools::{Placement, SceneMeshes};
 
 /// Burnt tissue's albedo (the incision).
 const BURNT: [f32; 3] = [0.16, 0.09, 0.07];
@@ -148,6 +148,9 @@ struct EpisodeState {
     healthy_mm: f64,
     max_penetration: f64,
     clearance: f64,
+    /// Per clearance sample, bounds on its signed distance to the kidney at `tumour`
+    /// (none until the tumour first moves).
+    clearance_bounds: Option<(Rigid, Vec<(f64, f64)>)>,
     outside_s: f64,
     clamps: Clamps,
     failure: Option<Failure>,
@@ -155,6 +158,36 @@ struct EpisodeState {
     bed_painted: bool,
     /// The metrics when the episode ended (later steps still move things, but decide nothing).
     ended: Option<EpisodeMetrics>,
+}
+
+impl EpisodeState {
+    /// The state at the start of an episode: the tools at `cauter` and `grasper`, nothing cut.
+    fn start(cauter: Rigid, grasper: Rigid, jaw: f64, cutting: bool, path_points: usize) -> Self {
+        EpisodeState {
+            t_s: 0.0,
+            steps: 0,
+            cauter,
+            grasper,
+            jaw,
+            cutting,
+            tumour: Rigid::IDENTITY,
+            held: false,
+            carry: None,
+            cut: vec![false; path_points],
+            cut_count: 0,
+            max_deviation: 0.0,
+            healthy_mm: 0.0,
+            max_penetration: 0.0,
+            clearance: 0.0,
+            clearance_bounds: None,
+            outside_s: 0.0,
+            clamps: Clamps::default(),
+            failure: None,
+            success: false,
+            bed_painted: false,
+            ended: None,
+        }
+    }
 }
 
 /// The environment of one scene.
@@ -180,10 +213,7 @@ pub struct Env {
     tumour_height: f64,
     /// Kidney vertices of the tumour's bed, with strengths.
     bed: Vec<(u32, f32)>,
-    kidney_base: [f32; 3],
-    tumour_base: [f32; 3],
     kidney_albedo: Vec<[f32; 3]>,
-    tumour_albedo: Vec<[f32; 3]>,
     st: EpisodeState,
 }
 
@@ -210,7 +240,6 @@ impl Env {
             .ok_or_else(|| SimError::BadScene(format!("{}: the tumour mesh has no triangles", scene.scene_id)))?;
         let meshes = SceneMeshes::new(&scene, &params.tools);
         let base_camera = scene.recording_camera(params.width, params.height, params.fov_y_deg);
-        let (kidney_base, tumour_base) = meshes.tissue_albedo();
         let path = &scene.cutting_path;
         // The bed: kidney vertices that touch the tumour at rest.
         let bed_reach = 1.5 * params.cut_tolerance_mm;
@@ -246,32 +275,9 @@ impl Env {
             (hi - lo).max(BURN_BEHIND_MM)
         };
         let view = View::of_camera(&base_camera, params.z_near_mm, params.z_far_mm);
-        let st = EpisodeState {
-            t_s: 0.0,
-            steps: 0,
-            cauter: scene.cauter_start,
-            grasper: scene.grasper_start,
-            jaw: 0.0,
-            cutting: false,
-            tumour: Rigid::IDENTITY,
-            held: false,
-            carry: None,
-            cut: vec![false; n],
-            cut_count: 0,
-            max_deviation: 0.0,
-            healthy_mm: 0.0,
-            max_penetration: 0.0,
-            clearance: 0.0,
-            outside_s: 0.0,
-            clamps: Clamps::default(),
-            failure: None,
-            success: false,
-            bed_painted: false,
-            ended: None,
-        };
+        let st = EpisodeState::start(scene.cauter_start, scene.grasper_start, 0.0, false, n);
         Ok(Env {
-            kidney_albedo: vec![kidney_base; scene.kidney.vertices.len()],
-            tumour_albedo: vec![tumour_base; nt],
+            kidney_albedo: vec![meshes.kidney_albedo(); scene.kidney.vertices.len()],
             scene,
             params,
             meshes,
@@ -289,8 +295,6 @@ impl Env {
             burn_touched: Vec::new(),
             tumour_height,
             bed,
-            kidney_base,
-            tumour_base,
             st,
         })
     }
@@ -343,30 +347,10 @@ impl Env {
         } else {
             (self.scene.cauter_start, self.scene.grasper_start)
         };
-        self.st = EpisodeState {
-            t_s: 0.0,
-            steps: 0,
-            cauter: c,
-            grasper: g,
-            jaw: if finite { f64::from(state.jaw_rad()).clamp(0.0, p.jaw_max_rad) } else { 0.7 },
-            cutting: finite && state.cutting(),
-            tumour: Rigid::IDENTITY,
-            held: false,
-            carry: None,
-            cut: vec![false; n],
-            cut_count: 0,
-            max_deviation: 0.0,
-            healthy_mm: 0.0,
-            max_penetration: 0.0,
-            clearance: 0.0,
-            outside_s: 0.0,
-            clamps: Clamps::default(),
-            failure: None,
-            success: false,
-            bed_painted: false,
-            ended: None,
-        };
-        // Domain randomisation, all from one stream.
+        let jaw = if finite { f64::from(state.jaw_rad()).clamp(0.0, p.jaw_max_rad) } else { 0.7 };
+        self.st = EpisodeState::start(c, g, jaw, finite && state.cutting(), n);
+        // Domain randomisation: tint and light colour from one stream, light direction and camera
+        // jitter from another.
         let r = p.randomise;
         let mut rng = SplitMix64(seed ^ 0x0005_EED0_FE17);
         let mut factor =
@@ -392,11 +376,9 @@ impl Env {
         }
         self.view = View::of_camera(&camera, p.z_near_mm, p.z_far_mm);
         self.camera = camera;
-        let tinted = |a: [f32; 3]| -> [f32; 3] { std::array::from_fn(|k| (a[k] * tint[k]).min(1.0)) };
         self.meshes.set_tint(tint);
-        let (kb, tb) = (tinted(self.kidney_base), tinted(self.tumour_base));
+        let kb = self.meshes.kidney_albedo();
         self.kidney_albedo.iter_mut().for_each(|a| *a = kb);
-        self.tumour_albedo.iter_mut().for_each(|a| *a = tb);
         self.state()
     }
 
@@ -580,16 +562,14 @@ impl Env {
 
         // Grasping.
         let closing = self.st.jaw > p.grasp_jaw_rad && jaw <= p.grasp_jaw_rad;
-        let local_tip = self.st.tumour.inverse().apply(grasper.translation);
-        let tip_to_tumour = self.tumour_sdf.signed_distance(local_tip);
         let mut dropped = false;
         if self.st.held && jaw > p.grasp_jaw_rad {
             self.st.held = false;
             self.st.carry = None;
             dropped = norm(self.st.tumour.translation) > 0.5 || self.st.clearance > 0.0;
-        } else if !self.st.held && closing && tip_to_tumour <= p.grasp_distance_mm {
+        } else if !self.st.held && closing && self.tip_to_tumour(&grasper) <= p.grasp_distance_mm {
             self.st.held = true;
-        } else if self.st.held && self.st.carry.is_none() && tip_to_tumour > 2.0 * p.grasp_distance_mm {
+        } else if self.st.held && self.st.carry.is_none() && self.tip_to_tumour(&grasper) > 2.0 * p.grasp_distance_mm {
             // Pulled away from a tumour that is not free yet: the grip slips.
             self.st.held = false;
         }
@@ -614,13 +594,7 @@ impl Env {
             self.paint_bed();
         }
         if moved {
-            let t = self.st.tumour;
-            self.st.clearance = self
-                .clearance_samples
-                .iter()
-                .map(|&v| self.kidney_sdf.signed_distance(t.apply(v)))
-                .fold(f64::INFINITY, f64::min)
-                .max(0.0);
+            self.update_clearance();
         }
         if self.st.success || self.st.failure.is_some() {
             // Decided already.
@@ -640,10 +614,46 @@ impl Env {
         newly
     }
 
+    /// The signed distance from the grasper's tip to the tumour where it is now.
+    fn tip_to_tumour(&self, grasper: &Rigid) -> f64 {
+        self.tumour_sdf.signed_distance(self.st.tumour.inverse().apply(grasper.translation))
+    }
+
+    /// The tumour's clearance: the least signed distance of its samples to the kidney (≥ 0).
+    /// Exact, but without querying every sample every step: a sample moves by δ between steps,
+    /// so its distance (1-Lipschitz) moves by at most δ; only samples whose lower bound is under
+    /// the least upper bound can be the nearest, and only they are queried.
+    fn update_clearance(&mut self) {
+        let t = self.st.tumour;
+        let samples = &self.clearance_samples;
+        let mut bounds = match self.st.clearance_bounds.take() {
+            Some((at, mut b)) => {
+                for ((lo, hi), &v) in b.iter_mut().zip(samples) {
+                    let d = dist(t.apply(v), at.apply(v)) + 1e-9;
+                    *lo -= d;
+                    *hi += d;
+                }
+                b
+            }
+            None => vec![(f64::NEG_INFINITY, f64::INFINITY); samples.len()],
+        };
+        let upper = bounds.iter().map(|b| b.1).fold(f64::INFINITY, f64::min);
+        let mut least = f64::INFINITY;
+        for (b, &v) in bounds.iter_mut().zip(samples) {
+            if b.0 <= upper {
+                let d = self.kidney_sdf.signed_distance(t.apply(v));
+                *b = (d, d);
+                least = least.min(d);
+            }
+        }
+        self.st.clearance = least.max(0.0);
+        self.st.clearance_bounds = Some((t, bounds));
+    }
+
     fn paint_bed(&mut self) {
         self.st.bed_painted = true;
         let tint = self.meshes.tint();
-        let base = self.kidney_albedo_base();
+        let base = self.meshes.kidney_albedo();
         for &(v, w) in &self.bed {
             let a = &mut self.kidney_albedo[v as usize];
             let bed: [f32; 3] = std::array::from_fn(|k| base[k] * (1.0 - w) + BED[k] * tint[k] * w);
@@ -651,16 +661,10 @@ impl Env {
         }
     }
 
-    fn kidney_albedo_base(&self) -> [f32; 3] {
-        let t = self.meshes.tint();
-        std::array::from_fn(|k| (self.kidney_base[k] * t[k]).min(1.0))
-    }
-
     /// Renders the current state from the episode's camera.
     pub fn render(&mut self) -> &RgbdFrame {
         let placement = self.placement();
-        let paint = Paint { kidney: Some(&self.kidney_albedo), tumour: Some(&self.tumour_albedo) };
-        let items = self.meshes.painted_items(&placement, paint);
+        let items = self.meshes.painted_items(&placement, Some(&self.kidney_albedo));
         self.rasteriser.render(&self.view, &items, &self.lighting, &mut self.frame);
         self.draw_incision();
         &self.frame

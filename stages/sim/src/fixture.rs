@@ -58,3 +58,13 @@ pub fn benchmark_view() -> View {
         z_far: 2000.0,
     }
 }
+
+/// Process CPU time so far, seconds (utime + stime from /proc/self/stat), for the timing examples:
+/// on a busy machine it shows the work per frame or step that wall-clock time hides.
+pub fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<f64> = after.split_whitespace().map(|x| x.parse().unwrap_or(0.0)).collect();
+    // utime and stime are fields 14 and 15 of the line (11 and 12 after the command name), in ticks.
+    (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
+}

@@ -40,13 +40,6 @@ pub struct Placement {
     pub tumour: Rigid,
 }
 
-/// Per-vertex albedo of the kidney and the tumour (the incision, the wound bed), or none.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Paint<'a> {
-    pub kidney: Option<&'a [[f32; 3]]>,
-    pub tumour: Option<&'a [[f32; 3]]>,
-}
-
 const SEGMENTS: u32 = 16;
 
 /// Render meshes of the scene and the tools, built once per episode.
@@ -69,9 +62,9 @@ pub struct SceneMeshes {
 }
 
 impl SceneMeshes {
-    /// The kidney's and the tumour's albedo before any tint.
-    pub fn tissue_albedo(&self) -> ([f32; 3], [f32; 3]) {
-        (self.base_colours.0.albedo, self.base_colours.1.albedo)
+    /// The kidney's albedo, tint included.
+    pub fn kidney_albedo(&self) -> [f32; 3] {
+        self.colours.0.albedo
     }
 
     /// Every tissue albedo (kidney, tumour, other organs) is its scene colour × `tint` (domain
@@ -132,15 +125,15 @@ impl SceneMeshes {
 
     /// The draw list at one instant: organs, the tumour where the grasper has moved it, the tools.
     pub fn draw_items(&self, s: &Placement) -> Vec<DrawItem<'_>> {
-        self.painted_items(s, Paint::default())
+        self.painted_items(s, None)
     }
 
-    /// [`Self::draw_items`] with the kidney and tumour painted per vertex where `paint` says.
-    pub fn painted_items<'a>(&'a self, s: &Placement, paint: Paint<'a>) -> Vec<DrawItem<'a>> {
+    /// [`Self::draw_items`] with the kidney painted per vertex (the wound bed) when `kidney` is given.
+    pub fn painted_items<'a>(&'a self, s: &Placement, kidney: Option<&'a [[f32; 3]]>) -> Vec<DrawItem<'a>> {
         let item = DrawItem::new;
         let mut items = vec![
-            DrawItem { albedo: paint.kidney, ..item(&self.kidney, Rigid::IDENTITY, self.colours.0) },
-            DrawItem { albedo: paint.tumour, ..item(&self.tumour, s.tumour, self.colours.1) },
+            DrawItem { albedo: kidney, ..item(&self.kidney, Rigid::IDENTITY, self.colours.0) },
+            item(&self.tumour, s.tumour, self.colours.1),
         ];
         for ((_, m), c) in self.others.iter().zip(&self.colours.2) {
             items.push(item(m, Rigid::IDENTITY, *c));
