@@ -102,6 +102,9 @@ struct RawStages {
     shard: Option<surgforge_shard::ShardParams>,
     #[allow(dead_code)]
     expert: Option<surgforge_expert::ExpertParams>,
+    /// Present: a camera-guidance model is fitted over the dataset version (`<out>/guidance/<version>/`).
+    #[allow(dead_code)]
+    guidance: Option<surgforge_guidance::GuidanceParams>,
 }
 
 /// `[[patients]]`: one patient.

@@ -153,6 +153,51 @@ impl<S: contract::DatasetStage> DatasetStageDyn for DatasetAdapter<S> {
     }
 }
 
+/// A stage over the committed dataset version, as the artefact runner sees it. Implemented once, by
+/// [`ArtefactAdapter`].
+pub trait ArtefactStageDyn: Sync {
+    fn name(&self) -> &'static str;
+    fn version(&self) -> u32;
+    /// Parses and checks `[stages.<name>]` (which must be there: the stage runs only then).
+    fn params(&self, manifest: &Manifest) -> Result<serde_json::Value, String>;
+    fn run(&self, dataset_dir: &Path, params: &serde_json::Value, out_dir: &Path) -> Result<serde_json::Value, String>;
+}
+
+/// The adapter of a [`contract::ArtefactStage`].
+pub struct ArtefactAdapter<S>(PhantomData<fn() -> S>);
+
+impl<S> ArtefactAdapter<S> {
+    pub const STAGE: ArtefactAdapter<S> = ArtefactAdapter(PhantomData);
+}
+
+impl<S: contract::ArtefactStage> ArtefactStageDyn for ArtefactAdapter<S> {
+    fn name(&self) -> &'static str {
+        S::NAME
+    }
+    fn version(&self) -> u32 {
+        S::VERSION
+    }
+    fn params(&self, manifest: &Manifest) -> Result<serde_json::Value, String> {
+        let table = manifest.stages.get(S::NAME).cloned().ok_or_else(|| format!("no [stages.{}]", S::NAME))?;
+        let p = S::params(table).map_err(|e| format!("[stages.{}]: {e}", S::NAME))?;
+        serde_json::to_value(p).map_err(|e| e.to_string())
+    }
+    fn run(&self, dataset_dir: &Path, params: &serde_json::Value, out_dir: &Path) -> Result<serde_json::Value, String> {
+        let params: S::Params = typed(params)?;
+        S::run(dataset_dir, &params, out_dir).map_err(|e| e.to_string())
+    }
+}
+
+/// Every stage over the dataset version; each runs when the manifest has its table.
+pub fn artefacts() -> Vec<&'static dyn ArtefactStageDyn> {
+    vec![&ArtefactAdapter::<surgforge_guidance::GuidanceStage>::STAGE]
+}
+
+/// The artefact stages the manifest asks for (has a `[stages.<name>]` table of).
+pub fn artefacts_of(manifest: &Manifest) -> Vec<&'static dyn ArtefactStageDyn> {
+    artefacts().into_iter().filter(|s| manifest.stages.contains_key(s.name())).collect()
+}
+
 /// Every per-patient stage, in an order where each comes after its dependencies.
 pub fn all() -> Vec<&'static dyn PatientStage> {
     vec![

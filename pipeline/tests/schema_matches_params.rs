@@ -16,6 +16,7 @@ fn every_stage_has_a_schema_entry() {
         schema()["$defs"]["Stages"]["properties"].as_object().unwrap().keys().cloned().collect();
     let mut stages: BTreeSet<String> = pipeline::stages::all().iter().map(|s| s.name().to_string()).collect();
     stages.insert(surgforge_shard::NAME.to_string());
+    stages.extend(pipeline::stages::artefacts().iter().map(|s| s.name().to_string()));
     assert_eq!(listed, stages);
 }
 

@@ -11,6 +11,7 @@
 //! Exit codes: 0 done; 1 an input file, the model file or the fit failed (`error: <file>: <what>` on
 //! stderr); 2 bad usage.
 
+use super::guidance_bag;
 use anyhow::{Context, bail};
 use clap::Subcommand;
 use rayon::prelude::*;
@@ -18,6 +19,7 @@ use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
+use surgforge_guidance::eval::Measures;
 use surgforge_guidance::synthetic::{GuidanceRule, RATE_HZ, guided_demonstration};
 use surgforge_guidance::{FitParams, ModelFile, Regression, SelectParams, TUPLE_NAMES, mat_write, study};
 
@@ -26,13 +28,19 @@ const DEFAULT_OUTPUTS: &str = "camera_x,camera_y,camera_z";
 
 #[derive(Subcommand)]
 pub enum GuidanceCommand {
-    /// Write synthetic guided demonstrations as study MAT v5 files (positions in metres).
+    /// Write synthetic guided demonstrations as study MAT v5 files or ROS 2 bags.
     ///
-    /// OUT/recording_000.mat, … in the study's layout (a 9×3 cell `data`; positions N×3 in metres in the recording frame, i.e. the task origin
+    /// With `--format mat` (the default): OUT/recording_000.mat, … in the study's layout (a 9×3 cell `data`; positions N×3 in metres in the recording frame, i.e. the task origin
     /// O = (784, 102, −436) mm added back, so reading them gives the synthetic mm tuples). Two tools
     /// on seeded sinusoids; the camera at their midpoint raised by 80 mm + 0.6 × their spread, with a
     /// 0.4 s first-order lag and 0.5 mm noise per axis; 125 Hz. Recording i uses seed S + i; the
     /// same arguments give the same bytes.
+    ///
+    /// With `--format ros2`: OUT/recording_000/, … rosbag2 directories (MCAP storage) at 125 Hz:
+    /// /tools/left/pose and /tools/right/pose, /camera/pose (PoseStamped, metres in the task frame;
+    /// the camera's optical frame looks at the tools' midpoint), /tools/{left,right}/button
+    /// (std_msgs/Bool); with `--frames WxH` also the endoscope's RGB-D view of the two tips
+    /// (/camera/color/image_raw, /camera/depth/image_raw, /camera/color/camera_info) at `--camera-hz`.
     Synth {
         /// Directory that receives the files (created if missing).
         #[arg(long, value_name = "DIR")]
@@ -48,6 +56,15 @@ pub enum GuidanceCommand {
         /// Write each variable zlib-compressed (miCOMPRESSED), as MATLAB's default -v7 does.
         #[arg(long)]
         compress: bool,
+        /// `mat` (the study's MAT v5 files) or `ros2` (rosbag2 directories, MCAP storage).
+        #[arg(long, value_name = "FORMAT", default_value = "mat", value_parser = ["mat", "ros2"])]
+        format: String,
+        /// With `--format ros2`: also record the endoscope's RGB-D frames, W×H pixels.
+        #[arg(long, value_name = "WxH", value_parser = parse_size)]
+        frames: Option<(u32, u32)>,
+        /// The frame rate of `--frames` (Hz; a divisor of 125 is exact).
+        #[arg(long, value_name = "HZ", default_value_t = 25.0)]
+        camera_hz: f64,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -63,6 +80,10 @@ pub enum GuidanceCommand {
         /// (sorted by path).
         #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
         from: Vec<PathBuf>,
+        /// With a dataset version in --from: only its episodes of this split (train, validation or
+        /// test); all splits without it.
+        #[arg(long, value_name = "SPLIT", value_parser = ["train", "validation", "test"])]
+        split: Option<String>,
         /// Dimensions conditioned on, by name or tuple index (0–8), comma-separated.
         #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_INPUTS)]
         inputs: Vec<String>,
@@ -114,6 +135,10 @@ pub enum GuidanceCommand {
         /// header row of input names.
         #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
         from: Vec<PathBuf>,
+        /// With a dataset version in --from: only its episodes of this split (train, validation or
+        /// test); all splits without it.
+        #[arg(long, value_name = "SPLIT", value_parser = ["train", "validation", "test"])]
+        split: Option<String>,
         /// The model's dimensions conditioned on, by name or model index, comma-separated.
         #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_INPUTS)]
         inputs: Vec<String>,
@@ -145,6 +170,10 @@ pub enum GuidanceCommand {
         /// Held-out .mat files, episode directories with a camera pose, or folders of either.
         #[arg(long, value_name = "PATH", required = true, num_args = 1..)]
         from: Vec<PathBuf>,
+        /// With a dataset version in --from: only its episodes of this split (train, validation or
+        /// test); all splits without it.
+        #[arg(long, value_name = "SPLIT", value_parser = ["train", "validation", "test"])]
+        split: Option<String>,
         /// The model's dimensions conditioned on, by name or model index, comma-separated.
         #[arg(long, value_name = "NAMES", value_delimiter = ',', default_value = DEFAULT_INPUTS)]
         inputs: Vec<String>,
@@ -204,11 +233,20 @@ fn failed(msg: impl std::fmt::Display) -> anyhow::Error {
 /// Runs one `pipeline guidance` command.
 pub fn command(command: GuidanceCommand) -> anyhow::Result<ExitCode> {
     let result = match command {
-        GuidanceCommand::Synth { out, recordings, samples, seed, compress, json } => {
-            synth(&out, recordings, samples, seed, compress, json)
+        GuidanceCommand::Synth { out, recordings, samples, seed, compress, format, frames, camera_hz, json } => {
+            if format != "ros2" && frames.is_some() {
+                bail!("--frames: only with --format ros2");
+            }
+            if !(camera_hz > 0.0 && camera_hz <= RATE_HZ) {
+                bail!("--camera-hz {camera_hz}: give a rate in (0, 125]");
+            }
+            let frames = frames.map(|(width, height)| guidance_bag::Frames { width, height, camera_hz });
+            let as_bag = format == "ros2";
+            synth(&SynthArgs { out, recordings, samples, seed, compress, as_bag, frames, json })
         }
         GuidanceCommand::Fit {
             from,
+            split,
             inputs,
             outputs,
             components,
@@ -223,12 +261,14 @@ pub fn command(command: GuidanceCommand) -> anyhow::Result<ExitCode> {
             json,
         } => {
             let params = FitParams { tol, max_iter, reg_covar, n_init, seed, ..FitParams::default() };
-            fit(&FitArgs { from, inputs, outputs, components, subsample, params, out, curve, json })
+            fit(&FitArgs { from, split, inputs, outputs, components, subsample, params, out, curve, json })
         }
-        GuidanceCommand::Predict { model, from, inputs, outputs, out, covariance, json } => {
-            predict(&model, &from, &inputs, &outputs, &out, covariance, json)
+        GuidanceCommand::Predict { model, from, split, inputs, outputs, out, covariance, json } => {
+            predict(&model, &from, split.as_deref(), &inputs, &outputs, &out, covariance, json)
         }
-        GuidanceCommand::Eval { model, from, inputs, outputs, json } => eval(&model, &from, &inputs, &outputs, json),
+        GuidanceCommand::Eval { model, from, split, inputs, outputs, json } => {
+            eval(&model, &from, split.as_deref(), &inputs, &outputs, json)
+        }
     };
     match result {
         Err(e) if e.chain().any(|c| c.is::<InputFailed>()) => {
@@ -257,34 +297,75 @@ fn tool_speed(tuples: &[f64], offset: usize) -> Vec<f64> {
         .collect()
 }
 
-fn synth(
-    out: &Path,
+struct SynthArgs {
+    out: PathBuf,
     recordings: usize,
     samples: usize,
     seed: u64,
     compress: bool,
+    as_bag: bool,
+    frames: Option<guidance_bag::Frames>,
     json: bool,
-) -> anyhow::Result<ExitCode> {
+}
+
+/// `--frames WxH`.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("{s:?}: give WxH, e.g. 64x48"))?;
+    let n = |t: &str| t.trim().parse::<u32>().ok().filter(|v| (8..=4096).contains(v));
+    match (n(w), n(h)) {
+        (Some(w), Some(h)) => Ok((w, h)),
+        _ => Err(format!("{s:?}: width and height from 8 to 4096 pixels")),
+    }
+}
+
+fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
+    let out = &a.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let rule = GuidanceRule::default();
     let mut made = Vec::new();
-    for r in 0..recordings {
-        let s = seed.wrapping_add(r as u64);
-        let tuples = guided_demonstration(samples, &rule, s);
-        let (lv, rv) = (tool_speed(&tuples, 0), tool_speed(&tuples, 3));
-        let buttons = vec![0u8; samples];
-        let bytes = mat_write::encode(&study::to_mat(&tuples, [&lv, &rv], [&buttons, &buttons]), compress);
-        let path = out.join(format!("recording_{r:03}.mat"));
-        crate::store::write_atomic(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
-        made.push(json!({ "file": path, "samples": samples, "seed": s, "bytes": bytes.len() }));
+    for r in 0..a.recordings {
+        let s = a.seed.wrapping_add(r as u64);
+        let tuples = guided_demonstration(a.samples, &rule, s);
+        let buttons = vec![0u8; a.samples];
+        if a.as_bag {
+            let dir = out.join(format!("recording_{r:03}"));
+            if dir.exists() {
+                return Err(failed(format!("{}: exists already (remove it or pick another --out)", dir.display())));
+            }
+            // Written under a temporary name, then renamed: no half bag where a result belongs.
+            let tmp = out.join(format!(".recording_{r:03}.tmp-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&tmp);
+            let name = format!("recording_{r:03}");
+            let written = guidance_bag::write_guided_bag(&tmp, &name, &tuples, [&buttons, &buttons], a.frames)
+                .and_then(|counts| {
+                    std::fs::rename(&tmp, &dir).with_context(|| format!("renaming {}", tmp.display()))?;
+                    Ok(counts)
+                });
+            let counts = match written {
+                Ok(c) => c,
+                Err(e) => {
+                    let _ = std::fs::remove_dir_all(&tmp);
+                    return Err(e);
+                }
+            };
+            made.push(json!({ "bag": dir, "samples": a.samples, "seed": s, "messages": counts }));
+        } else {
+            let (lv, rv) = (tool_speed(&tuples, 0), tool_speed(&tuples, 3));
+            let bytes = mat_write::encode(&study::to_mat(&tuples, [&lv, &rv], [&buttons, &buttons]), a.compress);
+            let path = out.join(format!("recording_{r:03}.mat"));
+            crate::store::write_atomic(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+            made.push(json!({ "file": path, "samples": a.samples, "seed": s, "bytes": bytes.len() }));
+        }
     }
-    if json {
+    if a.json {
         println!(
             "{}",
-            json!({ "out": out, "recordings": made, "rate_hz": RATE_HZ, "rule": rule, "compressed": compress })
+            json!({ "out": out, "recordings": made, "rate_hz": RATE_HZ, "rule": rule, "compressed": a.compress,
+                    "format": if a.as_bag { "ros2" } else { "mat" } })
         );
     } else {
-        println!("wrote {recordings} recordings of {samples} samples into {}", out.display());
+        let what = if a.as_bag { "ROS 2 bags" } else { "MAT files" };
+        println!("wrote {} recordings ({what}) of {} samples into {}", a.recordings, a.samples, out.display());
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -293,13 +374,15 @@ fn synth(
 // reading recordings
 
 /// The recordings named: .mat files, episode directories (with `episode.json` and a
-/// `camera_pose.csv`, as the demos stage writes them), and folders of either (a folder's *.mat files,
-/// its episode subdirectories, or a demos stage directory's `episodes/`); sorted, without duplicates.
+/// `camera_pose.csv`, as the demos stage writes them), dataset versions (a directory with
+/// `dataset.json` whose shards have `observation.camera_pose`), and folders of .mat files or episode
+/// directories (a folder's *.mat files, its episode subdirectories, or a demos stage directory's
+/// `episodes/`); sorted, without duplicates.
 fn mat_files(from: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let is_episode = |p: &Path| p.join("episode.json").is_file();
     let mut files = Vec::new();
     for p in from {
-        if p.is_dir() && is_episode(p) {
+        if p.is_dir() && (is_episode(p) || is_dataset(p)) {
             files.push(p.clone());
         } else if p.is_dir() {
             let dir = if p.join("episodes").is_dir() { p.join("episodes") } else { p.clone() };
@@ -313,7 +396,10 @@ fn mat_files(from: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
                 }
             }
             if files.len() == before {
-                return Err(failed(format!("{}: no .mat files or episode directories in this folder", p.display())));
+                return Err(failed(format!(
+                    "{}: no .mat files, episode directories or dataset.json in this folder",
+                    p.display()
+                )));
             }
         } else if p.exists() {
             files.push(p.clone());
@@ -326,8 +412,13 @@ fn mat_files(from: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+fn is_dataset(p: &Path) -> bool {
+    p.join("dataset.json").is_file()
+}
+
 /// One recording's tuples (`n × 9`, mm, task frame).
 struct Recording {
+    /// The .mat file, the episode directory, or `<dataset version>/<patient>/<episode>`.
     file: PathBuf,
     tuples: Vec<f64>,
 }
@@ -338,9 +429,7 @@ impl Recording {
     }
 }
 
-/// An episode directory's 9-D tuples: the cauter as the left tool and the grasper as the right one
-/// (the reference task: the cauter enters from the left, the grasper from the right), then the camera
-/// (`camera_pose.csv`); millimetres, scene frame, one tuple per frame.
+/// An episode directory's 9-D tuples ([`state_tuples`], the camera from `camera_pose.csv`).
 fn episode_tuples(dir: &Path) -> anyhow::Result<Vec<f64>> {
     let ep = surgforge_demos::episode::read_episode_dir(dir).map_err(failed)?;
     let Some(camera) = ep.camera_poses else {
@@ -349,25 +438,44 @@ fn episode_tuples(dir: &Path) -> anyhow::Result<Vec<f64>> {
             dir.display()
         )));
     };
-    let mut tuples = Vec::with_capacity(ep.states.len() * 9);
-    for (s, c) in ep.states.iter().zip(&camera) {
-        tuples.extend([0, 1, 2, 7, 8, 9].map(|i| f64::from(s[i])));
-        tuples.extend(c.position);
-    }
-    Ok(tuples)
+    Ok(surgforge_guidance::dataset::state_tuples(ep.states.iter().map(|s| &s.0), camera.iter().map(|c| c.position)))
 }
 
-fn read_recordings(files: &[PathBuf]) -> anyhow::Result<Vec<Recording>> {
-    files
-        .iter()
-        .map(|f| {
-            let tuples = if f.is_dir() { episode_tuples(f)? } else { study::read_study(f).map_err(failed)?.tuples };
-            if tuples.is_empty() {
-                return Err(failed(format!("{}: the recording has no samples", f.display())));
-            }
-            Ok(Recording { file: f.clone(), tuples })
-        })
-        .collect()
+/// A dataset version's episodes of `split` (all with `None`) that record the camera pose, each a
+/// recording named `<dataset>/<patient>/<episode>`; an error when none does.
+fn dataset_recordings(dir: &Path, split: Option<&str>) -> anyhow::Result<Vec<Recording>> {
+    let (episodes, total) = surgforge_guidance::dataset::read_dataset_tuples(dir).map_err(failed)?;
+    let recs: Vec<Recording> = episodes
+        .into_iter()
+        .filter(|e| split.is_none_or(|s| e.split == s))
+        .map(|e| Recording { file: dir.join(&e.key), tuples: e.tuples })
+        .collect();
+    if recs.is_empty() {
+        let which = split.map_or(String::new(), |s| format!(" in split {s}"));
+        return Err(failed(format!(
+            "{}: no episode{which} of its {total} records a camera pose (the shards need \
+             observation.camera_pose: map a camera_pose topic in [stages.demos.mapping])",
+            dir.display()
+        )));
+    }
+    Ok(recs)
+}
+
+/// The recordings of `files` ([`mat_files`]); a dataset version gives its episodes of `split`.
+fn read_recordings(files: &[PathBuf], split: Option<&str>) -> anyhow::Result<Vec<Recording>> {
+    let mut out = Vec::new();
+    for f in files {
+        if f.is_dir() && is_dataset(f) {
+            out.extend(dataset_recordings(f, split)?);
+            continue;
+        }
+        let tuples = if f.is_dir() { episode_tuples(f)? } else { study::read_study(f).map_err(failed)?.tuples };
+        if tuples.is_empty() {
+            return Err(failed(format!("{}: the recording has no samples", f.display())));
+        }
+        out.push(Recording { file: f.clone(), tuples });
+    }
+    Ok(out)
 }
 
 /// Columns `cols` of row-major `n × width` values, row-major `n × cols.len()`.
@@ -408,6 +516,7 @@ fn check_disjoint(inputs: &[usize], outputs: &[usize]) -> anyhow::Result<()> {
 
 struct FitArgs {
     from: Vec<PathBuf>,
+    split: Option<String>,
     inputs: Vec<String>,
     outputs: Vec<String>,
     components: Components,
@@ -438,7 +547,7 @@ fn fit(a: &FitArgs) -> anyhow::Result<ExitCode> {
     let names: Vec<&str> = dims.iter().map(|&i| TUPLE_NAMES[i]).collect();
     let started = Instant::now();
     let files = mat_files(&a.from)?;
-    let recordings = read_recordings(&files)?;
+    let recordings = read_recordings(&files, a.split.as_deref())?;
     let samples: Vec<f64> = recordings.iter().flat_map(|r| columns(&r.tuples, 9, &dims)).collect();
     let n = samples.len() / dims.len();
     eprintln!("guidance fit: {n} samples × {} dimensions from {} files", dims.len(), files.len());
@@ -582,14 +691,9 @@ impl Conditioned {
             .collect()
     }
 
-    /// The mixture's mean of the outputs, `Σ_k w_k μ_k,O`: the baseline prediction.
+    /// The mixture's mean of the outputs: the baseline prediction.
     fn mean_outputs(&self) -> Vec<f64> {
-        let total: f64 = self.model.priors.iter().sum();
-        self.regression
-            .outputs()
-            .iter()
-            .map(|&o| self.model.priors.iter().zip(&self.model.means).map(|(w, m)| w * m[o]).sum::<f64>() / total)
-            .collect()
+        surgforge_guidance::eval::mixture_mean(&self.model, self.regression.outputs())
     }
 }
 
@@ -639,9 +743,11 @@ fn is_csv(p: &Path) -> bool {
     p.is_file() && p.extension().is_some_and(|x| x.eq_ignore_ascii_case("csv"))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn predict(
     model_path: &Path,
     from: &[PathBuf],
+    split: Option<&str>,
     inputs: &[String],
     outputs: &[String],
     out: &Path,
@@ -661,7 +767,7 @@ fn predict(
     } else {
         let cols = m.tuple_columns(m.regression.inputs())?;
         let files = mat_files(from)?;
-        let recs = read_recordings(&files)?;
+        let recs = read_recordings(&files, split)?;
         let sources = recs.iter().map(|r| json!({ "file": r.file, "rows": r.len() })).collect();
         (recs.iter().flat_map(|r| columns(&r.tuples, 9, &cols)).collect(), sources)
     };
@@ -716,58 +822,10 @@ fn predict(
 
 /// The value at fraction `p` of sorted values, interpolating linearly between order statistics
 /// (numpy's default percentile).
-fn quantile(sorted: &[f64], p: f64) -> f64 {
-    let pos = p * (sorted.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
-}
-
-/// Per-sample measures of one file (or all): camera errors, baseline errors, camera-to-tools
-/// distances of prediction and demonstration.
-#[derive(Default)]
-struct Measures {
-    error: Vec<f64>,
-    baseline: Vec<f64>,
-    dist_pred: Vec<f64>,
-    dist_demo: Vec<f64>,
-}
-
-impl Measures {
-    fn extend(&mut self, o: &Measures) {
-        self.error.extend_from_slice(&o.error);
-        self.baseline.extend_from_slice(&o.baseline);
-        self.dist_pred.extend_from_slice(&o.dist_pred);
-        self.dist_demo.extend_from_slice(&o.dist_demo);
-    }
-
-    fn report(&self, file: Option<&Path>) -> serde_json::Value {
-        let n = self.error.len();
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        let mut sorted = self.error.clone();
-        sorted.sort_by(f64::total_cmp);
-        let abs_diff: Vec<f64> = self.dist_pred.iter().zip(&self.dist_demo).map(|(p, d)| (p - d).abs()).collect();
-        json!({
-            "file": file,
-            "n_samples": n,
-            "camera_error_mm": {
-                "mean": mean(&self.error),
-                "median": quantile(&sorted, 0.5),
-                "p95": quantile(&sorted, 0.95),
-                "max": sorted[n - 1],
-            },
-            "baseline_error_mm": mean(&self.baseline),
-            "camera_to_tools_mm": {
-                "demonstration_mean": mean(&self.dist_demo),
-                "predicted_mean": mean(&self.dist_pred),
-                "mean_abs_difference": mean(&abs_diff),
-            },
-        })
-    }
-}
-
 fn eval(
     model_path: &Path,
     from: &[PathBuf],
+    split: Option<&str>,
     inputs: &[String],
     outputs: &[String],
     json: bool,
@@ -778,27 +836,20 @@ fn eval(
     }
     let cols = m.tuple_columns(m.regression.inputs())?;
     let files = mat_files(from)?;
-    let recs = read_recordings(&files)?;
+    let recs = read_recordings(&files, split)?;
     let base = m.mean_outputs();
     let mut rows = Vec::new();
     let mut total = Measures::default();
     for r in &recs {
-        let x = columns(&r.tuples, 9, &cols);
-        let pred = m.regression.predict_batch(&x).map_err(|e| failed(format!("{}: {e}", r.file.display())))?;
-        let mut ms = Measures::default();
-        for (t, p) in r.tuples.chunks_exact(9).zip(pred.chunks_exact(3)) {
-            let cam = &t[6..9];
-            let mid = [0, 1, 2].map(|a| 0.5 * (t[a] + t[3 + a]));
-            let dist = |a: &[f64], b: &[f64]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
-            ms.error.push(dist(p, cam));
-            ms.baseline.push(dist(&base, cam));
-            ms.dist_pred.push(dist(p, &mid));
-            ms.dist_demo.push(dist(cam, &mid));
-        }
-        rows.push(ms.report(Some(&r.file)));
+        let ms = Measures::of_tuples(&m.regression, &cols, &base, &r.tuples)
+            .map_err(|e| failed(format!("{}: {e}", r.file.display())))?;
+        let mut row = ms.report();
+        row["file"] = json!(r.file);
+        rows.push(row);
         total.extend(&ms);
     }
-    let total = total.report(None);
+    let mut total = total.report();
+    total["file"] = serde_json::Value::Null;
     if json {
         println!("{}", json!({ "model": model_path, "files": rows, "total": total }));
     } else {
@@ -841,14 +892,5 @@ mod tests {
         assert!(parse_components("x").is_err());
         assert_eq!(parse_subsample("all"), Ok(Subsample(None)));
         assert!(parse_subsample("0").is_err());
-    }
-
-    #[test]
-    fn quantile_interpolates_like_numpy() {
-        let v = [1.0, 2.0, 3.0, 4.0];
-        assert_eq!(quantile(&v, 0.5), 2.5);
-        assert_eq!(quantile(&v, 0.0), 1.0);
-        assert_eq!(quantile(&v, 1.0), 4.0);
-        assert!((quantile(&v, 0.95) - 3.85).abs() < 1e-12);
     }
 }

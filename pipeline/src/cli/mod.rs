@@ -6,6 +6,7 @@
 pub mod dataset;
 pub mod export;
 pub mod guidance;
+mod guidance_bag;
 pub mod init;
 pub mod inspect;
 pub mod mesh;

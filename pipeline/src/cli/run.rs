@@ -3,6 +3,7 @@
 use super::{load, select};
 use crate::manifest::Manifest;
 use crate::progress::Reporter;
+use crate::runner::artefact::ArtefactOutcome;
 use crate::runner::dataset::{self as dataset_runner, DatasetOutcome};
 use crate::runner::{RunOptions, run as run_patients};
 use crate::stages::{self, PatientStage};
@@ -69,14 +70,82 @@ pub fn run(
     Ok(ExitCode::from(1))
 }
 
-/// `[stages.shard]` parsed and checked: a bad one is a manifest error (exit 2).
+/// `[stages.shard]` and the artefact stages' tables parsed and checked: a bad one is a manifest
+/// error (exit 2).
 pub fn check_dataset_params(manifest: &Manifest) -> anyhow::Result<()> {
-    stages::dataset().params(manifest).map(|_| ()).map_err(|e| anyhow::anyhow!("{}: {e}", manifest.path.display()))
+    let bad = |e: String| anyhow::anyhow!("{}: {e}", manifest.path.display());
+    stages::dataset().params(manifest).map_err(bad)?;
+    for a in stages::artefacts_of(manifest) {
+        a.params(manifest).map_err(bad)?;
+    }
+    Ok(())
+}
+
+/// The artefact stages the manifest asks for, over the committed dataset version; exit 0 when each
+/// is written or up to date, 1 when one fails (the others still run).
+fn run_artefacts(manifest: &Manifest, wait: bool, force: bool, json: bool) -> ExitCode {
+    let mut code = ExitCode::SUCCESS;
+    for stage in stages::artefacts_of(manifest) {
+        let name = stage.name();
+        match crate::runner::artefact::build(manifest, stage, wait, force) {
+            Ok(ArtefactOutcome::UpToDate { dir, key }) => {
+                if json {
+                    println!("{}", serde_json::json!({"event": "cached", "stage": name, "dir": dir, "key": key}));
+                } else {
+                    println!("{name} {}: up to date", dir.display());
+                }
+            }
+            Ok(ArtefactOutcome::Written { dir, key, metrics, seconds }) => {
+                if json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"event": "done", "stage": name, "dir": dir, "key": key, "seconds": seconds, "summary": metrics})
+                    );
+                } else {
+                    let held = &metrics["held_out"];
+                    let eval = if held.is_object() {
+                        format!(
+                            "; {} camera error {:.2} mm mean, {:.2} mm median (mean-camera baseline {:.2} mm)",
+                            held["split"].as_str().unwrap_or("held-out"),
+                            held["camera_error_mm_mean"].as_f64().unwrap_or(f64::NAN),
+                            held["camera_error_mm_median"].as_f64().unwrap_or(f64::NAN),
+                            held["baseline_error_mm"].as_f64().unwrap_or(f64::NAN),
+                        )
+                    } else {
+                        String::new()
+                    };
+                    println!(
+                        "{name} {}: N = {} on {} samples of {} episodes{eval} ({seconds:.2} s)",
+                        dir.display(),
+                        metrics["n_components"],
+                        metrics["n_samples"],
+                        metrics["fit_episodes"],
+                    );
+                }
+            }
+            Err(e) => {
+                if json {
+                    println!("{}", serde_json::json!({"event": "failed", "stage": name, "error": e}));
+                } else {
+                    eprintln!("{name} stage failed: {e}");
+                }
+                code = ExitCode::from(1);
+            }
+        }
+    }
+    code
 }
 
 /// The dataset stage (after the per-patient stages, or alone as `pipeline dataset`); exit 0 when it
 /// is written or up to date, 1 when it fails.
 pub fn run_dataset(manifest: &Manifest, wait: bool, force: bool, json: bool) -> ExitCode {
+    if run_dataset_stage(manifest, wait, force, json) != ExitCode::SUCCESS {
+        return ExitCode::from(1);
+    }
+    run_artefacts(manifest, wait, force, json)
+}
+
+fn run_dataset_stage(manifest: &Manifest, wait: bool, force: bool, json: bool) -> ExitCode {
     let started = std::time::Instant::now();
     match dataset_runner::build_dataset(manifest, stages::dataset(), wait, force) {
         Ok(DatasetOutcome::UpToDate { dir, key }) => {

@@ -101,6 +101,39 @@ pub fn dataset_status(
     }
 }
 
+/// An artefact stage's row (patient `(dataset)`): stale when the dataset row is not fresh or when its
+/// record's key differs from the one it would run with now (why), fresh when they agree, missing
+/// without a result, failed when its last run with this key failed or its table is bad.
+pub fn artefact_status(
+    manifest: &Manifest,
+    stage: &dyn crate::stages::ArtefactStageDyn,
+    dataset_row: &StageStatus,
+) -> StageStatus {
+    let row = |state, reasons| StageStatus {
+        patient: "(dataset)".to_string(),
+        stage: stage.name().to_string(),
+        state,
+        reasons,
+        job: None,
+    };
+    let record = crate::runner::artefact::record(manifest, stage);
+    let key = crate::runner::artefact::key(manifest, stage);
+    let failure = PatientStore { dir: manifest.out.join(stage.name()) }
+        .failure(&manifest.dataset.version)
+        .filter(|f| key.as_ref().is_ok_and(|(k, _, _)| *k == f.key));
+    match (record, key) {
+        (_, Err(e)) if stage.params(manifest).is_err() => row("failed", vec![e]),
+        (_, _) if failure.is_some() => row("failed", vec![failure.map(|f| f.error).unwrap_or_default()]),
+        (None, _) => row("missing", vec![]),
+        (Some(_), _) if dataset_row.state != "fresh" => {
+            row("stale", vec![format!("the dataset stage is {}", dataset_row.state)])
+        }
+        (Some(r), Ok((k, _, _))) if r.key == k => row("fresh", vec![]),
+        (Some(r), Ok((_, params, inputs))) => row("stale", why_stale(&r, stage.version(), &params, &inputs)),
+        (Some(_), Err(e)) => row("stale", vec![e]),
+    }
+}
+
 fn why_stale(
     r: &Record,
     version: u32,
@@ -145,7 +178,10 @@ pub fn command(manifest: &std::path::Path, patients: &[String], json: bool) -> a
     let (mut rows, plans) = status(&manifest, &selected, &crate::stages::all());
     if patients.is_empty() {
         let dataset = dataset_status(&manifest, crate::stages::dataset(), &rows, &plans);
+        let artefacts: Vec<StageStatus> =
+            crate::stages::artefacts_of(&manifest).iter().map(|a| artefact_status(&manifest, *a, &dataset)).collect();
         rows.push(dataset);
+        rows.extend(artefacts);
     }
     let queue_note = annotate_jobs(&manifest, &mut rows);
     if json {

@@ -2,6 +2,7 @@
 //! plan its stages, and run the ones whose key has no committed result. [`dataset`] runs the dataset
 //! stage after them.
 
+pub mod artefact;
 pub mod dataset;
 pub mod slurm;
 

@@ -19,9 +19,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use surgforge_demos::bag::{
-    FileInformation, Nanoseconds, NanosecondsSinceEpoch, Ros2BagWriter, Rosbag2Metadata, TopicMetadata, TopicWithCount,
-};
+use surgforge_demos::bag::{Ros2BagWriter, Rosbag2Metadata};
 use surgforge_demos::messages::{CameraInfo, Header, Image, JointState, Pose, PoseStamped, RosMessage};
 use surgforge_scene::camera::Camera;
 
@@ -148,41 +146,9 @@ impl EpisodeBagWriter {
 /// The text of a rosbag2 `metadata.yaml` (format version 9) for one MCAP file, through the demos
 /// crate's typed [`Rosbag2Metadata`] (the file's one owner).
 pub fn metadata_yaml(file_name: &str, counts: &BTreeMap<&'static str, usize>, start_ns: i64, end_ns: i64) -> String {
-    let total: usize = counts.values().sum();
-    let duration = Nanoseconds { nanoseconds: end_ns - start_ns };
-    let starting_time = NanosecondsSinceEpoch { nanoseconds_since_epoch: start_ns };
-    Rosbag2Metadata {
-        version: 9,
-        storage_identifier: "mcap".into(),
-        duration,
-        starting_time,
-        message_count: total as u64,
-        topics_with_message_count: TOPICS
-            .iter()
-            .map(|(topic, ty)| TopicWithCount {
-                topic_metadata: TopicMetadata {
-                    name: topic.to_string(),
-                    type_name: ty.to_string(),
-                    serialization_format: "cdr".into(),
-                    offered_qos_profiles: serde_norway::Value::Sequence(Vec::new()),
-                    type_description_hash: String::new(),
-                },
-                message_count: counts.get(topic).copied().unwrap_or(0) as u64,
-            })
-            .collect(),
-        compression_format: String::new(),
-        compression_mode: String::new(),
-        relative_file_paths: vec![file_name.to_string()],
-        files: vec![FileInformation {
-            path: file_name.to_string(),
-            starting_time,
-            duration,
-            message_count: total as u64,
-        }],
-        custom_data: None,
-        ros_distro: String::new(),
-    }
-    .to_yaml()
+    let topics: Vec<(&str, &str, u64)> =
+        TOPICS.iter().map(|(t, ty)| (*t, *ty, counts.get(t).copied().unwrap_or(0) as u64)).collect();
+    Rosbag2Metadata::single_mcap(file_name, &topics, start_ns, end_ns).to_yaml()
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use arrow_array::cast::AsArray;
-use arrow_array::types::{Float32Type, Int64Type};
+use arrow_array::types::{Float32Type, Float64Type, Int64Type};
 use arrow_array::{Array, RecordBatch, StructArray};
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -20,6 +20,8 @@ pub(crate) struct ShardRows {
     pub action: Vec<[f32; 16]>,
     pub color: Vec<Vec<u8>>,
     pub depth: Vec<Option<Vec<u8>>>,
+    /// `observation.camera_pose` per row, in datasets that have the column (else empty).
+    pub camera_pose: Vec<Option<[f64; 7]>>,
 }
 
 const COLUMNS: [&str; 7] = [
@@ -89,8 +91,33 @@ fn read_shard_columns(path: &Path, sha256: &str, images: bool) -> Result<ShardRo
     rows
 }
 
+/// `observation.camera_pose`'s values: a fixed-size list of 7 float64, null where none was recorded.
+fn camera_poses(batch: &RecordBatch, path: &Path) -> Result<Vec<Option<[f64; 7]>>> {
+    let col = batch
+        .column_by_name(CAMERA_POSE)
+        .and_then(|c| c.as_fixed_size_list_opt())
+        .filter(|l| l.value_length() == 7)
+        .ok_or_else(|| perr(path, format!("`{CAMERA_POSE}` is not a fixed-size list of 7")))?;
+    let values = col
+        .values()
+        .as_primitive_opt::<Float64Type>()
+        .ok_or_else(|| perr(path, format!("`{CAMERA_POSE}` items are not float64")))?;
+    let v = values.values();
+    Ok((0..col.len())
+        .map(|i| {
+            col.is_valid(i).then(|| {
+                let o = col.value_offset_at(i);
+                std::array::from_fn(|k| v[o + k])
+            })
+        })
+        .collect())
+}
+
+const CAMERA_POSE: &str = "observation.camera_pose";
+
 fn decode(path: &Path, bytes: bytes::Bytes, images: bool) -> Result<ShardRows> {
     let builder = ParquetRecordBatchReaderBuilder::try_new(bytes).map_err(|e| perr(path, e))?;
+    let camera_pose = builder.schema().index_of(CAMERA_POSE).ok();
     let roots: Vec<usize> = COLUMNS
         .iter()
         .filter(|name| images || !IMAGE_COLUMNS.contains(name))
@@ -100,6 +127,7 @@ fn decode(path: &Path, bytes: bytes::Bytes, images: bool) -> Result<ShardRows> {
                 .index_of(name)
                 .map_err(|_| perr(path, format!("no column `{name}`: not a surgforge shard")))
         })
+        .chain(camera_pose.map(Ok))
         .collect::<Result<_>>()?;
     let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
     let reader = builder.with_projection(mask).build().map_err(|e| perr(path, e))?;
@@ -131,6 +159,9 @@ fn decode(path: &Path, bytes: bytes::Bytes, images: bool) -> Result<ShardRows> {
         }
         rows.state.extend(list16(&batch, "observation.state", path)?);
         rows.action.extend(list16(&batch, "action", path)?);
+        if camera_pose.is_some() {
+            rows.camera_pose.extend(camera_poses(&batch, path)?);
+        }
     }
     Ok(rows)
 }
@@ -155,6 +186,9 @@ pub struct EpisodeRows {
     pub timestamp_ns: Vec<i64>,
     pub state: Vec<[f32; 16]>,
     pub action: Vec<[f32; 16]>,
+    /// The camera's pose per frame (x, y, z mm, quaternion xyzw; scene frame) when the dataset has
+    /// the `observation.camera_pose` column and every frame of this episode has one.
+    pub camera_pose: Option<Vec<[f64; 7]>>,
 }
 
 /// The episodes of the version in `dataset_dir` whose keys (`<patient>/<episode>`) are in `keys`
@@ -198,6 +232,7 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
             timestamp_ns: rows.timestamp_ns[a..b].to_vec(),
             state: rows.state[a..b].to_vec(),
             action: rows.action[a..b].to_vec(),
+            camera_pose: rows.camera_pose.get(a..b).and_then(|p| p.iter().copied().collect()),
         });
     }
     Ok(out)

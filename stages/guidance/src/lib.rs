@@ -12,6 +12,8 @@
 //! same bytes whatever the number of threads.
 
 mod cholesky;
+pub mod dataset;
+pub mod eval;
 pub mod gmm;
 pub mod gmr;
 mod kernel;
@@ -20,6 +22,7 @@ pub mod mat;
 pub mod mat_write;
 pub mod model;
 pub mod select;
+pub mod stage;
 pub mod study;
 pub mod synthetic;
 
@@ -27,4 +30,5 @@ pub use gmm::{Fit, FitParams, FitStats, Gmm, GmmError, fit};
 pub use gmr::{GmrError, Regression};
 pub use model::{ModelFile, read_model, write_model};
 pub use select::{SelectParams, Selection, select};
+pub use stage::{GuidanceParams, GuidanceStage};
 pub use study::{StudyRecording, TASK_ORIGIN_MM, TUPLE_NAMES, decode_study, read_study};

@@ -38,8 +38,15 @@ fn f(name: &str, dtype: &str, shape: &[usize], unit: Option<&str>, description: 
     }
 }
 
-/// Every column, in file order.
-pub fn frame_features() -> Vec<FeatureSpec> {
+/// The names of `observation.camera_pose`'s seven values.
+pub const CAMERA_POSE_NAMES: [&str; 7] = ["x", "y", "z", "qx", "qy", "qz", "qw"];
+
+/// The column of the camera (endoscope) pose, in datasets whose episodes record one.
+pub const CAMERA_POSE: &str = "observation.camera_pose";
+
+/// Every column, in file order; `observation.camera_pose` last, only when `camera_pose` (a dataset
+/// with at least one episode that records the camera's pose).
+pub fn frame_features(camera_pose: bool) -> Vec<FeatureSpec> {
     let names: Vec<String> = STATE_NAMES.iter().map(|s| s.to_string()).collect();
     let mut v = vec![
         f("index", "int64", &[1], None, "frame id, unique in the dataset and stable across versions"),
@@ -83,7 +90,24 @@ pub fn frame_features() -> Vec<FeatureSpec> {
     for (n, u) in STATE_NAMES.iter().zip(state_units()) {
         v.push(f(&format!("observation.state.{n}"), "float32", &[1], Some(&u), &format!("observation.state[{n}]")));
     }
+    if camera_pose {
+        v.push(FeatureSpec {
+            names: Some(CAMERA_POSE_NAMES.iter().map(|s| s.to_string()).collect()),
+            ..f(
+                CAMERA_POSE,
+                "float64",
+                &[7],
+                Some("mm, quaternion xyzw"),
+                "the camera's (endoscope's) optical frame in the scene frame at this frame; null for episodes that record none",
+            )
+        });
+    }
     v
+}
+
+/// Whether a dataset's feature list (dataset.json's) holds `observation.camera_pose`.
+pub fn has_camera_pose(features: &[FeatureSpec]) -> bool {
+    features.iter().any(|f| f.name == CAMERA_POSE)
 }
 
 fn json_str(s: &str) -> String {
@@ -92,9 +116,9 @@ fn json_str(s: &str) -> String {
 
 /// The `huggingface` key-value metadata: `{"info": {"features": …}}` in column order, so that
 /// `datasets` reads the image structs as `Image` and the fixed lists as length-16 sequences.
-pub fn huggingface_metadata() -> String {
+pub fn huggingface_metadata(camera_pose: bool) -> String {
     let value = |dtype: &str| format!(r#"{{"dtype":{},"_type":"Value"}}"#, json_str(dtype));
-    let entries: Vec<String> = frame_features()
+    let entries: Vec<String> = frame_features(camera_pose)
         .iter()
         .map(|spec| {
             let t = match (spec.dtype.as_str(), spec.shape.as_slice()) {
@@ -116,12 +140,15 @@ mod tests {
 
     #[test]
     fn hf_metadata_is_json_in_column_order() {
-        let v: serde_json::Value = serde_json::from_str(&huggingface_metadata()).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&huggingface_metadata(false)).unwrap();
         let feats = v["info"]["features"].as_object().unwrap();
         assert_eq!(feats.len(), 13 + 16);
         assert_eq!(feats["observation.image"]["_type"], "Image");
         assert_eq!(feats["observation.state"]["length"], 16);
-        let s = huggingface_metadata();
+        let with: serde_json::Value = serde_json::from_str(&huggingface_metadata(true)).unwrap();
+        assert_eq!(with["info"]["features"][CAMERA_POSE]["length"], 7);
+        assert_eq!(with["info"]["features"][CAMERA_POSE]["feature"]["dtype"], "float64");
+        let s = huggingface_metadata(false);
         assert!(s.find("\"index\"").unwrap() < s.find("\"action\"").unwrap());
         assert_eq!(state_units()[3], "quaternion");
         assert_eq!(state_units()[15], "rad");

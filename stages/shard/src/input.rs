@@ -57,6 +57,9 @@ pub struct EpisodeInput {
     pub camera_info: Option<CameraIntrinsics>,
     pub images: FrameImages,
     pub scene: Option<Arc<SceneGeometry>>,
+    /// The camera's (endoscope's) pose at each frame, if the episode records one (`camera_pose.csv`):
+    /// x, y, z in mm and the quaternion x, y, z, w, scene frame.
+    pub camera_poses: Option<Vec<[f64; 7]>>,
 }
 
 /// One patient's episodes as [`crate::write_dataset`] takes them: in memory, or episode directories
@@ -84,6 +87,7 @@ pub enum EpisodeSource {
 pub(crate) struct EpisodeMeta {
     pub episode_id: String,
     pub frames: usize,
+    pub has_camera_pose: bool,
 }
 
 impl PatientEpisodes {
@@ -106,9 +110,14 @@ impl PatientEpisodes {
     /// Ids and lengths of the episodes (reads episode.json files only).
     pub(crate) fn meta(&self) -> Result<Vec<EpisodeMeta>> {
         match &self.source {
-            EpisodeSource::Memory(eps) => {
-                Ok(eps.iter().map(|e| EpisodeMeta { episode_id: e.episode_id.clone(), frames: e.frames() }).collect())
-            }
+            EpisodeSource::Memory(eps) => Ok(eps
+                .iter()
+                .map(|e| EpisodeMeta {
+                    episode_id: e.episode_id.clone(),
+                    frames: e.frames(),
+                    has_camera_pose: e.camera_poses.is_some(),
+                })
+                .collect()),
             EpisodeSource::Dirs { episodes, .. } => episodes
                 .iter()
                 .map(|(dir, _)| {
@@ -117,7 +126,7 @@ impl PatientEpisodes {
                     if !m.has_color {
                         return Err(dir_err(dir, kinematic_only(&m.id, m.frame_clock.as_deref())));
                     }
-                    Ok(EpisodeMeta { episode_id: m.id, frames: m.frames })
+                    Ok(EpisodeMeta { episode_id: m.id, frames: m.frames, has_camera_pose: m.has_camera_pose })
                 })
                 .collect(),
         }
@@ -203,6 +212,7 @@ impl EpisodeInput {
         let read = surgforge_demos::episode::read_episode_dir(dir).map_err(|e| dir_err(dir, e.to_string()))?;
         let (meta, timestamps_ns, states, actions, camera_info) =
             (read.meta, read.timestamps_ns, read.states, read.actions, read.camera_info);
+        let camera_poses = read.camera_poses.map(|v| v.iter().map(pose7).collect());
         if !meta.has_color {
             return Err(dir_err(dir, kinematic_only(&meta.id, meta.frame_clock.as_deref())));
         }
@@ -216,6 +226,7 @@ impl EpisodeInput {
             camera_info,
             images: FrameImages::Dir { dir: dir.to_path_buf(), has_depth: meta.has_depth },
             scene: None,
+            camera_poses,
         })
     }
 
@@ -257,6 +268,7 @@ impl EpisodeInput {
             camera_info: episode.camera_info.clone(),
             images: FrameImages::Memory { color_png: Arc::new(color), depth_png: depth.map(Arc::new) },
             scene: None,
+            camera_poses: episode.camera_poses.as_ref().map(|v| v.iter().map(pose7).collect()),
         })
     }
 
@@ -290,6 +302,11 @@ impl EpisodeInput {
             && (color_png.len() != n || depth_png.as_ref().is_some_and(|d| d.len() != n))
         {
             return Err(self.err(format!("{n} frames but {} colour images", color_png.len())));
+        }
+        if let Some(p) = &self.camera_poses
+            && p.len() != n
+        {
+            return Err(self.err(format!("{n} frames but {} camera poses", p.len())));
         }
         if self.timestamps_ns[0] < 0 {
             return Err(self.err(format!("negative timestamp {} ns", self.timestamps_ns[0])));
@@ -367,8 +384,19 @@ impl EpisodeInput {
                 None => field(b"no camera"),
             }
         }
+        // Only when there is one, so the hash of an episode without stays what it was.
+        if let Some(poses) = &self.camera_poses {
+            field(b"camera poses");
+            field(&poses.iter().flatten().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>());
+        }
         h.finalize().to_hex().to_string()
     }
+}
+
+/// A recorded camera pose as the shard's seven values.
+fn pose7(p: &surgforge_demos::messages::Pose) -> [f64; 7] {
+    let (t, q) = (p.position, p.orientation);
+    [t[0], t[1], t[2], q[0], q[1], q[2], q[3]]
 }
 
 /// Ids become file names: keep them portable.

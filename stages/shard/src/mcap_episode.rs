@@ -257,7 +257,10 @@ pub(crate) fn write_episode_mcap<W: Write>(
             };
             out.put_encoded(ch, t, &msg)?;
         }
-        if let Some(cam) = ep.scene.as_ref().and_then(|s| s.camera_pose) {
+        // The recorded camera (an endoscope that moves), else the scene's fixed camera.
+        if let Some(p) = ep.camera_poses.as_ref().map(|p| p[f]) {
+            out.put_encoded(tf, t, &transform(t, "camera", [p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]]))?;
+        } else if let Some(cam) = ep.scene.as_ref().and_then(|s| s.camera_pose) {
             out.put_encoded(tf, t, &transform(t, "camera", cam.translation, cam.rotation))?;
         }
         let s = ep.states[f].map(f64::from);

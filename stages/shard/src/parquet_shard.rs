@@ -20,7 +20,7 @@ use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 use surgforge_demos::STATE_NAMES;
 
-use crate::features::{frame_features, huggingface_metadata};
+use crate::features::{CAMERA_POSE, frame_features, huggingface_metadata};
 use crate::input::{EpisodeInput, LoadedImages};
 use crate::params::ShardParams;
 
@@ -46,8 +46,9 @@ fn state_list_type() -> DataType {
 /// The arrow schema of every shard, with the `huggingface` and `surgforge` metadata. Every field is
 /// nullable, as Hugging Face `datasets` declares the features it reads them as: it uses the
 /// `huggingface` metadata only for fields equal to its own (so `observation.image` becomes an
-/// `Image`, not a `{bytes, path}` dict). Only `observation.depth` holds nulls.
-pub fn frame_schema() -> SchemaRef {
+/// `Image`, not a `{bytes, path}` dict). Only `observation.depth` and `observation.camera_pose` hold
+/// nulls; the latter is there only with `camera_pose` (see [`frame_features`]).
+pub fn frame_schema(camera_pose: bool) -> SchemaRef {
     let mut fields = vec![
         Field::new("index", DataType::Int64, true),
         Field::new("episode_index", DataType::Int64, true),
@@ -66,39 +67,47 @@ pub fn frame_schema() -> SchemaRef {
     for n in STATE_NAMES {
         fields.push(Field::new(format!("observation.state.{n}"), DataType::Float32, true));
     }
-    debug_assert_eq!(fields.len(), frame_features().len());
+    if camera_pose {
+        fields.push(Field::new(CAMERA_POSE, camera_pose_type(), true));
+    }
+    debug_assert_eq!(fields.len(), frame_features(camera_pose).len());
     // On the arrow schema (not only the file's key-value list), so that pyarrow's
     // `schema.metadata` and Hugging Face `datasets` see it.
     // (arrow's `Metadata` keeps keys sorted, so the encoded ARROW:schema is deterministic)
     let metadata: std::collections::HashMap<String, String> =
-        key_value_metadata().into_iter().filter_map(|kv| Some((kv.key, kv.value?))).collect();
+        key_value_metadata(camera_pose).into_iter().filter_map(|kv| Some((kv.key, kv.value?))).collect();
     Arc::new(Schema::new_with_metadata(fields, metadata))
+}
+
+/// `datasets`' `List(Value("float64"), length=7)`.
+fn camera_pose_type() -> DataType {
+    DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float64, true)), 7)
 }
 
 /// The shard's key-value metadata: `huggingface` (features for `datasets`) and `surgforge`
 /// (dataset.json's feature list, with units).
-fn key_value_metadata() -> Vec<KeyValue> {
+fn key_value_metadata(camera_pose: bool) -> Vec<KeyValue> {
     let ours = serde_json::json!({
         "format": "surgforge-shard",
         "shard_version": crate::VERSION,
         "depth_unit": "mm",
         "position_unit": "mm",
-        "features": frame_features(),
+        "features": frame_features(camera_pose),
     });
     vec![
-        KeyValue::new("huggingface".into(), huggingface_metadata()),
+        KeyValue::new("huggingface".into(), huggingface_metadata(camera_pose)),
         KeyValue::new("surgforge".into(), ours.to_string()),
     ]
 }
 
-fn writer_properties(params: &ShardParams) -> Result<WriterProperties, String> {
+fn writer_properties(params: &ShardParams, camera_pose: bool) -> Result<WriterProperties, String> {
     let level = ZstdLevel::try_new(params.zstd_level).map_err(|e| e.to_string())?;
     let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(level))
         .set_max_row_group_row_count(Some(params.row_group_rows))
         .set_statistics_enabled(EnabledStatistics::Page)
         .set_created_by(format!("surgforge-shard {} (parquet-rs 60)", crate::VERSION))
-        .set_key_value_metadata(Some(key_value_metadata()));
+        .set_key_value_metadata(Some(key_value_metadata(camera_pose)));
     for col in ["observation.image", "observation.depth"] {
         for leaf in ["bytes", "path"] {
             let path = ColumnPath::new(vec![col.to_string(), leaf.to_string()]);
@@ -137,7 +146,7 @@ fn state_list(values: Vec<f32>) -> Result<ArrayRef, String> {
 }
 
 /// One row per frame of `rows` (frame `f` of episode `e`), as an arrow batch.
-fn batch(rows: &[(&ShardEpisode, usize)]) -> Result<RecordBatch, String> {
+fn batch(rows: &[(&ShardEpisode, usize)], camera_pose: bool) -> Result<RecordBatch, String> {
     let col_i64 = |g: &dyn Fn(&ShardEpisode, usize) -> i64| -> ArrayRef {
         Arc::new(Int64Array::from(rows.iter().map(|(e, f)| g(e, *f)).collect::<Vec<_>>()))
     };
@@ -180,21 +189,35 @@ fn batch(rows: &[(&ShardEpisode, usize)]) -> Result<RecordBatch, String> {
     for k in 0..16 {
         cols.push(Arc::new(Float32Array::from(rows.iter().map(|(e, f)| e.input.states[*f][k]).collect::<Vec<_>>())));
     }
-    RecordBatch::try_new(frame_schema(), cols).map_err(|e| e.to_string())
+    if camera_pose {
+        let poses: Vec<Option<&[f64; 7]>> =
+            rows.iter().map(|(e, f)| e.input.camera_poses.as_ref().map(|p| &p[*f])).collect();
+        let values: Vec<f64> = poses.iter().flat_map(|p| p.copied().unwrap_or([0.0; 7])).collect();
+        let valid: Vec<bool> = poses.iter().map(Option::is_some).collect();
+        let nulls = (!valid.iter().all(|&v| v)).then(|| NullBuffer::from(valid));
+        let item = Arc::new(Field::new("item", DataType::Float64, true));
+        cols.push(Arc::new(
+            FixedSizeListArray::try_new(item, 7, Arc::new(Float64Array::from(values)), nulls)
+                .map_err(|e| e.to_string())?,
+        ));
+    }
+    RecordBatch::try_new(frame_schema(camera_pose), cols).map_err(|e| e.to_string())
 }
 
-/// Writes the parquet bytes of a shard holding `episodes` in order to `out`, and returns it.
+/// Writes the parquet bytes of a shard holding `episodes` in order to `out`, and returns it; with
+/// the `observation.camera_pose` column when `camera_pose`.
 pub(crate) fn write_shard<W: Write + Send>(
     episodes: &[ShardEpisode],
     params: &ShardParams,
+    camera_pose: bool,
     out: W,
 ) -> Result<W, String> {
-    let props = writer_properties(params)?;
-    let mut w = ArrowWriter::try_new(out, frame_schema(), Some(props)).map_err(|e| e.to_string())?;
+    let props = writer_properties(params, camera_pose)?;
+    let mut w = ArrowWriter::try_new(out, frame_schema(camera_pose), Some(props)).map_err(|e| e.to_string())?;
     let rows: Vec<(&ShardEpisode, usize)> =
         episodes.iter().flat_map(|e| (0..e.input.frames()).map(move |f| (e, f))).collect();
     for chunk in rows.chunks(params.row_group_rows) {
-        w.write(&batch(chunk)?).map_err(|e| e.to_string())?;
+        w.write(&batch(chunk, camera_pose)?).map_err(|e| e.to_string())?;
     }
     w.into_inner().map_err(|e| e.to_string())
 }

@@ -28,7 +28,7 @@ pub const NAME: &str = "shard";
 /// every shard and MCAP follows.
 /// 4: every shard field is nullable, as Hugging Face `datasets` declares its features (with `not
 /// null` fields it ignored the `huggingface` metadata and gave images as plain dicts); same values.
-pub const VERSION: u32 = 4;
+pub const VERSION: u32 = 5;
 /// The patient stages the dataset is made of.
 pub const EPISODES_FROM: &str = surgforge_demos::NAME;
 pub const SCENE_FROM: &str = surgforge_scene::NAME;

@@ -418,6 +418,7 @@ mod tests {
             actions,
             camera_info: None,
             images: crate::FrameImages::Memory { color_png: Default::default(), depth_png: None },
+            camera_poses: None,
             scene: None,
         }
     }

@@ -81,7 +81,7 @@ fn check_parquet(bytes: Vec<u8>, path: &str, m: &DatasetManifest, pr: &mut Probl
         Ok(b) => b,
         Err(e) => return pr.add(path, format!("not readable as parquet: {e}")),
     };
-    let want = frame_schema();
+    let want = frame_schema(crate::features::has_camera_pose(&m.features));
     let got = builder.schema();
     if got.fields().len() != want.fields().len()
         || got

@@ -179,11 +179,13 @@ fn allocate_ids(sorted: &[(&str, &EpisodeMeta)], prev: Option<&PreviousVersion>)
         .collect()
 }
 
+#[allow(clippy::too_many_arguments)]
 fn shard_patient(
     patient: &str,
     split: &str,
     eps: &[(&EpisodeInput, (i64, i64))],
     params: &ShardParams,
+    camera_pose: bool,
     prev: Option<&PreviousVersion>,
     tmp: &Path,
 ) -> Result<PatientResult> {
@@ -192,8 +194,12 @@ fn shard_patient(
     let hashes: Vec<String> = eps.par_iter().zip(&loaded).map(|((e, _), im)| e.content_hash(im)).collect();
     let version = crate::VERSION.to_le_bytes();
     let pq_params = format!(
-        "{}:{}:{:?}:{}",
-        params.row_group_rows, params.zstd_level, params.image_encoding, params.compress_images
+        "{}:{}:{:?}:{}{}",
+        params.row_group_rows,
+        params.zstd_level,
+        params.image_encoding,
+        params.compress_images,
+        if camera_pose { ":camera_pose" } else { "" }
     );
     let mut parts: Vec<Vec<u8>> = vec![version.to_vec(), pq_params.into_bytes(), patient.into(), split.into()];
     for ((_, (ei, ix)), h) in eps.iter().zip(&hashes) {
@@ -222,7 +228,7 @@ fn shard_patient(
                     split,
                 })
                 .collect();
-            let file = write_shard(&rows, params, ChecksummedFile::create(&dest)?)
+            let file = write_shard(&rows, params, camera_pose, ChecksummedFile::create(&dest)?)
                 .map_err(|reason| ShardError::Parquet { path: dest.clone(), reason })?;
             Ok((file.finish()?, false))
         },
@@ -372,6 +378,8 @@ pub fn write_dataset(
         patients.iter().zip(&metas).filter(|(_, m)| !m.is_empty()).map(|(p, m)| (*p, m.as_slice())).collect();
     let patient_ids: Vec<String> = work.iter().map(|(p, _)| p.patient_id.clone()).collect();
     let splits = assign_splits(&patient_ids, params);
+    // One schema for every shard: the camera pose column when any episode records one.
+    let camera_pose = metas.iter().flatten().any(|m| m.has_camera_pose);
     let prev = read_prev(prev_version_dir);
     let flat: Vec<(&str, &EpisodeMeta)> =
         work.iter().flat_map(|(p, m)| m.iter().map(move |e| (p.patient_id.as_str(), e))).collect();
@@ -400,7 +408,7 @@ pub fn write_dataset(
                 let split = splits.split_of(&p.patient_id).unwrap_or("train");
                 let with_ids: EpisodesWithIds =
                     eps.iter().zip(ids[start..start + meta.len()].iter().copied()).collect();
-                shard_patient(&p.patient_id, split, &with_ids, params, prev.as_ref(), &tmp)
+                shard_patient(&p.patient_id, split, &with_ids, params, camera_pose, prev.as_ref(), &tmp)
             })
             .collect::<Result<_>>()?;
 
@@ -474,7 +482,7 @@ pub fn write_dataset(
             url: info.url.clone(),
             provenance: inputs.provenance.clone(),
             parameters: params.clone(),
-            features: frame_features(),
+            features: frame_features(camera_pose),
             splits,
             stats,
             totals: totals.clone(),

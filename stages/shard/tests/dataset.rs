@@ -136,3 +136,59 @@ fn bad_inputs_are_errors_that_name_them() {
     assert!(matches!(write_dataset(&inputs(vec![]), &bad, None, &tmp.path().join("x")), Err(ShardError::Params(_))));
     assert!(!tmp.path().join("x").exists());
 }
+
+/// Episodes that record the camera pose give every shard an `observation.camera_pose` column (null
+/// for the episodes without); datasets without any keep the schema they had; verify checks either.
+#[test]
+fn camera_poses_become_a_nullable_column_only_where_recorded() {
+    use arrow_array::Array;
+    use arrow_array::cast::AsArray;
+    use arrow_array::types::Float64Type;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    let tmp = tempfile::tempdir().unwrap();
+    let mut eps = synthetic_inputs(2, 2, 4, 8);
+    let pose = |f: usize| [f as f64 + 0.25, -3.5, 120.0, 0.0, 0.0, 0.0, 1.0];
+    eps[0].camera_poses = Some((0..4).map(pose).collect());
+    let a = tmp.path().join("a");
+    write_dataset(&inputs(eps.clone()), &params(), None, &a).unwrap();
+    assert!(verify(&a).is_empty(), "{:?}", verify(&a));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(a.join("dataset.json")).unwrap()).unwrap();
+    let feature = m["features"].as_array().unwrap().iter().find(|f| f["name"] == "observation.camera_pose").unwrap();
+    assert_eq!((feature["dtype"].as_str(), feature["shape"][0].as_u64()), (Some("float64"), Some(7)));
+    for (file, valid) in [("data/train/case_00000.parquet", 4usize), ("data/train/case_00001.parquet", 0)] {
+        let path = ["train", "validation", "test"]
+            .iter()
+            .map(|s| a.join(file.replace("train", s)))
+            .find(|p| p.exists())
+            .unwrap();
+        let reader =
+            ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&path).unwrap()).unwrap().build().unwrap();
+        let (mut got, mut nulls) = (Vec::new(), 0);
+        for b in reader {
+            let b = b.unwrap();
+            let col = b.column_by_name("observation.camera_pose").unwrap().as_fixed_size_list();
+            nulls += col.null_count();
+            let v = col.values().as_primitive::<Float64Type>();
+            for i in 0..col.len() {
+                if col.is_valid(i) {
+                    got.push((0..7).map(|k| v.value(i * 7 + k)).collect::<Vec<_>>());
+                }
+            }
+        }
+        assert_eq!((got.len(), nulls), (valid, 8 - valid), "{file}");
+        for (f, g) in got.iter().enumerate() {
+            assert_eq!(g, &pose(f).to_vec());
+        }
+    }
+    // Without any camera pose: no column, as before.
+    let b = tmp.path().join("b");
+    eps[0].camera_poses = None;
+    write_dataset(&inputs(eps.clone()), &params(), None, &b).unwrap();
+    assert!(verify(&b).is_empty());
+    let text = std::fs::read_to_string(b.join("dataset.json")).unwrap();
+    assert!(!text.contains("camera_pose"));
+    // A camera pose per frame or none.
+    eps[1].camera_poses = Some(vec![pose(0)]);
+    let e = write_dataset(&inputs(eps), &params(), None, &tmp.path().join("c")).unwrap_err().to_string();
+    assert!(e.contains("4 frames but 1 camera poses"), "{e}");
+}

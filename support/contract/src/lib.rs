@@ -16,8 +16,8 @@ pub use camera::{CameraIntrinsics, RegionOfInterest};
 pub use pose::Pose;
 pub use rng::SplitMix64;
 pub use stage::{
-    CommittedStage, DatasetContext, DatasetStage, FileError, Metrics, Patient, PatientResults, Stage, SyntheticDemos,
-    Upstream,
+    ArtefactStage, CommittedStage, DatasetContext, DatasetStage, FileError, Metrics, Patient, PatientResults, Stage,
+    SyntheticDemos, Upstream,
 };
 pub use toml;
 pub use tool_state::{STATE_NAMES, STATE_UNITS, ToolState};

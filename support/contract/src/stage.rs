@@ -1,8 +1,8 @@
 //! The stage contract: what a stage crate gives the pipeline, and what the pipeline hands it.
 //!
 //! A stage is a pure function of its inputs' content and its parameters. Each stage crate's
-//! `src/stage.rs` has one unit struct implementing [`Stage`] (per patient) or [`DatasetStage`] (once
-//! per dataset, after the patients): its `NAME`, its `VERSION` (bumped whenever the same inputs and
+//! `src/stage.rs` has one unit struct implementing [`Stage`] (per patient), [`DatasetStage`] (once
+//! per dataset, after the patients) or [`ArtefactStage`] (over the dataset version, after it): its `NAME`, its `VERSION` (bumped whenever the same inputs and
 //! parameters would give different bytes, with the reason in the crate's README), its `Params` (one
 //! serde struct with `deny_unknown_fields`, defaults and units in the doc comments: what the manifest
 //! holds under `[stages.<NAME>]` and what the key hashes), its `Inputs`, and `run`.
@@ -203,6 +203,28 @@ pub trait DatasetStage: 'static {
     fn inputs(dataset: &DatasetContext, params: &Self::Params) -> Result<Self::Inputs, Self::Error>;
 
     fn run(inputs: &Self::Inputs, params: &Self::Params, out_dir: &Path) -> Result<Metrics, Self::Error>;
+}
+
+/// A stage that runs over a committed dataset version, after the dataset stage: a consumer's
+/// artefact of the dataset (the camera-guidance model of `[stages.guidance]`).
+///
+/// It runs only when the manifest has its table `[stages.<NAME>]`. The runner keys it by its name,
+/// VERSION, parameters and the dataset version's key; runs it only when no committed result has the
+/// key; hands it the dataset version's directory (read-only) and an empty `out_dir`, which becomes
+/// `<out>/<NAME>/<version>/` when it returns `Ok`; and keeps its record beside it.
+pub trait ArtefactStage: 'static {
+    const NAME: &'static str;
+    const VERSION: u32;
+
+    type Params: Serialize + DeserializeOwned;
+    type Error: std::fmt::Display;
+
+    /// Parses and checks `[stages.<NAME>]`.
+    fn params(table: toml::Table) -> Result<Self::Params, String> {
+        table.try_into().map_err(|e: toml::de::Error| e.to_string().trim().to_string())
+    }
+
+    fn run(dataset_dir: &Path, params: &Self::Params, out_dir: &Path) -> Result<Metrics, Self::Error>;
 }
 
 /// A stage failure that names the file and what is wrong with it, for stages whose own error types

@@ -84,6 +84,41 @@ pub struct FileInformation {
 }
 
 impl Rosbag2Metadata {
+    /// The metadata of a bag of one uncompressed-container MCAP file (`file_name`, CDR) holding
+    /// `topics` (name, ROS 2 type, message count) in this order, from `start_ns` to `end_ns`, as
+    /// rosbag2 (format version 9) writes it.
+    pub fn single_mcap(file_name: &str, topics: &[(&str, &str, u64)], start_ns: i64, end_ns: i64) -> Rosbag2Metadata {
+        let total: u64 = topics.iter().map(|t| t.2).sum();
+        let duration = Nanoseconds { nanoseconds: end_ns - start_ns };
+        let starting_time = NanosecondsSinceEpoch { nanoseconds_since_epoch: start_ns };
+        Rosbag2Metadata {
+            version: 9,
+            storage_identifier: "mcap".into(),
+            duration,
+            starting_time,
+            message_count: total,
+            topics_with_message_count: topics
+                .iter()
+                .map(|(topic, ty, count)| TopicWithCount {
+                    topic_metadata: TopicMetadata {
+                        name: topic.to_string(),
+                        type_name: ty.to_string(),
+                        serialization_format: "cdr".into(),
+                        offered_qos_profiles: serde_norway::Value::Sequence(Vec::new()),
+                        type_description_hash: String::new(),
+                    },
+                    message_count: *count,
+                })
+                .collect(),
+            compression_format: String::new(),
+            compression_mode: String::new(),
+            relative_file_paths: vec![file_name.to_string()],
+            files: vec![FileInformation { path: file_name.to_string(), starting_time, duration, message_count: total }],
+            custom_data: None,
+            ros_distro: String::new(),
+        }
+    }
+
     /// The text of `metadata.yaml`.
     pub fn to_yaml(&self) -> String {
         let doc = Rosbag2Document { rosbag2_bagfile_information: self.clone() };

@@ -56,6 +56,7 @@ pub fn peer_frames(n: usize, patients: usize) -> Option<Vec<EpisodeInput>> {
                     depth_png: Some(Arc::new(dep[r].to_vec())),
                 },
                 scene: None,
+                camera_poses: None,
             });
         }
     }
