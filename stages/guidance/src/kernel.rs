@@ -174,8 +174,39 @@ fn block_normalise(k: usize, lp: &mut [f64]) -> [f64; LANES] {
     ll
 }
 
-/// One chunk of blocks, sequentially.
+/// One chunk of blocks, sequentially: compiled for AVX2 as well where the CPU has it (256-bit lanes;
+/// the same IEEE operations in the same order, so the same bits: no FMA is enabled, and Rust never
+/// contracts `a * b + c` on its own).
 fn chunk_pass(m: &Prepared, data: &Blocked, blocks: std::ops::Range<usize>, with_stats: bool) -> PassResult {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU supports AVX2 (checked at run time just above).
+        return unsafe { chunk_pass_avx2(m, data, blocks, with_stats) };
+    }
+    chunk_pass_generic(m, data, blocks, with_stats)
+}
+
+/// Whether the AVX2 build of the pass runs: the CPU has AVX2 and `SURGFORGE_NO_AVX2` is unset (for
+/// comparing the two).
+#[cfg(target_arch = "x86_64")]
+fn use_avx2() -> bool {
+    static USE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *USE.get_or_init(|| std::is_x86_feature_detected!("avx2") && std::env::var_os("SURGFORGE_NO_AVX2").is_none())
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn chunk_pass_avx2(
+    m: &Prepared,
+    data: &Blocked,
+    blocks: std::ops::Range<usize>,
+    with_stats: bool,
+) -> PassResult {
+    chunk_pass_generic(m, data, blocks, with_stats)
+}
+
+#[inline(always)]
+fn chunk_pass_generic(m: &Prepared, data: &Blocked, blocks: std::ops::Range<usize>, with_stats: bool) -> PassResult {
     let d = m.d;
     let sl = stats_len(d);
     let mut lp = vec![0.0; m.k * LANES];
@@ -279,6 +310,42 @@ mod tests {
         assert!(worst < 4e-16, "worst relative error {worst}");
         assert_eq!(exp_nonpositive(-800.0), 0.0);
         assert_eq!(exp_nonpositive(0.0), 1.0);
+    }
+
+    /// The AVX2 build of the pass gives the generic build's bits (where the CPU has AVX2).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_pass_is_bit_identical_to_the_generic_one() {
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here: nothing to compare");
+            return;
+        }
+        let (d, k, n) = (9, 5, 3 * CHUNK_BLOCKS * LANES / 2 + 5);
+        let mut rng = surgforge_contract::SplitMix64(7);
+        let samples: Vec<f64> = (0..n * d).map(|_| rng.uniform() * 200.0 - 100.0).collect();
+        let data = Blocked::new(&samples, d, &[0.0; 9]);
+        // A valid precision factor: upper triangular with a positive diagonal.
+        let mut u = vec![0.0; k * d * d];
+        for c in 0..k {
+            for i in 0..d {
+                for j in i..d {
+                    u[c * d * d + i * d + j] =
+                        if i == j { 0.02 + 0.01 * rng.uniform() } else { 0.004 * (rng.uniform() - 0.5) };
+                }
+            }
+        }
+        let b: Vec<f64> = (0..k * d).map(|_| rng.uniform() - 0.5).collect();
+        let c: Vec<f64> = (0..k).map(|_| -20.0 - rng.uniform()).collect();
+        let m = Prepared { d, k, u, b, c };
+        let blocks = 0..data.n_blocks().min(CHUNK_BLOCKS);
+        let generic = chunk_pass_generic(&m, &data, blocks.clone(), true);
+        // SAFETY: AVX2 is there (checked above).
+        let avx2 = unsafe { chunk_pass_avx2(&m, &data, blocks, true) };
+        assert_eq!(generic.log_likelihood_sum.to_bits(), avx2.log_likelihood_sum.to_bits());
+        assert_eq!(
+            generic.stats.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            avx2.stats.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
     }
 
     #[test]
