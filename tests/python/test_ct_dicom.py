@@ -201,3 +201,80 @@ def test_skipped_files_are_counted(ct_inspect, tmp_path):
     report = ours(ct_inspect, tmp_path / "s", tmp_path / "o.nii")
     assert report["skipped_files"] == 1 and len(report["series"]) == 1
     assert pydicom.dcmread(sorted((tmp_path / "s").glob("IM*"))[0]).Modality == "CT"
+
+
+def write_bare(path, vol, k, uid, implicit=True, position=True, orientation=True, spacing=(0.7, 0.8, 2.5)):
+    """One CT slice as old scanners and archives write it: no 128-byte preamble, no "DICM", no file
+    meta group, just the data set (implicit VR little endian unless `implicit` is False)."""
+    from pydicom.dataset import Dataset
+
+    ds = Dataset()
+    ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.2"
+    ds.SOPInstanceUID = generate_uid()
+    ds.Modality = "CT"
+    ds.SeriesInstanceUID = uid
+    ds.InstanceNumber = k + 1
+    if position:
+        ds.ImagePositionPatient = [-30.0, 12.5, -40.0 + spacing[2] * k]
+    if orientation:
+        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
+    ds.PixelSpacing = [spacing[1], spacing[0]]
+    ds.SliceThickness = spacing[2]
+    ds.RescaleSlope, ds.RescaleIntercept = 1, -1024
+    nx, ny, _ = vol.shape
+    ds.Rows, ds.Columns = ny, nx
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 1
+    ds.PixelData = np.ascontiguousarray(vol[:, :, k].T.astype("<i2")).tobytes()
+    ds.save_as(path, implicit_vr=implicit, little_endian=True, enforce_file_format=False)
+    head = path.read_bytes()[:132]
+    assert head[128:132] != b"DICM" and head[:2] == b"\x08\x00"  # really bare
+
+
+@needs_dcm2niix
+@pytest.mark.parametrize("implicit", [True, False])
+def test_bare_data_sets_without_preamble_or_meta_match_dcm2niix(ct_inspect, tmp_path, implicit):
+    vol = known_volume((20, 16, 6))
+    uid = generate_uid()
+    (tmp_path / "old").mkdir()
+    for k in [3, 0, 5, 1, 4, 2]:
+        write_bare(tmp_path / "old" / f"slice{k}", vol, k, uid, implicit=implicit)
+    report = ours(ct_inspect, tmp_path / "old", tmp_path / "ours.nii")
+    assert report["shape"] == [20, 16, 6]
+    syntax = "implicit" if implicit else "explicit"
+    assert report["assumptions"] == [f"6 of 6 files have no preamble and no file meta group: read as {syntax} VR little endian"]
+    got = nib.load(str(tmp_path / "ours.nii"))
+    np.testing.assert_array_equal(np.asanyarray(got.dataobj), vol.astype(np.int32) - 1024)
+    assert_same_world(tmp_path / "ours.nii", dcm2niix(tmp_path / "old", tmp_path / "d2n"))
+
+
+@needs_dcm2niix
+def test_one_slice_without_position_or_orientation_is_placed_as_dcm2niix_places_it(ct_inspect, tmp_path):
+    vol = known_volume((20, 16, 1))
+    (tmp_path / "one").mkdir()
+    write_bare(tmp_path / "one" / "ankle.dcm", vol, 0, generate_uid(), position=False, orientation=False)
+    report = ours(ct_inspect, tmp_path / "one", tmp_path / "ours.nii")
+    said = " | ".join(report["assumptions"])
+    assert "no ImagePositionPatient: the slice's centre is assumed at (0, 0, 0) mm" in said, said
+    assert "no ImageOrientationPatient: axial slices assumed" in said and "SliceThickness" in said, said
+    a, a_aff = canonical(tmp_path / "ours.nii")
+    b, b_aff = canonical(dcm2niix(tmp_path / "one", tmp_path / "d2n"))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(a_aff, b_aff, atol=1e-4)
+
+
+def test_slices_without_positions_are_named_or_skipped(ct_inspect, tmp_path):
+    vol = known_volume((8, 6, 3))
+    uid = generate_uid()
+    (tmp_path / "none").mkdir()
+    for k in range(3):
+        write_bare(tmp_path / "none" / f"s{k}", vol, k, uid, position=False)
+    assert "3 image slices and none has ImagePositionPatient: they cannot be ordered" in failure(ct_inspect, tmp_path / "none")
+    # Beside a positioned series (a scout or a screen capture without geometry): skipped and counted.
+    write_series(tmp_path / "mixed", vol, np.eye(3), (1, 1, 2), (0, 0, 0))
+    write_bare(tmp_path / "mixed" / "capture", vol, 0, generate_uid(), position=False)
+    report = ours(ct_inspect, tmp_path / "mixed", tmp_path / "m.nii")
+    assert report["skipped_files"] == 1 and report["assumptions"] == []

@@ -13,10 +13,17 @@
 //! - Pixel values get each slice's RescaleSlope/RescaleIntercept, rounded to i16 like the NIfTI reader.
 //! - DICOM's patient coordinates are LPS; the affine is converted to RAS by negating its first two rows.
 //!   Voxel `(i, j, k)` is column `i`, row `j` of the `k`-th slice along the normal.
+//! - Old files are read too, and what was assumed is listed in [`DicomReport::assumptions`]: a file
+//!   without the 128-byte preamble and the file meta group (a bare data set, as old scanners and some
+//!   archives write them) is read as implicit VR little endian, or explicit VR little endian when its
+//!   first element says so; a folder whose only image is one slice without ImagePositionPatient
+//!   (or ImageOrientationPatient) is centred on the origin (and axial), as dcm2niix places it with a
+//!   warning. Several slices without positions cannot be ordered and are an error; where other
+//!   slices have positions, those without are skipped.
 
 use crate::value_stats::ValueStats;
 use crate::volume::{Affine, IDENTITY, Volume};
-use dicom_object::{OpenFileOptions, Tag};
+use dicom_object::{DefaultDicomObject, FileMetaTableBuilder, InMemDicomObject, OpenFileOptions, Tag};
 use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -88,6 +95,8 @@ pub struct DicomReport {
     pub skipped_files: usize,
     /// Every series in the folder, the chosen one included.
     pub series: Vec<SeriesSummary>,
+    /// What the files did not say and the reader assumed (empty for complete modern files).
+    pub assumptions: Vec<String>,
 }
 
 /// A series read into a volume.
@@ -115,6 +124,11 @@ struct SliceInfo {
     thickness: Option<f64>,
     spacing_between: Option<f64>,
     gantry_tilt: Option<f64>,
+    /// The file has no file meta group: the transfer syntax it was read with.
+    bare: Option<&'static str>,
+    /// No ImagePositionPatient (origin assumed) / no ImageOrientationPatient (axial assumed).
+    no_position: bool,
+    no_orientation: bool,
 }
 
 /// Lists the series in `dir`.
@@ -207,8 +221,42 @@ fn read_chosen(dir: &Path, uid: Option<&str>) -> Result<DicomVolume, DicomError>
         hu: ValueStats::of(volume.data.iter().map(|&v| v as f64)),
         skipped_files: skipped,
         series,
+        assumptions: assumptions(&members),
     };
     Ok(DicomVolume { volume, series_uid: uid, report })
+}
+
+/// What the series' files left unsaid, as the report's lines.
+fn assumptions(members: &[SliceInfo]) -> Vec<String> {
+    let mut out = Vec::new();
+    let bare = members.iter().filter_map(|s| s.bare).collect::<Vec<_>>();
+    if let Some(ts) = bare.first() {
+        out.push(format!(
+            "{} of {} files have no preamble and no file meta group: read as {ts}",
+            bare.len(),
+            members.len()
+        ));
+    }
+    if members.iter().any(|s| s.no_position) {
+        out.push(
+            "no ImagePositionPatient: the slice's centre is assumed at (0, 0, 0) mm, as dcm2niix places it".into(),
+        );
+    }
+    if members.iter().any(|s| s.no_orientation) {
+        out.push("no ImageOrientationPatient: axial slices assumed (1\\0\\0\\0\\1\\0)".into());
+    }
+    if members.len() == 1 && members[0].no_position {
+        let s = &members[0];
+        let source = if s.spacing_between.is_some() {
+            "SpacingBetweenSlices"
+        } else if s.thickness.is_some() {
+            "SliceThickness"
+        } else {
+            "neither SliceThickness nor SpacingBetweenSlices: 1 mm assumed"
+        };
+        out.push(format!("one slice: its thickness from {source}"));
+    }
+    out
 }
 
 fn hu_of(v: f64) -> i16 {
@@ -224,8 +272,10 @@ fn scan(dir: &Path) -> Result<(Vec<SliceInfo>, usize), DicomError> {
     let mut slices = Vec::new();
     let mut skipped = 0;
     let mut first_problem: Option<String> = None;
+    let mut unpositioned = Vec::new();
     for p in paths {
         match slice_info(&p) {
+            Ok(Some(s)) if s.no_position => unpositioned.push(s),
             Ok(Some(s)) => slices.push(s),
             Ok(None) => skipped += 1,
             Err(problem) => {
@@ -233,6 +283,23 @@ fn scan(dir: &Path) -> Result<(Vec<SliceInfo>, usize), DicomError> {
                 first_problem.get_or_insert_with(|| format!("{}: {problem}", p.display()));
             }
         }
+    }
+    if slices.is_empty() {
+        match unpositioned.len() {
+            0 => {}
+            1 => return Ok((unpositioned, skipped)),
+            n => {
+                return Err(DicomError::new(
+                    dir,
+                    format!(
+                        "{n} image slices and none has ImagePositionPatient: they cannot be ordered into a volume (first: {})",
+                        unpositioned[0].path.display()
+                    ),
+                ));
+            }
+        }
+    } else {
+        skipped += unpositioned.len();
     }
     if slices.is_empty() {
         let why = first_problem.map(|p| format!(" (first problem: {p})")).unwrap_or_default();
@@ -244,17 +311,20 @@ fn scan(dir: &Path) -> Result<(Vec<SliceInfo>, usize), DicomError> {
 /// The geometry of one file; `Ok(None)` for a DICOM file that is not an image slice (no pixel data
 /// geometry, e.g. a DICOMDIR or a report), `Err` for a file that is not DICOM or is malformed.
 fn slice_info(path: &Path) -> Result<Option<SliceInfo>, String> {
-    let obj = OpenFileOptions::new().read_until(PIXEL_DATA).open_file(path).map_err(|e| format!("not DICOM: {e}"))?;
+    let (obj, bare) = open(path, true)?;
     let text = |tag: Tag| obj.get(tag).and_then(|e| e.to_str().ok()).map(|s| s.trim().to_string()).unwrap_or_default();
     let floats = |tag: Tag| obj.get(tag).and_then(|e| e.to_multi_float64().ok());
     let float = |tag: Tag| obj.get(tag).and_then(|e| e.to_float64().ok());
     let int = |tag: Tag| obj.get(tag).and_then(|e| e.to_int::<i64>().ok());
-    let (Some(position), Some(orientation), Some(rows), Some(columns)) =
-        (floats(IMAGE_POSITION), floats(IMAGE_ORIENTATION), int(ROWS), int(COLUMNS))
-    else {
+    let (Some(rows), Some(columns)) = (int(ROWS), int(COLUMNS)) else {
         return Ok(None);
     };
     let bad = |what: &str| Err(format!("{what} is malformed"));
+    let (no_position, no_orientation) = (obj.get(IMAGE_POSITION).is_none(), obj.get(IMAGE_ORIENTATION).is_none());
+    let orientation = if no_orientation { Some(vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0]) } else { floats(IMAGE_ORIENTATION) };
+    let Some(orientation) = orientation else { return bad("ImageOrientationPatient") };
+    let position = if no_position { Some(vec![0.0; 3]) } else { floats(IMAGE_POSITION) };
+    let Some(mut position) = position else { return bad("ImagePositionPatient") };
     if position.len() != 3 {
         return bad("ImagePositionPatient");
     }
@@ -275,6 +345,11 @@ fn slice_info(path: &Path) -> Result<Option<SliceInfo>, String> {
         Some(_) => return bad("PixelSpacing"),
         None => [1.0, 1.0],
     };
+    if no_position {
+        // The slice's centre at the origin, as dcm2niix places such a slice.
+        let half = [(columns - 1) as f64 / 2.0 * pixel_spacing[1], (rows - 1) as f64 / 2.0 * pixel_spacing[0]];
+        position = (0..3).map(|d| -(half[0] * orientation[d] + half[1] * orientation[3 + d])).collect();
+    }
     Ok(Some(SliceInfo {
         path: path.to_path_buf(),
         series_uid: text(SERIES_INSTANCE_UID),
@@ -288,7 +363,63 @@ fn slice_info(path: &Path) -> Result<Option<SliceInfo>, String> {
         thickness: float(SLICE_THICKNESS).filter(|v| *v > 0.0),
         spacing_between: float(SPACING_BETWEEN_SLICES).filter(|v| *v > 0.0),
         gantry_tilt: float(GANTRY_TILT),
+        bare,
+        no_position,
+        no_orientation,
     }))
+}
+
+/// Opens a DICOM file: a Part 10 file (preamble, "DICM", file meta group), or else a bare data set
+/// (no preamble, no meta) whose first element is a plausible tag, read as implicit VR little endian
+/// or, when its first element carries a VR, explicit VR little endian. Returns the transfer syntax
+/// assumed for a bare data set. `header` stops before the pixel data (Part 10 files only).
+fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'static str>), String> {
+    let options = if header { OpenFileOptions::new().read_until(PIXEL_DATA) } else { OpenFileOptions::new() };
+    let part10 = match options.open_file(path) {
+        Ok(obj) => return Ok((obj, None)),
+        Err(e) => e,
+    };
+    let not_dicom = || format!("not DICOM: {part10}");
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    let Some(ts) = bare_transfer_syntax(&bytes) else { return Err(not_dicom()) };
+    let (uid, name) = ts;
+    let syntax = if uid == IMPLICIT_VR_LE {
+        dicom_transfer_syntax_registry::entries::IMPLICIT_VR_LITTLE_ENDIAN.erased()
+    } else {
+        dicom_transfer_syntax_registry::entries::EXPLICIT_VR_LITTLE_ENDIAN.erased()
+    };
+    let obj = InMemDicomObject::read_dataset_with_ts(&bytes[..], &syntax).map_err(|_| not_dicom())?;
+    if obj.get(ROWS).is_none() && obj.get(SERIES_INSTANCE_UID).is_none() && obj.get(MODALITY).is_none() {
+        return Err(not_dicom());
+    }
+    // The meta table's SOP UIDs come from the data set where it has them.
+    let meta = FileMetaTableBuilder::new()
+        .transfer_syntax(uid)
+        .media_storage_sop_class_uid("1.2.840.10008.5.1.4.1.1.2")
+        .media_storage_sop_instance_uid("2.25.0");
+    let obj = obj.with_meta(meta).map_err(|e| format!("a bare DICOM data set whose meta cannot be made: {e}"))?;
+    Ok((obj, Some(name)))
+}
+
+const IMPLICIT_VR_LE: &str = "1.2.840.10008.1.2";
+const EXPLICIT_VR_LE: &str = "1.2.840.10008.1.2.1";
+
+/// The transfer syntax of a bare data set, judged from its first element: an even group at most
+/// 0x0008 (the identifying group every image starts with, or the command/meta groups before it), and
+/// either a VR (two upper-case letters, explicit) or a 4-byte length that fits the file (implicit).
+fn bare_transfer_syntax(bytes: &[u8]) -> Option<(&'static str, &'static str)> {
+    if bytes.len() < 8 {
+        return None;
+    }
+    let group = u16::from_le_bytes([bytes[0], bytes[1]]);
+    if group % 2 != 0 || group > 0x0008 {
+        return None;
+    }
+    if bytes[4].is_ascii_uppercase() && bytes[5].is_ascii_uppercase() {
+        return Some((EXPLICIT_VR_LE, "explicit VR little endian"));
+    }
+    let length = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as usize;
+    (length <= bytes.len() - 8).then_some((IMPLICIT_VR_LE, "implicit VR little endian"))
 }
 
 struct Geometry {
@@ -438,7 +569,7 @@ fn first_pos(slices: &[SliceInfo]) -> [f64; 3] {
 /// The stored pixel values of one slice (row-major: column index fastest) and its rescale.
 fn read_pixels(s: &SliceInfo) -> Result<(Vec<f64>, (f64, f64)), DicomError> {
     let err = |what: String| DicomError::new(&s.path, what);
-    let obj = OpenFileOptions::new().open_file(&s.path).map_err(|e| err(format!("cannot read: {e}")))?;
+    let (obj, _) = open(&s.path, false).map_err(|e| err(format!("cannot read: {e}")))?;
     let float = |tag: Tag| obj.get(tag).and_then(|e| e.to_float64().ok());
     let slope = float(RESCALE_SLOPE).filter(|v| v.is_finite() && *v != 0.0).unwrap_or(1.0);
     let inter = float(RESCALE_INTERCEPT).filter(|v| v.is_finite()).unwrap_or(0.0);
@@ -470,6 +601,9 @@ mod tests {
             thickness: Some(2.0),
             spacing_between: None,
             gantry_tilt: None,
+            bare: None,
+            no_position: false,
+            no_orientation: false,
         }
     }
 

@@ -113,12 +113,18 @@ pub fn read_label_map(path: &Path) -> Result<crate::LabelMap, CtError> {
 
 /// Reads a patient's CT as HU: a NIfTI file, or a folder of DICOM slices.
 pub fn read_ct(path: &Path) -> Result<Volume<i16>, CtError> {
+    read_ct_noting(path).map(|(volume, _)| volume)
+}
+
+/// [`read_ct`], and what the reader had to assume (old DICOM files: see [`crate::dicom`]).
+pub fn read_ct_noting(path: &Path) -> Result<(Volume<i16>, Vec<String>), CtError> {
     if path.is_dir() {
         // A DICOM series: already HU on a RAS+ world affine (LPS converted by the reader).
-        Ok(crate::dicom::read_series(path).map_err(|e| CtError { file: e.path, problem: e.problem })?.volume)
+        let series = crate::dicom::read_series(path).map_err(|e| CtError { file: e.path, problem: e.problem })?;
+        Ok((series.volume, series.report.assumptions))
     } else {
         // Straight to HU: peak memory stays near the decoded volume's size.
-        nifti::read_hu(path).map_err(|e| CtError { file: e.path, problem: e.problem })
+        Ok((nifti::read_hu(path).map_err(|e| CtError { file: e.path, problem: e.problem })?, Vec::new()))
     }
 }
 
@@ -126,7 +132,7 @@ pub fn read_ct(path: &Path) -> Result<Volume<i16>, CtError> {
 /// `out_dir`. Returns the record's metrics.
 pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde_json::Value, CtError> {
     let nifti_err = |e: nifti::NiftiError| CtError { file: e.path, problem: e.problem };
-    let source = read_ct(&inputs.ct)?;
+    let (source, assumptions) = read_ct_noting(&inputs.ct)?;
     let labels = match inputs.labels.as_deref() {
         Some(path) => {
             let lab = nifti::read(path).map_err(nifti_err)?.to_labels().map_err(err(path))?;
@@ -173,7 +179,7 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
         label_metrics = label_stats(lab, &inputs.label_names);
     }
     let (lo, hi) = ct.data.iter().fold((i16::MAX, i16::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
-    Ok(serde_json::json!({
+    let mut metrics = serde_json::json!({
         "source_shape": source.dims,
         "source_orientation": axcodes(&source.affine),
         "source_affine": source.affine,
@@ -185,7 +191,12 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
         "resampled": params.spacing.is_some(),
         "hu_range": [lo, hi],
         "labels": label_metrics,
-    }))
+    });
+    // Only where something was assumed, so records of complete files keep their bytes.
+    if !assumptions.is_empty() {
+        metrics["source_assumptions"] = serde_json::json!(assumptions);
+    }
+    Ok(metrics)
 }
 
 /// Per label value: its organ name (if the manifest names it), voxel count and volume in mL.
@@ -277,5 +288,63 @@ mod tests {
             .unwrap();
         assert_eq!(m["shape"], serde_json::json!([20, 16, 16]));
         assert_eq!(m["hu_range"], serde_json::json!([-200, 300]));
+    }
+
+    /// An implicit VR little endian data set with no preamble and no file meta group, and without
+    /// ImagePositionPatient or ImageOrientationPatient: how old scanners wrote a single CT slice.
+    fn bare_slice(columns: u16, rows: u16) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut element = |group: u16, elem: u16, value: &[u8]| {
+            let mut v = value.to_vec();
+            if v.len() % 2 == 1 {
+                v.push(b' ');
+            }
+            out.extend_from_slice(&group.to_le_bytes());
+            out.extend_from_slice(&elem.to_le_bytes());
+            out.extend_from_slice(&(v.len() as u32).to_le_bytes());
+            out.extend_from_slice(&v);
+        };
+        element(0x0008, 0x0016, b"1.2.840.10008.5.1.4.1.1.2\0");
+        element(0x0008, 0x0060, b"CT");
+        element(0x0018, 0x0050, b"2.5");
+        element(0x0020, 0x000E, b"1.2.3.4\0");
+        element(0x0028, 0x0002, &1u16.to_le_bytes());
+        element(0x0028, 0x0004, b"MONOCHROME2");
+        element(0x0028, 0x0010, &rows.to_le_bytes());
+        element(0x0028, 0x0011, &columns.to_le_bytes());
+        element(0x0028, 0x0030, b"0.8\\0.7");
+        element(0x0028, 0x0100, &16u16.to_le_bytes());
+        element(0x0028, 0x0101, &16u16.to_le_bytes());
+        element(0x0028, 0x0102, &15u16.to_le_bytes());
+        element(0x0028, 0x0103, &1u16.to_le_bytes());
+        element(0x0028, 0x1052, b"-1024");
+        element(0x0028, 0x1053, b"1");
+        let pixels: Vec<u8> = (0..columns as i16 * rows as i16).flat_map(|v| (v * 10).to_le_bytes()).collect();
+        element(0x7FE0, 0x0010, &pixels);
+        out
+    }
+
+    #[test]
+    fn an_old_bare_slice_is_read_and_the_record_says_what_was_assumed() {
+        let dir = tempfile::tempdir().unwrap();
+        let series = dir.path().join("dicom");
+        std::fs::create_dir(&series).unwrap();
+        std::fs::write(series.join("IM0"), bare_slice(8, 6)).unwrap();
+        let out = dir.path().join("out");
+        std::fs::create_dir(&out).unwrap();
+        let m = run(&CtInputs { ct: series, labels: None, label_names: names() }, &CtParams::default(), &out).unwrap();
+        assert_eq!(m["source_shape"], serde_json::json!([8, 6, 1]));
+        assert_eq!(m["hu_range"], serde_json::json!([-1024, -1024 + 470]));
+        let said: Vec<String> = serde_json::from_value(m["source_assumptions"].clone()).unwrap();
+        assert_eq!(said.len(), 4, "{said:?}");
+        assert!(said[0].contains("no preamble and no file meta group: read as implicit VR little endian"), "{said:?}");
+        assert!(said[1].contains("no ImagePositionPatient"), "{said:?}");
+        // The slice's centre at the origin: voxel (0, 0) at (-3.5 × 0.7, -2.5 × 0.8) mm in LPS.
+        let affine: Affine = serde_json::from_value(m["source_affine"].clone()).unwrap();
+        assert!((affine[0][3] - 2.45).abs() < 1e-9 && (affine[1][3] - 2.0).abs() < 1e-9, "{affine:?}");
+        // Complete modern files keep their records' bytes: no such key.
+        let (c, _, _) = write_phantom(dir.path());
+        let m = run(&CtInputs { ct: c, labels: None, label_names: names() }, &CtParams::default(), &out).unwrap();
+        assert!(m.get("source_assumptions").is_none());
     }
 }
