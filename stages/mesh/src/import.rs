@@ -1,4 +1,4 @@
-//! Mesh files back into a [`Mesh`]: binary little-endian (and big-endian) or ASCII PLY, binary STL,
+//! Mesh files back into a [`Mesh`]: binary little-endian (and big-endian) or ASCII PLY, binary or ASCII STL,
 //! Wavefront OBJ and GLB, plus [`inspect_mesh`], the summary behind `pipeline inspect FILE --json`.
 //!
 //! The decoders are pure functions over bytes ([`decode`]); [`read_mesh`] only reads the file and
@@ -9,13 +9,15 @@
 //! What comes back, per format:
 //! - PLY: every vertex of the `vertex` element (x y z, any scalar type), the `face` element's
 //!   `vertex_indices` (or `vertex_index`) lists, polygons triangulated as fans;
-//! - STL: identical corners (bit-identical float32 positions, −0 = +0) welded into one vertex, in
-//!   order of first appearance; ASCII STL is refused with its own message;
+//! - STL: binary, or ASCII with one or several `solid`s (keywords in any case); identical corners
+//!   (bit-identical positions, −0 = +0) welded into one vertex, in order of first appearance;
 //! - OBJ: `v` and `f` (indices `a`, `a/b`, `a//c`, `a/b/c`, 1-based or negative), polygons as fans;
 //!   all other statements are skipped;
 //! - GLB: every triangle primitive of every mesh (POSITION float32 VEC3 and u8/u16/u32 indices, or
 //!   none) from the embedded BIN chunk, metres turned back into millimetres; node transforms are not
 //!   applied (our exporter writes none).
+//!
+//! Text marked with a byte-order mark (UTF-16 LE/BE, UTF-8) is read as the same text unmarked.
 //!
 //! Positions must be finite and indices must name a vertex; a mesh may still be open or
 //! non-manifold, which [`inspect_mesh`] reports.
@@ -60,11 +62,45 @@ pub fn detect_format(path: &Path, bytes: &[u8]) -> Option<MeshFormat> {
     if let Some(f) = MeshFormat::from_path(path) {
         return Some(f);
     }
-    stl::is_binary_stl(bytes).then_some(MeshFormat::Stl)
+    (stl::is_binary_stl(bytes) || stl::is_ascii_stl(bytes)).then_some(MeshFormat::Stl)
 }
 
 /// Decodes `bytes` as `format` (pure; see the module documentation for what each format gives).
+/// Text that starts with a byte-order mark is UTF-16 (little or big endian) or UTF-8, as Windows
+/// tools write it, and is read as the same text without the mark.
 pub fn decode(bytes: &[u8], format: MeshFormat) -> Result<Mesh, DecodeError> {
+    decode_unmarked(&unicode_text(bytes)?, format)
+}
+
+/// The bytes as UTF-8 without a byte-order mark: UTF-16 LE/BE (marked) transcoded, a UTF-8 mark
+/// dropped; anything else (binary formats included) unchanged.
+fn unicode_text(bytes: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>, DecodeError> {
+    use std::borrow::Cow;
+    let units = |big: bool| {
+        let body = &bytes[2..];
+        if body.len() % 2 != 0 {
+            return Err(DecodeError::Truncated(format!("UTF-16 text of {} bytes (an odd count)", bytes.len())));
+        }
+        let it = body
+            .chunks_exact(2)
+            .map(|c| if big { u16::from_be_bytes([c[0], c[1]]) } else { u16::from_le_bytes([c[0], c[1]]) });
+        let mut text = String::with_capacity(body.len() / 2);
+        for (i, c) in char::decode_utf16(it).enumerate() {
+            text.push(c.map_err(|_| DecodeError::Malformed(format!("invalid UTF-16 at code unit {}", i + 1)))?);
+        }
+        Ok(Cow::Owned(text.into_bytes()))
+    };
+    match bytes {
+        // A binary STL's 80-byte header is free: one may start with a mark's bytes.
+        _ if stl::is_binary_stl(bytes) => Ok(Cow::Borrowed(bytes)),
+        [0xFF, 0xFE, ..] => units(false),
+        [0xFE, 0xFF, ..] => units(true),
+        [0xEF, 0xBB, 0xBF, rest @ ..] => Ok(Cow::Borrowed(rest)),
+        _ => Ok(Cow::Borrowed(bytes)),
+    }
+}
+
+fn decode_unmarked(bytes: &[u8], format: MeshFormat) -> Result<Mesh, DecodeError> {
     let mesh = match format {
         MeshFormat::Ply => ply::decode_ply(bytes)?,
         MeshFormat::Stl => stl::decode_stl(bytes)?,
@@ -81,10 +117,12 @@ pub fn read_mesh(path: &Path) -> Result<Mesh, MeshError> {
 }
 
 fn read_with_format(path: &Path) -> Result<(Mesh, MeshFormat), MeshError> {
-    let bytes = std::fs::read(path).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })?;
+    let raw = std::fs::read(path).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })?;
+    let decode_err = |format, source| MeshError::Decode { path: path.to_path_buf(), format, source };
+    let fallback = MeshFormat::from_path(path).unwrap_or(MeshFormat::Obj);
+    let bytes = unicode_text(&raw).map_err(|e| decode_err(fallback, e))?;
     let format = detect_format(path, &bytes).ok_or_else(|| MeshError::UnknownFormat { path: path.to_path_buf() })?;
-    let mesh =
-        decode(&bytes, format).map_err(|source| MeshError::Decode { path: path.to_path_buf(), format, source })?;
+    let mesh = decode_unmarked(&bytes, format).map_err(|e| decode_err(format, e))?;
     Ok((mesh, format))
 }
 
@@ -275,6 +313,49 @@ mod tests {
         assert_eq!(m.triangles, vec![[0, 1, 2], [0, 2, 3], [0, 1, 2], [0, 2, 3], [0, 1, 2]]);
     }
 
+    /// A tetrahedron as CAD tools write ASCII STL: `solid`s named, indented, one in upper case.
+    fn ascii_stl_solids() -> String {
+        let facet = |n: &str, a: [&str; 3]| {
+            format!(
+                "  facet normal {n}\n    outer loop\n      vertex {}\n      vertex {}\n      vertex {}\n    endloop\n  endfacet\n",
+                a[0], a[1], a[2]
+            )
+        };
+        let (o, x, y, z) = ("0 0 0", "1e1 0 0", "0 +10. 0", "-0 .0 10.0");
+        let first =
+            format!("solid part one\n{}{}endsolid part one\n", facet("0 0 -1", [o, y, x]), facet("0 -1 0", [o, x, z]));
+        let second = facet("0 0 1", [o, z, y]).to_uppercase() + &facet("1 1 1", [x, y, z]).to_uppercase();
+        format!("{first}SOLID Part2\n{second}ENDSOLID Part2\n")
+    }
+
+    #[test]
+    fn ascii_stl_with_several_solids_welds_into_one_mesh() {
+        let m = decode(ascii_stl_solids().as_bytes(), MeshFormat::Stl).expect("ASCII STL");
+        assert_eq!(m.vertices, vec![[0.0, 0.0, 0.0], [0.0, 10.0, 0.0], [10.0, 0.0, 0.0], [0.0, 0.0, 10.0]]);
+        assert_eq!(m.triangles, vec![[0, 1, 2], [0, 2, 3], [0, 3, 1], [2, 1, 3]]);
+        assert!(topology(&m).is_closed_manifold());
+        assert!((m.signed_volume_mm3() - 1000.0 / 6.0).abs() < 1e-9);
+        // Found by content too, whatever the name.
+        assert_eq!(detect_format(Path::new("part.txt"), ascii_stl_solids().as_bytes()), Some(MeshFormat::Stl));
+    }
+
+    #[test]
+    fn utf16_and_marked_text_reads_as_the_same_text() {
+        let obj = "v +1. 0 .5\r\nv 1e-3 +1 -.5\r\nv 0 0 1E+1\r\nusemtl a\r\nf -3 -2 -1\r\n";
+        let plain = decode(obj.as_bytes(), MeshFormat::Obj).expect("OBJ");
+        assert_eq!(plain.vertices, vec![[1.0, 0.0, 0.5], [1e-3, 1.0, -0.5], [0.0, 0.0, 10.0]]);
+        let stl = ascii_stl_solids();
+        for (text, format) in [(obj.to_string(), MeshFormat::Obj), (stl, MeshFormat::Stl)] {
+            let want = decode(text.as_bytes(), format).expect("plain");
+            let marked = format!("\u{feff}{text}");
+            let le: Vec<u8> = marked.encode_utf16().flat_map(u16::to_le_bytes).collect();
+            let be: Vec<u8> = marked.encode_utf16().flat_map(u16::to_be_bytes).collect();
+            for bytes in [le, be, marked.into_bytes()] {
+                assert_eq!(decode(&bytes, format).expect("marked"), want, "{format:?}");
+            }
+        }
+    }
+
     #[test]
     fn stl_welds_exactly() {
         let m = unit_cube();
@@ -293,7 +374,10 @@ mod tests {
         let m = unit_cube();
         let cases: Vec<(MeshFormat, Vec<u8>, &str)> = vec![
             (MeshFormat::Stl, encode(&m, None, MeshFormat::Stl)[..500].to_vec(), "truncated"),
-            (MeshFormat::Stl, b"solid x\nfacet normal 0 0 1\n".to_vec(), "ASCII STL"),
+            (MeshFormat::Stl, b"solid x\nfacet normal 0 0 1\n".to_vec(), "ASCII STL ends inside a facet"),
+            (MeshFormat::Stl, b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\n".to_vec(), "line 6: a facet with 2 vertices"),
+            (MeshFormat::Stl, b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 zero\n".to_vec(), "line 4: \"zero\" is not a number"),
+            (MeshFormat::Obj, b"\xff\xfev\0 ".to_vec(), "odd count"),
             (MeshFormat::Ply, encode(&m, None, MeshFormat::Ply)[..200].to_vec(), "truncated"),
             (MeshFormat::Ply, b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n".to_vec(), "truncated"),
             (MeshFormat::Ply, b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n0\n".to_vec(), "no y"),
