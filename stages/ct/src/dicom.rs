@@ -197,10 +197,18 @@ fn read_chosen(dir: &Path, uid: Option<&str>) -> Result<DicomVolume, DicomError>
     let mut members: Vec<SliceInfo> = slices.into_iter().filter(|s| s.series_uid == uid).collect();
     let geometry = geometry(dir, &mut members)?;
     let [columns, rows, count] = geometry.shape;
-    let mut data: Vec<i16> = Vec::with_capacity(columns * rows * count);
+    // Reserved once the first slice's pixels are decoded (and match its Rows × Columns), for as many
+    // slices as there are files: not from the headers alone, which could claim any size.
+    let mut data: Vec<i16> = Vec::new();
     let mut rescale: Vec<(f64, f64)> = Vec::new();
     for s in &members {
         let (values, slope_inter) = read_pixels(s)?;
+        if data.is_empty() {
+            let voxels = values.len().saturating_mul(count);
+            data.try_reserve_exact(voxels).map_err(|e| {
+                DicomError::new(dir, format!("{columns}×{rows}×{count} voxels do not fit in memory: {e}"))
+            })?;
+        }
         if rescale.last() != Some(&slope_inter) {
             rescale.push(slope_inter);
         }
@@ -412,7 +420,7 @@ fn bare_transfer_syntax(bytes: &[u8]) -> Option<(&'static str, &'static str)> {
         return None;
     }
     let group = u16::from_le_bytes([bytes[0], bytes[1]]);
-    if group % 2 != 0 || group > 0x0008 {
+    if !group.is_multiple_of(2) || group > 0x0008 {
         return None;
     }
     if bytes[4].is_ascii_uppercase() && bytes[5].is_ascii_uppercase() {
@@ -577,8 +585,9 @@ fn read_pixels(s: &SliceInfo) -> Result<(Vec<f64>, (f64, f64)), DicomError> {
     let options = ConvertOptions::new().with_modality_lut(ModalityLutOption::None);
     let values: Vec<f64> =
         decoded.to_vec_with_options(&options).map_err(|e| err(format!("cannot convert the pixel data: {e}")))?;
-    if values.len() != s.rows * s.columns {
-        return Err(err(format!("pixel data holds {} values, Rows × Columns is {}", values.len(), s.rows * s.columns)));
+    if s.rows.checked_mul(s.columns) != Some(values.len()) {
+        let expected = s.rows as u128 * s.columns as u128;
+        return Err(err(format!("pixel data holds {} values, Rows × Columns is {expected}", values.len())));
     }
     Ok((values, (slope, inter)))
 }
@@ -662,6 +671,50 @@ mod tests {
         let mut odd = vec![slice(0.0, 0.0), slice(2.0, 0.0)];
         odd[1].rows = 5;
         assert!(problem(&mut odd).contains("slice is 3×5"));
+    }
+
+    /// A bare implicit-VR little-endian CT slice (no preamble, no file meta) at z = `z` mm.
+    fn bare_slice(rows: u16, columns: u16, z: u8, pixels: &[u8]) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut put = |group: u16, element: u16, value: &[u8]| {
+            out.extend(group.to_le_bytes());
+            out.extend(element.to_le_bytes());
+            out.extend((value.len() as u32).to_le_bytes());
+            out.extend(value);
+        };
+        put(0x0008, 0x0060, b"CT");
+        put(0x0020, 0x000E, b"1.2.34");
+        put(0x0020, 0x0032, format!("0\\0\\{z} ").as_bytes());
+        put(0x0020, 0x0037, b"1\\0\\0\\0\\1\\0 ");
+        put(0x0028, 0x0002, &1u16.to_le_bytes());
+        put(0x0028, 0x0004, b"MONOCHROME2 ");
+        put(0x0028, 0x0010, &rows.to_le_bytes());
+        put(0x0028, 0x0011, &columns.to_le_bytes());
+        put(0x0028, 0x0030, b"1\\1 ");
+        put(0x0028, 0x0100, &16u16.to_le_bytes());
+        put(0x0028, 0x0101, &16u16.to_le_bytes());
+        put(0x0028, 0x0102, &15u16.to_le_bytes());
+        put(0x0028, 0x0103, &1u16.to_le_bytes());
+        put(0x7FE0, 0x0010, pixels);
+        out
+    }
+
+    #[test]
+    fn lying_rows_and_columns_are_errors_not_allocations() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |rows, columns, pixels: &[u8]| {
+            for z in 0..8u8 {
+                std::fs::write(dir.path().join(format!("{z}.dcm")), bare_slice(rows, columns, z, pixels)).unwrap();
+            }
+        };
+        write(2, 2, &[1, 0, 2, 0, 3, 0, 4, 0]);
+        let v = read_series(dir.path()).unwrap();
+        assert_eq!(v.volume.dims, [2, 2, 8]);
+        assert_eq!(&v.volume.data[..4], &[1, 2, 3, 4]);
+        // 65535 × 65535 × 8 slices would be 64 GiB of i16; each file holds 4 bytes of pixels.
+        write(u16::MAX, u16::MAX, &[0; 4]);
+        let msg = read_series(dir.path()).unwrap_err().to_string();
+        assert!(msg.contains("0.dcm: cannot convert the pixel data"), "{msg}");
     }
 
     #[test]

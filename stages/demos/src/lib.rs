@@ -41,6 +41,7 @@ mod sync;
 pub mod synthetic;
 mod validate;
 mod wire;
+pub use wire::WireFormat;
 mod wire_write;
 
 pub use episode::{Episode, Frame, STATE_NAMES, write_episode_dir};

@@ -589,6 +589,26 @@ mod tests {
     }
 
     #[test]
+    fn lying_lengths_are_refused_before_allocating() {
+        for format in [WireFormat::Cdr, WireFormat::Ros1] {
+            for m in samples() {
+                let bytes = encode(&m, format);
+                let mut refused = 0;
+                for at in 0..bytes.len().saturating_sub(3) {
+                    let mut b = bytes.clone();
+                    b[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+                    let _ = decode_image_view(m.kind(), format, &b);
+                    if let Err(DecodeError::Truncated { needed, .. }) = decode_kind(m.kind(), format, &b) {
+                        refused += usize::from(needed >= u32::MAX as usize);
+                    }
+                }
+                let has_lengths = !matches!(m.kind(), MsgKind::Bool | MsgKind::Float64);
+                assert_eq!(refused > 0, has_lengths, "{:?} {format:?}", m.kind());
+            }
+        }
+    }
+
+    #[test]
     fn ros1_header_has_seq() {
         let m = RosMessage::PoseStamped(PoseStamped {
             header: Header { seq: 42, stamp_ns: 9, frame_id: "x".into() },

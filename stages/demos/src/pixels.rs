@@ -88,10 +88,18 @@ pub fn image_to_depth_mm(img: &Image, mm_per_unit: f64) -> R<DepthImage> {
 /// [`image_to_depth_mm`] of a borrowed image.
 pub fn view_to_depth_mm(img: &ImageView<'_>, mm_per_unit: f64) -> R<DepthImage> {
     let (w, h) = (img.width as usize, img.height as usize);
+    let bpp = match img.encoding {
+        "16UC1" | "mono16" => 2,
+        "32FC1" => 4,
+        other => {
+            return Err(invalid("encoding", format!("{other:?} is not a depth encoding (16UC1, mono16, 32FC1)")));
+        }
+    };
+    // Sized only once `stride` has checked that the data holds `w × h` pixels.
+    let step = stride(img, bpp)?;
     let mut data = Vec::with_capacity(w * h);
-    match img.encoding {
-        "16UC1" | "mono16" => {
-            let step = stride(img, 2)?;
+    match bpp {
+        2 => {
             data.resize(w * h, 0);
             for (y, out) in data.chunks_exact_mut(w.max(1)).enumerate().take(h) {
                 let row = &img.data[y * step..y * step + w * 2];
@@ -106,8 +114,7 @@ pub fn view_to_depth_mm(img: &ImageView<'_>, mm_per_unit: f64) -> R<DepthImage> 
                 }
             }
         }
-        "32FC1" => {
-            let step = stride(img, 4)?;
+        _ => {
             let be = img.is_bigendian;
             for y in 0..h {
                 let row = img.data[y * step..y * step + w * 4].chunks_exact(4).map(|px| {
@@ -116,9 +123,6 @@ pub fn view_to_depth_mm(img: &ImageView<'_>, mm_per_unit: f64) -> R<DepthImage> 
                 });
                 data.extend(row);
             }
-        }
-        other => {
-            return Err(invalid("encoding", format!("{other:?} is not a depth encoding (16UC1, mono16, 32FC1)")));
         }
     }
     Ok(DepthImage { width: img.width, height: img.height, data })
@@ -337,6 +341,23 @@ mod tests {
 
     fn raw(encoding: &str, w: u32, h: u32, step: u32, data: Vec<u8>) -> Image {
         Image { encoding: encoding.into(), width: w, height: h, step, data, ..Default::default() }
+    }
+
+    #[test]
+    fn lying_image_sizes_are_errors_not_allocations() {
+        let max = u32::MAX;
+        for enc in ["16UC1", "mono16", "32FC1", "yuv422"] {
+            for (w, h, step) in [(max, max, max), (max / 4, max, max), (1000, 1000, 4000)] {
+                let img = raw(enc, w, h, step, vec![0; 120]);
+                assert!(image_to_depth_mm(&img, 1.0).is_err(), "{enc} {w}×{h}");
+                assert!(image_to_depth_mm(&img, 2.0).is_err(), "{enc} {w}×{h}");
+            }
+        }
+        for enc in ["rgb8", "bgra8", "mono8", "yuv422"] {
+            assert!(image_to_rgb(&raw(enc, max, max, max, vec![0; 120])).is_err(), "{enc}");
+        }
+        let e = image_to_depth_mm(&raw("32FC1", 1000, 1000, 4000, vec![0; 120]), 1.0).unwrap_err();
+        assert_eq!(e, DecodeError::Truncated { field: "data", offset: 0, needed: 4_000_000, available: 120 });
     }
 
     #[test]

@@ -274,6 +274,41 @@ mod tests {
     }
 
     #[test]
+    fn lying_lengths_of_strings_bytes_and_sequences_are_refused() {
+        type ReadLen = fn(&mut WireReader<'_>) -> R<usize>;
+        let reads: [(ReadLen, usize); 7] = [
+            (|r| r.string("s").map(|v| v.len()), 1),
+            (|r| r.str_ref("s").map(str::len), 1),
+            (|r| r.bytes("b").map(<[u8]>::len), 1),
+            (|r| r.string_seq("n").map(|v| v.len()), 4),
+            (|r| r.i32_seq("i").map(|v| v.len()), 4),
+            (|r| r.f32_seq("f").map(|v| v.len()), 4),
+            (|r| r.f64_seq("d").map(|v| v.len()), 8),
+        ];
+        for format in [WireFormat::Cdr, WireFormat::Ros1] {
+            let mut b = if format == WireFormat::Cdr { vec![0, 1, 0, 0] } else { vec![] };
+            let at = b.len();
+            b.extend(u32::MAX.to_le_bytes());
+            b.extend([0u8; 120]);
+            for (read, min_elem) in reads {
+                let mut r = WireReader::new(format, &b).unwrap();
+                let want = DecodeError::Truncated {
+                    field: "",
+                    offset: at,
+                    needed: u32::MAX as usize * min_elem,
+                    available: 120,
+                };
+                match read(&mut r) {
+                    Err(DecodeError::Truncated { field, offset, needed, available }) => {
+                        assert_eq!(DecodeError::Truncated { field: "", offset, needed, available }, want, "{field}")
+                    }
+                    other => panic!("{format:?} {min_elem}: {other:?}"),
+                }
+            }
+        }
+    }
+
+    #[test]
     fn other_encapsulations_are_refused() {
         assert_eq!(WireReader::cdr(&[0, 3, 0, 0]).unwrap_err(), DecodeError::Encapsulation(3));
     }

@@ -219,14 +219,11 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
             cache = Some((e.file.clone(), read_shard_columns(&dataset_dir.join(&e.file), &sha, false)?));
         }
         let rows = &cache.as_ref().expect("read above").1;
-        let (a, b) = (e.row_start as usize, (e.row_start + e.length) as usize);
-        if b > rows.state.len() {
-            return Err(ExportError::Episode {
-                key: e.key.clone(),
-                file: e.file.clone(),
-                reason: format!("rows {a}..{b} but the shard has {}", rows.state.len()),
-            });
-        }
+        let (a, b) = row_range(e.row_start, e.length, rows.state.len()).map_err(|reason| ExportError::Episode {
+            key: e.key.clone(),
+            file: e.file.clone(),
+            reason,
+        })?;
         out.push(EpisodeRows {
             entry: e.clone(),
             timestamp_ns: rows.timestamp_ns[a..b].to_vec(),
@@ -236,4 +233,26 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
         });
     }
     Ok(out)
+}
+
+/// dataset.json's rows `[row_start, row_start + length)` of a shard of `len` rows, checked to lie in it.
+fn row_range(row_start: u64, length: u64, len: usize) -> std::result::Result<(usize, usize), String> {
+    match row_start.checked_add(length) {
+        Some(end) if end <= len as u64 => Ok((row_start as usize, end as usize)),
+        Some(end) => Err(format!("rows {row_start}..{end} but the shard has {len}")),
+        None => Err(format!("rows {row_start}.. ({length} of them) but the shard has {len}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lying_row_ranges_are_errors_not_panics() {
+        assert_eq!(row_range(2, 3, 5), Ok((2, 5)));
+        assert_eq!(row_range(2, 4, 5), Err("rows 2..6 but the shard has 5".into()));
+        assert_eq!(row_range(u64::MAX, 0, 5), Err(format!("rows {0}..{0} but the shard has 5", u64::MAX)));
+        assert_eq!(row_range(1, u64::MAX, 5), Err(format!("rows 1.. ({} of them) but the shard has 5", u64::MAX)));
+    }
 }

@@ -68,6 +68,10 @@ struct PngFrame {
     wide: Vec<u16>,
 }
 
+/// Pixel bytes per PNG byte that no PNG exceeds: deflate makes at most 1032 bytes of each compressed
+/// byte, and `EXPAND` at most 32 of each stored one (1-bit palette indices to RGBA).
+const PNG_MAX_EXPANSION: usize = 1032 * 32;
+
 /// A shard's PNG as stored (not `surgforge_demos::pixels::decode_rgb_file`, which converts any image to
 /// RGB: the export copies the PNG bytes unchanged, so a frame that is not 8-bit RGB, or depth that is
 /// not 16-bit grey, must be refused rather than converted).
@@ -76,6 +80,14 @@ fn decode_png(bytes: &[u8]) -> std::result::Result<PngFrame, String> {
     dec.set_transformations(png::Transformations::EXPAND);
     let mut r = dec.read_info().map_err(|e| format!("not a PNG: {e}"))?;
     let size = r.output_buffer_size().ok_or("PNG too large")?;
+    // The header's size is believed only as far as the file could make it.
+    if size > bytes.len().saturating_mul(PNG_MAX_EXPANSION) {
+        let (width, height) = r.info().size();
+        return Err(format!(
+            "PNG header says {width}×{height} ({size} bytes of pixels), more than its {} bytes can hold",
+            bytes.len()
+        ));
+    }
     let mut buf = vec![0; size];
     let info = r.next_frame(&mut buf).map_err(|e| format!("bad PNG data: {e}"))?;
     buf.truncate(info.buffer_size());
@@ -727,6 +739,30 @@ impl surgforge_shard::ReleaseFormat for LeRobotRelease {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lying_png_sizes_are_errors_not_allocations() {
+        // 2²² × 2³⁰ RGB (12 PiB of pixels; a row fits the png crate's own limit) over 1 pixel's data.
+        let mut lie = Vec::new();
+        {
+            let mut e = png::Encoder::new(&mut lie, 1 << 22, 1 << 30);
+            e.set_color(png::ColorType::Rgb);
+            e.set_depth(png::BitDepth::Eight);
+            let mut w = e.write_header().unwrap();
+            w.write_chunk(png::chunk::IDAT, &[0x78, 0x01, 0x63, 0x60, 0x00, 0x00, 0x00, 0x01, 0x00, 0x01]).unwrap();
+        }
+        let e = decode_png(&lie).err().unwrap();
+        assert!(e.starts_with("PNG header says 4194304×1073741824 (13510798882111488 bytes of pixels)"), "{e}");
+        // An honest PNG decodes.
+        let mut ok = Vec::new();
+        {
+            let mut e = png::Encoder::new(&mut ok, 2, 1);
+            e.set_color(png::ColorType::Rgb);
+            e.set_depth(png::BitDepth::Eight);
+            e.write_header().unwrap().write_image_data(&[1, 2, 3, 4, 5, 6]).unwrap();
+        }
+        assert_eq!(decode_png(&ok).unwrap().narrow, vec![1, 2, 3, 4, 5, 6]);
+    }
 
     #[test]
     fn sample_indices_are_lerobots() {

@@ -435,6 +435,35 @@ mod tests {
         assert!(parse(&bad_zlib).is_err());
     }
 
+    #[test]
+    fn lying_lengths_are_errors_not_allocations() {
+        let good = encode(&sample(), false);
+        let with = |at: usize, v: &[u8]| {
+            let mut b = good.clone();
+            b[at..at + v.len()].copy_from_slice(v);
+            b
+        };
+        // The variable's element, then one inside it, claiming 4 GiB.
+        let e = parse(&with(132, &u32::MAX.to_le_bytes())).unwrap_err();
+        let left = good.len() - 136;
+        assert_eq!(
+            e,
+            MatError::Truncated(format!(
+                "variable 0 at byte 128: element at byte 128 claims 4294967295 bytes, {left} left"
+            ))
+        );
+        assert!(matches!(parse(&with(156, &u32::MAX.to_le_bytes())), Err(MatError::Truncated(_))));
+        // Dimensions of 2³¹-1 × 2³¹-1 cells.
+        let huge = [i32::MAX.to_le_bytes(), i32::MAX.to_le_bytes()].concat();
+        let e = parse(&with(160, &huge)).unwrap_err();
+        assert!(matches!(&e, MatError::Truncated(m) if m.contains("4611686014132420609 cells cannot fit")), "{e}");
+        // A compressed variable claiming 4 GiB of zlib data.
+        let gz = encode(&sample(), true);
+        let mut lie = gz.clone();
+        lie[132..136].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(matches!(parse(&lie), Err(MatError::Truncated(_))));
+    }
+
     impl MatArray {
         fn value_cells(&self) -> &[MatArray] {
             match &self.value {

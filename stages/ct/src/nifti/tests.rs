@@ -305,6 +305,31 @@ fn broken_files_say_what_is_wrong() {
 }
 
 #[test]
+fn lying_dims_are_errors_not_allocations() {
+    // NIfTI-1: 32767³ int16 voxels (64 TiB); NIfTI-2: 2²⁰ × 2²⁰ × 2¹⁹ (2⁶⁰ bytes). Either file holds
+    // 8 bytes of data; the compressed ones inflate to no more.
+    for version in [1u8, 2] {
+        let mut h = NiftiHeader::for_volume([1, 1, 1], DataType::I16, &IDENTITY);
+        if version == 1 {
+            h.dim[1..4].copy_from_slice(&[32767; 3]);
+        } else {
+            h.version = 2;
+            h.sizeof_hdr = 540;
+            h.magic = "n+2".into();
+            h.vox_offset = 544.0;
+            h.dim[1..4].copy_from_slice(&[1 << 20, 1 << 20, 1 << 19]);
+        }
+        let bytes = image_bytes(&h, &[0; 8]);
+        let want = format!("data is short: {} voxels of int16 need {} bytes", h.voxel_count(), h.data_len());
+        assert!(parse(&bytes).unwrap_err().contains(&want), "v{version}");
+        for (name, file) in [("lie.nii", bytes.clone()), ("lie.nii.gz", gz(&bytes))] {
+            let msg = failure(name, &file);
+            assert!(msg.contains(&want), "v{version} {name}: {msg}");
+        }
+    }
+}
+
+#[test]
 fn real_4d_is_rejected_and_singleton_time_accepted() {
     let mut h = NiftiHeader::for_volume([1, 1, 1], DataType::U8, &IDENTITY);
     h.dim[0] = 4;

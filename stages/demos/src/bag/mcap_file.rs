@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 use mcap::records::{ChunkHeader, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-use super::{Channel, MessageBytes, MessageVisitor};
+use super::{Channel, MessageBytes, MessageVisitor, claimed_size};
 use crate::error::{DemoError, Result, io_err};
 
 fn container_err(path: &Path, e: mcap::McapError) -> DemoError {
@@ -47,36 +47,40 @@ fn chunk_records(buf: &[u8]) -> std::result::Result<Vec<(u8, &[u8])>, String> {
     Ok(out)
 }
 
-/// Decompresses a chunk's records into a buffer of exactly `uncompressed_size` bytes.
+/// Decompresses a chunk's records into a buffer of exactly `uncompressed_size` bytes. The header's
+/// size is believed only as far as `data` could make it ([`claimed_size`]): zstd decompresses in one
+/// call into a buffer of that size when `data` can hold it, and streams into a growing one otherwise.
 fn decompress(
     header: &ChunkHeader,
     data: &[u8],
     zstd: &mut Option<zstd::bulk::Decompressor<'static>>,
 ) -> std::result::Result<Vec<u8>, String> {
     let size = usize::try_from(header.uncompressed_size).map_err(|_| "chunk too large".to_string())?;
-    let mut out = Vec::new();
-    // A corrupt size is an error, not an abort.
-    out.try_reserve_exact(size).map_err(|e| format!("chunk of {size} bytes: {e}"))?;
     match header.compression.as_str() {
-        "" => out.extend_from_slice(data),
-        "zstd" => {
+        "" if data.len() == size => Ok(data.to_vec()),
+        "" => Err(format!("chunk of {} bytes, header says {size}", data.len())),
+        "zstd" if size <= data.len().saturating_mul(claimed_size::ZSTD_MAX_RATIO) => {
+            let mut out = Vec::new();
+            // A size the memory cannot hold is an error, not an abort.
+            out.try_reserve_exact(size).map_err(|e| format!("zstd chunk of {size} bytes: {e}"))?;
             let d = match zstd {
                 Some(d) => d,
                 None => zstd.insert(zstd::bulk::Decompressor::new().map_err(|e| format!("zstd: {e}"))?),
             };
             d.decompress_to_buffer(data, &mut out).map_err(|e| format!("zstd chunk: {e}"))?;
+            claimed_size::check_len(&out, size, "zstd")?;
+            Ok(out)
+        }
+        "zstd" => {
+            let d = zstd::stream::read::Decoder::with_buffer(data).map_err(|e| format!("zstd: {e}"))?;
+            claimed_size::read_claimed(d, size, data.len(), "zstd")
         }
         "lz4" => {
-            lz4::Decoder::new(data)
-                .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut out))
-                .map_err(|e| format!("lz4 chunk: {e}"))?;
+            let d = lz4::Decoder::new(data).map_err(|e| format!("lz4 chunk: {e}"))?;
+            claimed_size::read_claimed(d, size, data.len(), "lz4")
         }
-        other => return Err(format!("chunk compression {other:?} is not supported (zstd, lz4, none)")),
+        other => Err(format!("chunk compression {other:?} is not supported (zstd, lz4, none)")),
     }
-    if out.len() != size {
-        return Err(format!("{} chunk decompressed to {} bytes, header says {size}", header.compression, out.len()));
-    }
-    Ok(out)
 }
 
 /// Schemas and channels seen so far, and the visitor.
@@ -355,5 +359,53 @@ mod tests {
         }
         assert!(chunk_records(&[6, 1, 0]).is_err());
         assert!(chunk_records(&[6, 9, 0, 0, 0, 0, 0, 0, 0, 1]).is_err());
+    }
+
+    /// `bytes` with the `uncompressed_size` of every chunk set to `size`.
+    fn with_chunk_size(bytes: &[u8], size: u64) -> Vec<u8> {
+        let mut out = bytes.to_vec();
+        let mut at = mcap::MAGIC.len();
+        while at + 9 <= out.len() {
+            let len = u64::from_le_bytes(out[at + 1..at + 9].try_into().unwrap()) as usize;
+            if out[at] == 0x06 {
+                // Chunk: message_start_time, message_end_time, then uncompressed_size.
+                out[at + 9 + 16..at + 9 + 24].copy_from_slice(&size.to_le_bytes());
+            }
+            at += 9 + len;
+        }
+        out
+    }
+
+    #[test]
+    fn lying_chunk_sizes_are_errors_not_allocations() {
+        for c in [mcap::Compression::Zstd, mcap::Compression::Lz4] {
+            let good = mcap_bytes(true, Some(c));
+            for lie in [u64::from(u32::MAX), 1 << 40, u64::MAX] {
+                match read_all(&with_chunk_size(&good, lie)) {
+                    Err(DemoError::Container { reason, .. }) => {
+                        assert!(reason.contains(&format!("header says {lie}")), "{c:?} {lie}: {reason}")
+                    }
+                    other => panic!("{c:?} {lie}: {other:?}"),
+                }
+            }
+            // Shorter than the records: an error too, whichever codec says it.
+            assert!(read_all(&with_chunk_size(&good, 10)).is_err(), "{c:?}");
+        }
+        let header = |compression: &str, uncompressed_size| ChunkHeader {
+            message_start_time: 0,
+            message_end_time: 0,
+            uncompressed_size,
+            uncompressed_crc: 0,
+            compression: compression.into(),
+            compressed_size: 0,
+        };
+        let raw = vec![5u8; 1000];
+        let zst = zstd::bulk::compress(&raw, 3).unwrap();
+        let mut z = None;
+        assert_eq!(decompress(&header("zstd", 1000), &zst, &mut z).unwrap(), raw);
+        let e = decompress(&header("zstd", u64::from(u32::MAX)), &zst, &mut z).unwrap_err();
+        assert_eq!(e, "zstd chunk decompressed to 1000 bytes, header says 4294967295");
+        let e = decompress(&header("", u64::from(u32::MAX)), &raw, &mut z).unwrap_err();
+        assert_eq!(e, "chunk of 1000 bytes, header says 4294967295");
     }
 }

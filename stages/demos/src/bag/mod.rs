@@ -4,6 +4,7 @@
 //! not the encodings, so that `inspect` can describe any bag and ingestion can refuse only the
 //! topics it needs (see [`Channel::check_ros`]).
 
+mod claimed_size;
 mod mcap_file;
 mod mcap_write;
 mod ros1;

@@ -10,7 +10,7 @@ use std::io::{BufReader, Read};
 use std::path::Path;
 use std::sync::Arc;
 
-use super::{Channel, MessageBytes, MessageVisitor};
+use super::{Channel, MessageBytes, MessageVisitor, claimed_size};
 use crate::error::{DemoError, Result, io_err};
 
 pub(super) const MAGIC: &[u8] = b"#ROSBAG V2.0\n";
@@ -115,20 +115,18 @@ fn read_up_to(r: &mut impl Read, buf: &mut Vec<u8>, n: usize) -> std::io::Result
     r.take(n as u64).read_to_end(buf)
 }
 
+/// A chunk's records; `size`, the header's word for their length, is believed only as far as
+/// `data` could make it ([`claimed_size`]).
 fn decompress(compression: &str, data: &[u8], size: usize) -> std::result::Result<Vec<u8>, String> {
-    let mut out = Vec::with_capacity(size);
     match compression {
-        "none" => return Ok(data.to_vec()),
+        "none" => Ok(data.to_vec()),
         "lz4" => {
-            lz4::Decoder::new(data).and_then(|mut d| d.read_to_end(&mut out)).map_err(|e| format!("lz4 chunk: {e}"))?
+            let d = lz4::Decoder::new(data).map_err(|e| format!("lz4 chunk: {e}"))?;
+            claimed_size::read_claimed(d, size, data.len(), "lz4")
         }
-        "bz2" => bzip2::read::BzDecoder::new(data).read_to_end(&mut out).map_err(|e| format!("bz2 chunk: {e}"))?,
-        other => return Err(format!("chunk compression {other:?} is not supported")),
-    };
-    if out.len() != size {
-        return Err(format!("{compression} chunk decompressed to {} bytes, header says {size}", out.len()));
+        "bz2" => claimed_size::read_claimed(bzip2::read::BzDecoder::new(data), size, data.len(), "bz2"),
+        other => Err(format!("chunk compression {other:?} is not supported")),
     }
-    Ok(out)
 }
 
 pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
@@ -279,5 +277,55 @@ mod tests {
         assert_eq!(decompress("bz2", &bz, raw.len()).unwrap(), raw);
         assert!(decompress("lz4", &lz[..lz.len() / 2], raw.len()).is_err());
         assert!(decompress("zip", &raw, raw.len()).is_err());
+    }
+
+    #[test]
+    fn lying_lengths_are_errors_not_allocations() {
+        let raw = vec![3u8; 1000];
+        let mut enc = lz4::EncoderBuilder::new().build(Vec::new()).unwrap();
+        std::io::Write::write_all(&mut enc, &raw).unwrap();
+        let (lz, res) = enc.finish();
+        res.unwrap();
+        let mut bz = bzip2::write::BzEncoder::new(Vec::new(), bzip2::Compression::fast());
+        std::io::Write::write_all(&mut bz, &raw).unwrap();
+        let bz = bz.finish().unwrap();
+        for (codec, data) in [("lz4", &lz), ("bz2", &bz)] {
+            let e = decompress(codec, data, u32::MAX as usize).unwrap_err();
+            assert_eq!(e, format!("{codec} chunk decompressed to 1000 bytes, header says 4294967295"));
+            let e = decompress(codec, data, 10).unwrap_err();
+            assert_eq!(e, format!("{codec} chunk decompresses past the 10 bytes its header says"));
+        }
+        let lie = u32::MAX.to_le_bytes();
+        assert_eq!(
+            parse_header_fields(&[&lie[..], b"op=\x05"].concat()).unwrap_err(),
+            "header field of 4294967295 bytes with 4 left"
+        );
+        assert_eq!(
+            Ros1Record::parse_all(&[&lie[..], &[0; 120]].concat()).unwrap_err(),
+            "record header of 4294967295 bytes with 120 left"
+        );
+
+        // Whole bags: a chunk that claims 4 GiB of records, a record header and a record's data
+        // that claim 4 GiB each.
+        let chunk_header =
+            [hfield("op", &[OP_CHUNK]), hfield("compression", b"lz4"), hfield("size", &u32::MAX.to_le_bytes())]
+                .concat();
+        let bags = [
+            ([MAGIC, &record(&chunk_header, &lz)].concat(), "header says 4294967295"),
+            ([MAGIC, &lie[..], &[0; 120]].concat(), "record header of 4294967295 bytes cut off"),
+            (
+                [MAGIC, &8u32.to_le_bytes(), &hfield("op", &[OP_CHUNK_INFO]), &lie[..], &[0; 120]].concat(),
+                "record data of 4294967295 bytes cut off",
+            ),
+        ];
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lying.bag");
+        for (bag, want) in bags {
+            std::fs::write(&path, &bag).unwrap();
+            match read(&path, &mut |_, _, _| Ok(())) {
+                Err(DemoError::Container { reason, .. }) => assert!(reason.contains(want), "{reason}"),
+                other => panic!("{other:?}"),
+            }
+        }
     }
 }
