@@ -381,22 +381,37 @@ fn slice_info(path: &Path) -> Result<Option<SliceInfo>, String> {
 /// (no preamble, no meta) whose first element is a plausible tag, read as implicit VR little endian
 /// or, when its first element carries a VR, explicit VR little endian. Returns the transfer syntax
 /// assumed for a bare data set. `header` stops before the pixel data (Part 10 files only).
+///
+/// The file is read into memory and every element length is checked against the bytes left
+/// ([`check_element_lengths`]) before dicom-object parses it: its decoder reserves a value's claimed
+/// length up front (a 600-byte file claiming a 3 GiB value made it ask for that; found by `fuzz/`
+/// target `dicom`).
 fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'static str>), String> {
-    let options = if header { OpenFileOptions::new().read_until(PIXEL_DATA) } else { OpenFileOptions::new() };
-    let part10 = match options.open_file(path) {
-        Ok(obj) => return Ok((obj, None)),
-        Err(e) => e,
-    };
-    let not_dicom = || format!("not DICOM: {part10}");
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    let magic = |at: usize| bytes.get(at..at + 4) == Some(b"DICM".as_slice());
+    if magic(128) || magic(0) {
+        let start = if magic(128) { 132 } else { 4 };
+        let (dataset, syntax) = meta_group_end(&bytes, start)?;
+        if let Some(explicit) = match syntax.as_str() {
+            IMPLICIT_VR_LE => Some(false),
+            "1.2.840.10008.1.2.1.99" | "1.2.840.10008.1.2.2" => None, // deflated, big endian: not walked
+            _ => Some(true), // explicit VR little endian, and the encapsulated (compressed) syntaxes
+        } {
+            check_element_lengths(&bytes[dataset..], explicit)?;
+        }
+        let options = if header { OpenFileOptions::new().read_until(PIXEL_DATA) } else { OpenFileOptions::new() };
+        return options.from_reader(&bytes[..]).map(|obj| (obj, None)).map_err(|e| format!("not DICOM: {e}"));
+    }
+    let not_dicom = || "not DICOM: no DICM magic, and not a plausible bare data set".to_string();
     let Some(ts) = bare_transfer_syntax(&bytes) else { return Err(not_dicom()) };
     let (uid, name) = ts;
+    check_element_lengths(&bytes, uid == EXPLICIT_VR_LE)?;
     let syntax = if uid == IMPLICIT_VR_LE {
         dicom_transfer_syntax_registry::entries::IMPLICIT_VR_LITTLE_ENDIAN.erased()
     } else {
         dicom_transfer_syntax_registry::entries::EXPLICIT_VR_LITTLE_ENDIAN.erased()
     };
-    let obj = InMemDicomObject::read_dataset_with_ts(&bytes[..], &syntax).map_err(|_| not_dicom())?;
+    let obj = InMemDicomObject::read_dataset_with_ts(&bytes[..], &syntax).map_err(|e| format!("not DICOM: {e}"))?;
     if obj.get(ROWS).is_none() && obj.get(SERIES_INSTANCE_UID).is_none() && obj.get(MODALITY).is_none() {
         return Err(not_dicom());
     }
@@ -407,6 +422,85 @@ fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'stati
         .media_storage_sop_instance_uid("2.25.0");
     let obj = obj.with_meta(meta).map_err(|e| format!("a bare DICOM data set whose meta cannot be made: {e}"))?;
     Ok((obj, Some(name)))
+}
+
+const UNDEFINED_LENGTH: u32 = 0xFFFF_FFFF;
+
+/// VRs with a 2-byte reserved field and a 4-byte length in explicit VR.
+fn long_vr(vr: &[u8]) -> bool {
+    matches!(vr, b"OB" | b"OD" | b"OF" | b"OL" | b"OV" | b"OW" | b"SQ" | b"SV" | b"UC" | b"UN" | b"UR" | b"UT" | b"UV")
+}
+
+/// Where the file meta group (group 0002, explicit VR little endian, from `start`) ends, and the
+/// transfer syntax UID it names (trimmed of its padding).
+fn meta_group_end(bytes: &[u8], start: usize) -> Result<(usize, String), String> {
+    let mut at = start;
+    let mut syntax = None;
+    while bytes.len() >= at + 8 && u16::from_le_bytes([bytes[at], bytes[at + 1]]) == 0x0002 {
+        let elem = u16::from_le_bytes([bytes[at + 2], bytes[at + 3]]);
+        let (len, head) = if long_vr(&bytes[at + 4..at + 6]) {
+            let b = bytes.get(at + 8..at + 12).ok_or("the file meta group ends inside an element")?;
+            (u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize, 12)
+        } else {
+            (u16::from_le_bytes([bytes[at + 6], bytes[at + 7]]) as usize, 8)
+        };
+        let value = bytes.get(at + head..at + head + len).ok_or_else(|| {
+            format!(
+                "file meta element (0002,{elem:04X}) claims {len} bytes, {} left",
+                bytes.len().saturating_sub(at + head)
+            )
+        })?;
+        if elem == 0x0010 {
+            syntax = Some(String::from_utf8_lossy(value).trim_end_matches(['\0', ' ']).to_string());
+        }
+        at += head + len;
+    }
+    Ok((at, syntax.ok_or("the file meta group names no transfer syntax (0002,0010)")?))
+}
+
+/// Walks a little-endian data set's elements (into sequences and items) and checks that no defined
+/// length reaches past the bytes left. Undefined lengths (sequences, encapsulated pixel data) are
+/// walked into. Implicit VR needs the dictionary to know a sequence; an implicit sequence of defined
+/// length is checked as a whole and walked into as well.
+fn check_element_lengths(data: &[u8], explicit: bool) -> Result<(), String> {
+    use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry};
+    let dictionary = dicom_object::StandardDataDictionary;
+    let mut at = 0usize;
+    let u16_at = |i: usize| u16::from_le_bytes([data[i], data[i + 1]]);
+    let u32_at = |i: usize| u32::from_le_bytes([data[i], data[i + 1], data[i + 2], data[i + 3]]);
+    while data.len() - at >= 8 {
+        let (group, elem) = (u16_at(at), u16_at(at + 2));
+        let (len, head, sequence) = if group == 0xFFFE {
+            // Item and delimiters: no VR, a 4-byte length; an item's content is elements.
+            (u32_at(at + 4), 8, true)
+        } else if explicit {
+            let vr = &data[at + 4..at + 6];
+            if long_vr(vr) {
+                if data.len() - at < 12 {
+                    return Err(format!("element ({group:04X},{elem:04X}) is cut off"));
+                }
+                (u32_at(at + 8), 12, vr == b"SQ")
+            } else {
+                (u16_at(at + 6) as u32, 8, false)
+            }
+        } else {
+            let tag = Tag(group, elem);
+            let sq = dictionary.by_tag(tag).is_some_and(|e| e.vr().relaxed() == dicom_core::VR::SQ);
+            (u32_at(at + 4), 8, sq)
+        };
+        at += head;
+        if len == UNDEFINED_LENGTH {
+            continue;
+        }
+        let left = data.len() - at;
+        if len as usize > left {
+            return Err(format!("element ({group:04X},{elem:04X}) claims {len} bytes, {left} left in the file"));
+        }
+        if !sequence {
+            at += len as usize;
+        }
+    }
+    Ok(())
 }
 
 const IMPLICIT_VR_LE: &str = "1.2.840.10008.1.2";
@@ -697,6 +791,35 @@ mod tests {
         put(0x0028, 0x0103, &1u16.to_le_bytes());
         put(0x7FE0, 0x0010, pixels);
         out
+    }
+
+    #[test]
+    fn lying_element_lengths_are_errors_before_the_parser_reserves_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let honest = bare_slice(2, 2, 0, &[1, 0, 2, 0, 3, 0, 4, 0]);
+        std::fs::write(dir.path().join("0.dcm"), &honest).unwrap();
+        check_element_lengths(&honest, false).expect("an honest data set");
+        // A private element after the pixel data claims 3 GiB in a file of a few hundred bytes.
+        let mut lying = honest.clone();
+        lying.extend(0x7FE1u16.to_le_bytes());
+        lying.extend(0x0010u16.to_le_bytes());
+        lying.extend(0xC000_0000u32.to_le_bytes());
+        lying.extend(b"CT abdomen");
+        std::fs::write(dir.path().join("0.dcm"), &lying).unwrap();
+        let e = read_series(dir.path()).expect_err("a lying length").to_string();
+        assert!(e.contains("element (7FE1,0010) claims 3221225472 bytes, 10 left"), "{e}");
+        // In a Part 10 file: preamble, DICM, a file meta group naming explicit VR little endian.
+        let mut part10 = vec![0u8; 128];
+        part10.extend(b"DICM");
+        let syntax = b"1.2.840.10008.1.2.1\0";
+        part10.extend([0x02, 0x00, 0x10, 0x00, b'U', b'I']);
+        part10.extend((syntax.len() as u16).to_le_bytes());
+        part10.extend(syntax);
+        part10.extend([0x08, 0x00, 0x30, 0x10, b'L', b'O', 0xFF, 0xFF]); // a 65535-byte LO, 4 bytes there
+        part10.extend(b"CT  ");
+        std::fs::write(dir.path().join("0.dcm"), &part10).unwrap();
+        let e = read_series(dir.path()).expect_err("a lying length").to_string();
+        assert!(e.contains("element (0008,1030) claims 65535 bytes, 4 left"), "{e}");
     }
 
     #[test]

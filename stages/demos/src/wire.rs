@@ -199,12 +199,33 @@ impl<'a> WireReader<'a> {
             WireFormat::Ros1 => i64::from(self.u32(field)?),
         };
         let nsec = i64::from(self.u32(field)?);
+        // ROS times keep nanoseconds below one second; a larger value is a corrupt or foreign
+        // stamp (and would not survive re-encoding; found by `fuzz/` target `cdr`).
+        if nsec >= 1_000_000_000 {
+            return Err(DecodeError::Invalid { field, reason: format!("{nsec} nanoseconds (at most 999999999)") });
+        }
         Ok(sec * 1_000_000_000 + nsec)
     }
 }
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn nanoseconds_of_a_second_or_more_are_invalid() {
+        for format in [WireFormat::Ros1, WireFormat::Cdr] {
+            let mut bytes = if format == WireFormat::Cdr { vec![0, 1, 0, 0] } else { Vec::new() };
+            bytes.extend(7u32.to_le_bytes());
+            bytes.extend(999_999_999u32.to_le_bytes());
+            let mut r = WireReader::new(format, &bytes).expect("reader");
+            assert_eq!(r.time_ns("stamp").expect("a valid time"), 7_999_999_999);
+            let n = bytes.len();
+            bytes[n - 4..].copy_from_slice(&1_000_000_000u32.to_le_bytes());
+            let mut r = WireReader::new(format, &bytes).expect("reader");
+            let e = r.time_ns("stamp").expect_err("a second of nanoseconds").to_string();
+            assert!(e.contains("invalid stamp: 1000000000 nanoseconds"), "{e}");
+        }
+    }
+
     use super::*;
 
     #[test]

@@ -16,6 +16,95 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use super::{Channel, MessageBytes, MessageVisitor, claimed_size};
 use crate::error::{DemoError, Result, io_err};
 
+/// One field of an MCAP record, as the specification lays them out.
+#[derive(Clone, Copy)]
+enum Field {
+    /// Fixed-size integers, this many bytes.
+    Fixed(usize),
+    /// `uint32` length, then UTF-8 bytes.
+    Str,
+    /// `uint32` length, then bytes.
+    Bytes32,
+    /// `uint64` length, then bytes.
+    Bytes64,
+    /// `uint32` byte length, then `string` → `string` entries.
+    StrMap,
+    /// `uint32` byte length, then fixed-size entries (maps of integers, arrays of pairs).
+    Fixed32,
+}
+
+/// Checks every length inside a record against the bytes left before the mcap crate parses it: its
+/// reader reserves a string's claimed length up front (a 30-byte channel record claiming a 4 GiB
+/// topic made it ask for that much; found by `fuzz/` target `mcap`).
+fn check_record_lengths(opcode: u8, body: &[u8]) -> std::result::Result<(), String> {
+    use Field::*;
+    let fields: &[Field] = match opcode {
+        0x01 => &[Str, Str],
+        0x03 => &[Fixed(2), Str, Str, Bytes32],
+        0x04 => &[Fixed(4), Str, Str, StrMap],
+        0x06 => &[Fixed(28), Str, Bytes64],
+        0x07 => &[Fixed(2), Fixed32],
+        0x08 => &[Fixed(32), Fixed32, Fixed(8), Str, Fixed(16)],
+        0x09 => &[Fixed(16), Str, Str, Bytes64, Fixed(4)],
+        0x0A => &[Fixed(40), Str, Str],
+        0x0B => &[Fixed(42), Fixed32],
+        0x0C => &[Str, StrMap],
+        0x0D => &[Fixed(16), Str],
+        _ => return Ok(()),
+    };
+    let mut rest = body;
+    let take = |rest: &mut &[u8], n: u64, what: &str| -> std::result::Result<(), String> {
+        if n > rest.len() as u64 {
+            return Err(format!("record 0x{opcode:02x}: {what} of {n} bytes, {} left in the record", rest.len()));
+        }
+        *rest = &rest[n as usize..];
+        Ok(())
+    };
+    let len32 = |rest: &mut &[u8]| -> std::result::Result<u64, String> {
+        let b = rest.get(..4).ok_or_else(|| format!("record 0x{opcode:02x} ends inside a length"))?;
+        let n = u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64;
+        *rest = &rest[4..];
+        Ok(n)
+    };
+    for &field in fields {
+        match field {
+            Fixed(n) => take(&mut rest, n as u64, "a fixed field")?,
+            Str | Bytes32 | Fixed32 => {
+                let n = len32(&mut rest)?;
+                take(&mut rest, n, "a string or array")?;
+            }
+            Bytes64 => {
+                let b = rest.get(..8).ok_or_else(|| format!("record 0x{opcode:02x} ends inside a length"))?;
+                let n = u64::from_le_bytes(b.try_into().expect("8 bytes"));
+                rest = &rest[8..];
+                take(&mut rest, n, "a byte field")?;
+            }
+            StrMap => {
+                let n = len32(&mut rest)?;
+                let whole = rest;
+                take(&mut rest, n, "a map")?;
+                let mut map = &whole[..n as usize];
+                while !map.is_empty() {
+                    let k = len32(&mut map)?;
+                    take(&mut map, k, "a map key")?;
+                    let v = len32(&mut map)?;
+                    take(&mut map, v, "a map value")?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// [`mcap::parse_record`] after [`check_record_lengths`].
+fn parse_record<'a>(path: &Path, opcode: u8, body: &'a [u8]) -> Result<Record<'a>> {
+    check_record_lengths(opcode, body).map_err(|reason| DemoError::Container {
+        path: path.to_path_buf(),
+        reason: format!("corrupt MCAP: {reason}"),
+    })?;
+    mcap::parse_record(opcode, body).map_err(|e| container_err(path, e))
+}
+
 fn container_err(path: &Path, e: mcap::McapError) -> DemoError {
     DemoError::Container {
         path: path.to_path_buf(),
@@ -190,7 +279,7 @@ pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
                         reader.notify_read(n);
                     }
                     LinearReadEvent::Record { data, opcode } => {
-                        match mcap::parse_record(opcode, data).map_err(|e| container_err(path, e))? {
+                        match parse_record(path, opcode, data)? {
                             Record::Chunk { header, data } => {
                                 let done: ChunkSlot = Arc::new(Mutex::new(None));
                                 let (slot, h, bytes) = (Arc::clone(&done), header.clone(), data.into_owned());
@@ -260,7 +349,7 @@ impl Walker<'_, '_, '_> {
         };
         let buf = Arc::new(out.map_err(corrupt)?);
         for (op, body) in chunk_records(&buf).map_err(corrupt)? {
-            let record = mcap::parse_record(op, body).map_err(|e| container_err(self.path, e))?;
+            let record = parse_record(self.path, op, body)?;
             self.record(record, Some(&buf))?;
         }
         Ok(())
@@ -269,6 +358,41 @@ impl Walker<'_, '_, '_> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn record_lengths_beyond_the_record_are_refused_before_the_crate_reserves_them() {
+        // A channel record: id, schema id, then a topic claiming 4 GiB in a 30-byte body.
+        let mut body = vec![1, 0, 0, 0];
+        body.extend(u32::MAX.to_le_bytes());
+        body.extend(b"/topic and more bytes");
+        let e = check_record_lengths(0x04, &body).expect_err("a lying topic length");
+        assert!(e.contains("record 0x04: a string or array of 4294967295 bytes"), "{e}");
+        // A metadata map whose second key lies, inside an honest map length.
+        let mut body = Vec::new();
+        body.extend(4u32.to_le_bytes());
+        body.extend(b"name");
+        let mut map = Vec::new();
+        for (k, v) in [("a", "1")] {
+            map.extend((k.len() as u32).to_le_bytes());
+            map.extend(k.as_bytes());
+            map.extend((v.len() as u32).to_le_bytes());
+            map.extend(v.as_bytes());
+        }
+        map.extend(1000u32.to_le_bytes());
+        body.extend((map.len() as u32).to_le_bytes());
+        body.extend(&map);
+        assert!(check_record_lengths(0x0C, &body).expect_err("a lying key").contains("a map key of 1000 bytes"));
+        // Honest records pass, trailing bytes (later spec fields) allowed; unknown opcodes are not ours to judge.
+        let mut body = vec![1, 0, 0, 0];
+        for s in ["/t", "cdr"] {
+            body.extend((s.len() as u32).to_le_bytes());
+            body.extend(s.as_bytes());
+        }
+        body.extend(0u32.to_le_bytes());
+        body.extend([9, 9]);
+        check_record_lengths(0x04, &body).expect("an honest channel");
+        check_record_lengths(0x80, &[0xff; 3]).expect("an unknown opcode");
+    }
+
     use std::collections::BTreeMap;
 
     use super::*;
