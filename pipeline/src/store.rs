@@ -102,12 +102,7 @@ impl PatientStore {
     /// Writes `record` into `tmp` and makes `tmp` the stage's result with one rename.
     pub fn commit(&self, stage: &str, tmp: &Path, record: &Record) -> std::io::Result<()> {
         write_atomic(&tmp.join("record.json"), &serde_json::to_vec_pretty(record)?)?;
-        if let Ok(ms) = std::env::var("SURGFORGE_PAUSE_BEFORE_COMMIT_MS")
-            && let Ok(ms) = ms.parse()
-        {
-            // For crash and lock tests: hold a finished but uncommitted result for a while.
-            std::thread::sleep(std::time::Duration::from_millis(ms));
-        }
+        surgforge_contract::pause_before_commit();
         sync_dir(tmp);
         let fin = self.stage_dir(stage);
         if fin.exists() {

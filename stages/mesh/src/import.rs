@@ -78,7 +78,7 @@ fn unicode_text(bytes: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>, DecodeError>
     use std::borrow::Cow;
     let units = |big: bool| {
         let body = &bytes[2..];
-        if body.len() % 2 != 0 {
+        if !body.len().is_multiple_of(2) {
             return Err(DecodeError::Truncated(format!("UTF-16 text of {} bytes (an odd count)", bytes.len())));
         }
         let it = body

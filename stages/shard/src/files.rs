@@ -16,8 +16,32 @@ pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).map_err(io_err(path))
 }
 
+/// A fresh temporary directory `.<base>.tmp-<pid>` in `parent` for building `<base>`, after removing
+/// what killed writers left there: `.<base>.tmp-<pid>` and `.<base>.old-<pid>` of processes that no
+/// longer run (a SIGKILL during a dataset or release write leaves its directory behind).
+pub(crate) fn fresh_tmp(parent: &Path, base: &str) -> Result<std::path::PathBuf> {
+    std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+    let me = std::process::id();
+    for entry in std::fs::read_dir(parent).map_err(io_err(parent))?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let pid = [".tmp-", ".old-"]
+            .iter()
+            .find_map(|mark| name.strip_prefix(&format!(".{base}{mark}")).and_then(|pid| pid.parse::<u32>().ok()));
+        if let Some(pid) = pid
+            && (pid == me || !Path::new(&format!("/proc/{pid}")).exists())
+        {
+            let stale = entry.path();
+            std::fs::remove_dir_all(&stale).map_err(io_err(&stale))?;
+        }
+    }
+    let tmp = parent.join(format!(".{base}.tmp-{me}"));
+    std::fs::create_dir(&tmp).map_err(io_err(&tmp))?;
+    Ok(tmp)
+}
+
 /// Replaces `dest` by `tmp` with renames (the old one is removed afterwards).
 pub(crate) fn replace_dir(tmp: &Path, dest: &Path) -> Result<()> {
+    surgforge_contract::pause_before_commit();
     if dest.exists() {
         let base = dest.file_name().and_then(|s| s.to_str()).unwrap_or("dir");
         let old = dest.with_file_name(format!(".{base}.old-{}", std::process::id()));

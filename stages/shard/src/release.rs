@@ -152,10 +152,7 @@ pub fn release(
     }
     std::fs::create_dir_all(releases_dir).map_err(io_err(releases_dir))?;
     let dest = releases_dir.join(&name);
-    let tmp = releases_dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-    }
+    let tmp = crate::files::fresh_tmp(releases_dir, &name)?;
     let result = (|| -> Result<(String, u64, u64)> {
         let mut sums = vec![];
         let mut bytes_total = 0u64;
@@ -239,6 +236,7 @@ pub fn release(
         }
         return Ok(summary(true));
     }
+    surgforge_contract::pause_before_commit();
     std::fs::rename(&tmp, &dest).map_err(io_err(&dest))?;
     Ok(summary(false))
 }

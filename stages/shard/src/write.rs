@@ -387,11 +387,7 @@ pub fn write_dataset(
 
     let parent = version_dir.parent().unwrap_or(Path::new("."));
     let base = version_dir.file_name().and_then(|s| s.to_str()).unwrap_or("dataset");
-    let tmp = parent.join(format!(".{base}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-    }
-    std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
+    let tmp = crate::files::fresh_tmp(parent, base)?;
     let result = (|| -> Result<DatasetSummary> {
         let mut starts = Vec::with_capacity(work.len());
         let mut at = 0;

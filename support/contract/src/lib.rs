@@ -21,3 +21,14 @@ pub use stage::{
 };
 pub use toml;
 pub use tool_state::{STATE_NAMES, STATE_UNITS, ToolState};
+
+/// For the crash tests: when `SURGFORGE_PAUSE_BEFORE_COMMIT_MS` is set, holds a finished but
+/// uncommitted result (a stage's temporary directory, a dataset version's, a release's) for that
+/// many milliseconds before the rename that commits it, so a test can kill the process there.
+pub fn pause_before_commit() {
+    if let Ok(ms) = std::env::var("SURGFORGE_PAUSE_BEFORE_COMMIT_MS")
+        && let Ok(ms) = ms.parse()
+    {
+        std::thread::sleep(std::time::Duration::from_millis(ms));
+    }
+}

@@ -371,7 +371,7 @@ mod tests {
         body.extend(4u32.to_le_bytes());
         body.extend(b"name");
         let mut map = Vec::new();
-        for (k, v) in [("a", "1")] {
+        for (k, v) in [("a", "1"), ("bb", "22")] {
             map.extend((k.len() as u32).to_le_bytes());
             map.extend(k.as_bytes());
             map.extend((v.len() as u32).to_le_bytes());
