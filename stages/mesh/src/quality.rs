@@ -94,8 +94,9 @@ pub fn surface_distances(a: &Mesh, b: &Mesh) -> (f64, f64) {
     if a.is_empty() || b.is_empty() {
         return (0.0, 0.0);
     }
-    let ab = SurfaceGrid::new(b, a).distances(&a.vertices);
-    let ba = SurfaceGrid::new(a, b).distances(&b.vertices);
+    // Both directions at once: one grid's (sequential) build overlaps the other's queries.
+    let (ab, ba) =
+        rayon::join(|| SurfaceGrid::new(b, a).distances(&a.vertices), || SurfaceGrid::new(a, b).distances(&b.vertices));
     let n = (ab.len() + ba.len()) as f64;
     let sum: f64 = ab.iter().chain(&ba).sum();
     let max = ab.iter().chain(&ba).copied().fold(0.0, f64::max);
@@ -111,6 +112,8 @@ pub struct SurfaceGrid<'m> {
     /// CSR: triangles of cell c are `items[starts[c]..starts[c + 1]]`.
     starts: Vec<u32>,
     items: Vec<u32>,
+    /// Each triangle's bounding box.
+    boxes: Vec<([f64; 3], [f64; 3])>,
 }
 
 impl<'m> SurfaceGrid<'m> {
@@ -137,16 +140,17 @@ impl<'m> SurfaceGrid<'m> {
             std::array::from_fn(|a| (((p[a] - lo[a]) / cell).floor().max(0.0) as usize).min(dims[a] - 1))
         };
         let ncell = dims[0] * dims[1] * dims[2];
-        let ranges: Vec<([usize; 3], [usize; 3])> = mesh
+        let boxes: Vec<([f64; 3], [f64; 3])> = mesh
             .triangles
             .iter()
             .map(|t| {
                 let [p0, p1, p2] = mesh.corners(t);
                 let tlo = std::array::from_fn(|a| p0[a].min(p1[a]).min(p2[a]));
                 let thi = std::array::from_fn(|a| p0[a].max(p1[a]).max(p2[a]));
-                (cell_of(tlo), cell_of(thi))
+                (tlo, thi)
             })
             .collect();
+        let ranges: Vec<([usize; 3], [usize; 3])> = boxes.iter().map(|(lo, hi)| (cell_of(*lo), cell_of(*hi))).collect();
         let mut counts = vec![0u32; ncell + 1];
         let index = |c: [usize; 3]| c[0] + dims[0] * (c[1] + dims[1] * c[2]);
         for (clo, chi) in &ranges {
@@ -174,50 +178,99 @@ impl<'m> SurfaceGrid<'m> {
                 }
             }
         }
-        SurfaceGrid { mesh, lo, cell, dims, starts: counts, items }
+        SurfaceGrid { mesh, lo, cell, dims, starts: counts, items, boxes }
     }
 
-    /// Distance from `p` to the nearest triangle: cells are searched in growing Chebyshev rings
-    /// until the nearest hit is closer than anything an unsearched ring could hold.
+    /// Distance from `p` to the nearest triangle (see [`SurfaceGrid::nearest`]).
     pub fn distance(&self, p: [f64; 3]) -> f64 {
+        self.nearest(p, None).0.sqrt()
+    }
+
+    /// Squared distance from `p` to the nearest triangle, and that triangle. Cells are searched in
+    /// growing Chebyshev rings until nothing outside the searched box can be nearer; a cell, and a
+    /// triangle, whose box is already farther than the nearest hit is skipped. `hint` (a triangle
+    /// near `p`, such as the previous query's nearest) starts the search with its distance as the
+    /// bound. The result is the exact minimum whatever the hint: pruning only skips what cannot be
+    /// nearer, so the value is the same bits as a search of every triangle.
+    pub fn nearest(&self, p: [f64; 3], hint: Option<u32>) -> (f64, u32) {
         let c: [isize; 3] = std::array::from_fn(|a| {
             (((p[a] - self.lo[a]) / self.cell).floor() as isize).clamp(0, self.dims[a] as isize - 1)
         });
-        let mut best = f64::INFINITY;
+        let (mut best, mut best_t) = (f64::INFINITY, u32::MAX);
+        if let Some(t) = hint.filter(|&t| (t as usize) < self.mesh.triangles.len()) {
+            best = point_triangle_distance2(p, self.mesh.corners(&self.mesh.triangles[t as usize]));
+            best_t = t;
+        }
+        // Squared distance from p to the box [lo, hi].
+        let box_d2 = |lo: [f64; 3], hi: [f64; 3]| -> f64 {
+            (0..3).map(|a| (lo[a] - p[a]).max(0.0).max(p[a] - hi[a])).map(|d| d * d).sum()
+        };
         let max_r = *self.dims.iter().max().unwrap_or(&1) as isize;
         for r in 0..=max_r {
-            for k in c[2] - r..=c[2] + r {
-                for j in c[1] - r..=c[1] + r {
-                    for i in c[0] - r..=c[0] + r {
-                        let on_shell = (i - c[0]).abs() == r || (j - c[1]).abs() == r || (k - c[2]).abs() == r;
-                        if !on_shell {
-                            continue;
-                        }
-                        if i < 0 || j < 0 || k < 0 {
+            for k in (c[2] - r).max(0)..=(c[2] + r).min(self.dims[2] as isize - 1) {
+                for j in (c[1] - r).max(0)..=(c[1] + r).min(self.dims[1] as isize - 1) {
+                    let inner_jk = (j - c[1]).abs() < r && (k - c[2]).abs() < r;
+                    let mut i = (c[0] - r).max(0);
+                    let i_end = (c[0] + r).min(self.dims[0] as isize - 1);
+                    while i <= i_end {
+                        // On the shell: every i where j and k are on it, else only i = c ± r.
+                        if inner_jk && (i - c[0]).abs() < r {
+                            i = c[0] + r;
                             continue;
                         }
                         let (iu, ju, ku) = (i as usize, j as usize, k as usize);
-                        if iu >= self.dims[0] || ju >= self.dims[1] || ku >= self.dims[2] {
-                            continue;
+                        let clo = [iu, ju, ku].map(|x| x as f64);
+                        let clo: [f64; 3] = std::array::from_fn(|a| self.lo[a] + clo[a] * self.cell);
+                        let chi: [f64; 3] = std::array::from_fn(|a| clo[a] + self.cell);
+                        if box_d2(clo, chi) <= best {
+                            let cell = iu + self.dims[0] * (ju + self.dims[1] * ku);
+                            for &t in &self.items[self.starts[cell] as usize..self.starts[cell + 1] as usize] {
+                                let (tlo, thi) = &self.boxes[t as usize];
+                                if box_d2(*tlo, *thi) > best {
+                                    continue;
+                                }
+                                let d =
+                                    point_triangle_distance2(p, self.mesh.corners(&self.mesh.triangles[t as usize]));
+                                if d < best {
+                                    best = d;
+                                    best_t = t;
+                                }
+                            }
                         }
-                        let cell = iu + self.dims[0] * (ju + self.dims[1] * ku);
-                        for &t in &self.items[self.starts[cell] as usize..self.starts[cell + 1] as usize] {
-                            let tri = self.mesh.corners(&self.mesh.triangles[t as usize]);
-                            best = best.min(point_triangle_distance2(p, tri));
-                        }
+                        i += 1;
                     }
                 }
             }
-            if best.is_finite() && best.sqrt() <= r as f64 * self.cell {
+            // Nothing outside the searched box of cells is nearer than its nearest face to p.
+            let margin = (0..3)
+                .map(|a| {
+                    let lo = self.lo[a] + (c[a] - r) as f64 * self.cell;
+                    let hi = self.lo[a] + (c[a] + r + 1) as f64 * self.cell;
+                    (p[a] - lo).min(hi - p[a])
+                })
+                .fold(f64::INFINITY, f64::min);
+            if best.is_finite() && best <= margin * margin {
                 break;
             }
         }
-        best.sqrt()
+        (best, best_t)
     }
 
-    /// Distances of many points, in input order.
+    /// Distances of many points, in input order: in blocks of consecutive points (mesh vertices
+    /// come in surface order, so each block's queries are near one another), each query starting
+    /// from the previous one's nearest triangle.
     pub fn distances(&self, points: &[[f64; 3]]) -> Vec<f64> {
-        points.par_iter().map(|&p| self.distance(p)).collect()
+        points
+            .par_chunks(1024)
+            .flat_map_iter(|block| {
+                let mut hint = None;
+                block.iter().map(move |&p| {
+                    let (d2, t) = self.nearest(p, hint);
+                    hint = Some(t);
+                    d2.sqrt()
+                })
+            })
+            .collect()
     }
 }
 
@@ -303,6 +356,48 @@ mod tests {
                 .fold(f64::INFINITY, f64::min)
                 .sqrt();
             assert!((g.distance(p) - brute).abs() < 1e-12, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn pruned_and_hinted_distances_are_the_exact_minimum_bit_for_bit() {
+        // A bumpy closed surface (a phantom kidney meshed) and points around, on and far from it.
+        let mut affine = surgforge_ct::volume::IDENTITY;
+        for (a, s) in [0.8, 1.0, 1.25].into_iter().enumerate() {
+            affine[a][a] = s;
+        }
+        let mut labels = surgforge_ct::Volume::filled([28, 24, 20], affine, 0u8);
+        for k in 0..20 {
+            for j in 0..24 {
+                for i in 0..28 {
+                    let w = labels.world([i as f64, j as f64, k as f64]);
+                    let q = [w[0] - 11.0, w[1] - 12.0, w[2] - 12.0];
+                    let r = 7.0 + 1.5 * (q[0] * 0.7).sin() * (q[2] * 0.5).cos();
+                    let idx = labels.index(i, j, k);
+                    labels.data[idx] = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] <= r * r) as u8;
+                }
+            }
+        }
+        let mesh = crate::marching_cubes::marching_cubes(&crate::crop_label(&labels, 1).expect("a blob"), 0.0);
+        assert!(mesh.triangles.len() > 500, "{}", mesh.triangles.len());
+        let mut rng = surgforge_contract::SplitMix64(11);
+        let (lo, hi) = mesh.bounds().expect("bounds");
+        let mut points: Vec<[f64; 3]> =
+            (0..400).map(|_| std::array::from_fn(|a| rng.range(lo[a] - 6.0, hi[a] + 6.0))).collect();
+        points.extend(mesh.vertices.iter().step_by(7).copied());
+        points.push([lo[0] - 100.0, hi[1] + 50.0, 0.0]);
+        let queries = Mesh { vertices: points.clone(), triangles: Vec::new() };
+        let grid = SurfaceGrid::new(&mesh, &queries);
+        let got = grid.distances(&points);
+        for (p, d) in points.iter().zip(&got) {
+            let brute = mesh
+                .triangles
+                .iter()
+                .map(|t| point_triangle_distance2(*p, mesh.corners(t)))
+                .fold(f64::INFINITY, f64::min)
+                .sqrt();
+            assert_eq!(d.to_bits(), brute.to_bits(), "{p:?}: {d} vs {brute}");
+            assert_eq!(grid.distance(*p).to_bits(), brute.to_bits());
         }
     }
 
