@@ -426,9 +426,33 @@ fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'stati
 
 const UNDEFINED_LENGTH: u32 = 0xFFFF_FFFF;
 
-/// VRs with a 2-byte reserved field and a 4-byte length in explicit VR.
+/// Whether explicit VR gives this element a 2-byte reserved field and a 4-byte length: every VR but
+/// the short ones, and (as dicom-parser reads them, like UN) bytes that name no VR at all.
 fn long_vr(vr: &[u8]) -> bool {
-    matches!(vr, b"OB" | b"OD" | b"OF" | b"OL" | b"OV" | b"OW" | b"SQ" | b"SV" | b"UC" | b"UN" | b"UR" | b"UT" | b"UV")
+    !matches!(
+        vr,
+        b"AE"
+            | b"AS"
+            | b"AT"
+            | b"CS"
+            | b"DA"
+            | b"DS"
+            | b"DT"
+            | b"FL"
+            | b"FD"
+            | b"IS"
+            | b"LO"
+            | b"LT"
+            | b"PN"
+            | b"SH"
+            | b"SL"
+            | b"SS"
+            | b"ST"
+            | b"TM"
+            | b"UI"
+            | b"UL"
+            | b"US"
+    )
 }
 
 /// Where the file meta group (group 0002, explicit VR little endian, from `start`) ends, and the
@@ -820,6 +844,14 @@ mod tests {
         std::fs::write(dir.path().join("0.dcm"), &part10).unwrap();
         let e = read_series(dir.path()).expect_err("a lying length").to_string();
         assert!(e.contains("element (0008,1030) claims 65535 bytes, 4 left"), "{e}");
+        // Bytes that name no VR are read with a 4-byte length, as dicom-parser reads them (a fuzz
+        // finding: the short-VR reading saw 4 bytes where the parser saw 540 MB).
+        let mut odd = part10[..part10.len() - 12].to_vec();
+        odd.extend([0x28, 0x53, 0x44, 0x00, 0x10, b'S', 0x04, 0x00]);
+        odd.extend(b"1.0 ");
+        std::fs::write(dir.path().join("0.dcm"), &odd).unwrap();
+        let e = read_series(dir.path()).expect_err("a lying length").to_string();
+        assert!(e.contains("element (5328,0044) claims 540028465 bytes"), "{e}");
     }
 
     #[test]
