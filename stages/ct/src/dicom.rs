@@ -392,12 +392,13 @@ fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'stati
     if magic(128) || magic(0) {
         let start = if magic(128) { 132 } else { 4 };
         let (dataset, syntax) = meta_group_end(&bytes, start)?;
-        if let Some(explicit) = match syntax.as_str() {
-            IMPLICIT_VR_LE => Some(false),
-            "1.2.840.10008.1.2.1.99" | "1.2.840.10008.1.2.2" => None, // deflated, big endian: not walked
-            _ => Some(true), // explicit VR little endian, and the encapsulated (compressed) syntaxes
+        if let Some((explicit, big)) = match syntax.as_str() {
+            IMPLICIT_VR_LE => Some((false, false)),
+            "1.2.840.10008.1.2.2" => Some((true, true)), // explicit VR big endian (retired)
+            "1.2.840.10008.1.2.1.99" => None,            // deflated: not walked
+            _ => Some((true, false)), // explicit VR little endian, and the encapsulated (compressed) syntaxes
         } {
-            check_element_lengths(&bytes[dataset..], explicit)?;
+            check_element_lengths(&bytes[dataset..], explicit, big)?;
         }
         let options = if header { OpenFileOptions::new().read_until(PIXEL_DATA) } else { OpenFileOptions::new() };
         return options.from_reader(&bytes[..]).map(|obj| (obj, None)).map_err(|e| format!("not DICOM: {e}"));
@@ -405,7 +406,7 @@ fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'stati
     let not_dicom = || "not DICOM: no DICM magic, and not a plausible bare data set".to_string();
     let Some(ts) = bare_transfer_syntax(&bytes) else { return Err(not_dicom()) };
     let (uid, name) = ts;
-    check_element_lengths(&bytes, uid == EXPLICIT_VR_LE)?;
+    check_element_lengths(&bytes, uid == EXPLICIT_VR_LE, false)?;
     let syntax = if uid == IMPLICIT_VR_LE {
         dicom_transfer_syntax_registry::entries::IMPLICIT_VR_LITTLE_ENDIAN.erased()
     } else {
@@ -482,35 +483,48 @@ fn meta_group_end(bytes: &[u8], start: usize) -> Result<(usize, String), String>
     Ok((at, syntax.ok_or("the file meta group names no transfer syntax (0002,0010)")?))
 }
 
-/// Walks a little-endian data set's elements (into sequences and items) and checks that no defined
+/// Walks a data set's elements (little endian, or big endian for the retired syntax) (into sequences and items) and checks that no defined
 /// length reaches past the bytes left. Undefined lengths (sequences, encapsulated pixel data) are
 /// walked into. Implicit VR needs the dictionary to know a sequence; an implicit sequence of defined
 /// length is checked as a whole and walked into as well.
-fn check_element_lengths(data: &[u8], explicit: bool) -> Result<(), String> {
+fn check_element_lengths(data: &[u8], explicit: bool, big: bool) -> Result<(), String> {
     use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry};
     let dictionary = dicom_object::StandardDataDictionary;
     let mut at = 0usize;
-    let u16_at = |i: usize| u16::from_le_bytes([data[i], data[i + 1]]);
-    let u32_at = |i: usize| u32::from_le_bytes([data[i], data[i + 1], data[i + 2], data[i + 3]]);
+    let u16_at = |i: usize| {
+        let b = [data[i], data[i + 1]];
+        if big { u16::from_be_bytes(b) } else { u16::from_le_bytes(b) }
+    };
+    let u32_at = |i: usize| {
+        let b = [data[i], data[i + 1], data[i + 2], data[i + 3]];
+        if big { u32::from_be_bytes(b) } else { u32::from_le_bytes(b) }
+    };
     while data.len() - at >= 8 {
         let (group, elem) = (u16_at(at), u16_at(at + 2));
+        // The VR: written (explicit), else the dictionary's (implicit; unknown tags are UN).
+        let mut vr = [b'U', b'N'];
         let (len, head, sequence) = if group == 0xFFFE {
             // Item and delimiters: no VR, a 4-byte length; an item's content is elements.
+            vr = [0, 0];
             (u32_at(at + 4), 8, true)
         } else if explicit {
-            let vr = &data[at + 4..at + 6];
-            if long_vr(vr) {
+            vr = [data[at + 4], data[at + 5]];
+            if long_vr(&vr) {
                 if data.len() - at < 12 {
                     return Err(format!("element ({group:04X},{elem:04X}) is cut off"));
                 }
-                (u32_at(at + 8), 12, vr == b"SQ")
+                (u32_at(at + 8), 12, &vr == b"SQ")
             } else {
                 (u16_at(at + 6) as u32, 8, false)
             }
         } else {
-            let tag = Tag(group, elem);
-            let sq = dictionary.by_tag(tag).is_some_and(|e| e.vr().relaxed() == dicom_core::VR::SQ);
-            (u32_at(at + 4), 8, sq)
+            if let Some(e) = dictionary.by_tag(Tag(group, elem)) {
+                let name = e.vr().relaxed().to_string();
+                if let [a, b] = name.as_bytes() {
+                    vr = [*a, *b];
+                }
+            }
+            (u32_at(at + 4), 8, &vr == b"SQ")
         };
         at += head;
         if len == UNDEFINED_LENGTH {
@@ -519,6 +533,23 @@ fn check_element_lengths(data: &[u8], explicit: bool) -> Result<(), String> {
         let left = data.len() - at;
         if len as usize > left {
             return Err(format!("element ({group:04X},{elem:04X}) claims {len} bytes, {left} left in the file"));
+        }
+        // Binary values come in whole numbers: dicom-parser misreads the rest (fuzz findings: a
+        // 26-byte FD put it off the element boundaries and onto a length of 775 MB; an implicit UL
+        // of odd length, onto 3.5 GB).
+        if group != 0xFFFE {
+            let size = match &vr {
+                b"FD" | b"OD" | b"SV" | b"UV" | b"OV" => 8,
+                b"FL" | b"OF" | b"SL" | b"UL" | b"OL" | b"AT" => 4,
+                b"SS" | b"US" | b"OW" => 2,
+                _ => 1,
+            };
+            if len % size != 0 {
+                let vr = String::from_utf8_lossy(&vr).into_owned();
+                return Err(format!(
+                    "element ({group:04X},{elem:04X}) of VR {vr} holds {len} bytes, not a whole number of {size}-byte values"
+                ));
+            }
         }
         if !sequence {
             at += len as usize;
@@ -822,7 +853,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let honest = bare_slice(2, 2, 0, &[1, 0, 2, 0, 3, 0, 4, 0]);
         std::fs::write(dir.path().join("0.dcm"), &honest).unwrap();
-        check_element_lengths(&honest, false).expect("an honest data set");
+        check_element_lengths(&honest, false, false).expect("an honest data set");
         // A private element after the pixel data claims 3 GiB in a file of a few hundred bytes.
         let mut lying = honest.clone();
         lying.extend(0x7FE1u16.to_le_bytes());
@@ -852,6 +883,13 @@ mod tests {
         std::fs::write(dir.path().join("0.dcm"), &odd).unwrap();
         let e = read_series(dir.path()).expect_err("a lying length").to_string();
         assert!(e.contains("element (5328,0044) claims 540028465 bytes"), "{e}");
+        // A binary VR whose length is no whole number of values.
+        let mut odd = part10[..part10.len() - 12].to_vec();
+        odd.extend([0x08, 0x00, 0x16, 0x00, b'F', b'D', 26, 0x00]);
+        odd.extend([0u8; 26]);
+        std::fs::write(dir.path().join("0.dcm"), &odd).unwrap();
+        let e = read_series(dir.path()).expect_err("an odd length").to_string();
+        assert!(e.contains("element (0008,0016) of VR FD holds 26 bytes, not a whole number of 8-byte values"), "{e}");
     }
 
     #[test]
