@@ -29,7 +29,7 @@ pub fn mesh_one(
         .ok_or_else(|| anyhow::anyhow!("{}: the extension must be .ply, .obj, .stl or .glb", out.display()))?;
     let read = std::time::Instant::now();
     let map = match surgforge_ct::nifti::read(labels).and_then(|img| {
-        img.to_labels().map_err(|problem| surgforge_ct::nifti::NiftiError { path: labels.to_path_buf(), problem })
+        img.into_labels().map_err(|problem| surgforge_ct::nifti::NiftiError { path: labels.to_path_buf(), problem })
     }) {
         Ok(m) => m,
         Err(e) => {

@@ -2,10 +2,13 @@
 //! streaming path with `--streaming`, to the two-thread inflate with `--two-threads`) N times and prints the median wall time and the process's peak
 //! resident memory, as JSON: the memory half of the load benchmark. The inflate-only modes hold the
 //! whole compressed file in memory and only inflate it: `--inflate-only` with flate2/zlib-rs on one
-//! thread, `--own-inflate-1t` / `--own-inflate-2t` with our decoder on one or two threads.
+//! thread, `--own-inflate-1t` / `--own-inflate-2t` with our decoder on one or two threads. The other
+//! read paths: `--labels` reads a label map as the mesh, scene and segment stages do
+//! (`stage::read_label_map`), `--inspect` builds `pipeline inspect`'s report (the header and the
+//! statistics of every voxel).
 //!
 //!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --streaming | --two-threads |
-//!         --inflate-only | --own-inflate-1t | --own-inflate-2t]
+//!         --inflate-only | --own-inflate-1t | --own-inflate-2t | --labels | --inspect]
 
 use std::path::Path;
 use std::time::Instant;
@@ -38,6 +41,8 @@ fn main() {
     let inflate_only = args.iter().any(|a| a == "--inflate-only");
     let streaming = args.iter().any(|a| a == "--streaming");
     let two_threads = args.iter().any(|a| a == "--two-threads");
+    let labels = args.iter().any(|a| a == "--labels");
+    let inspect = args.iter().any(|a| a == "--inspect");
     let own_threads = if args.iter().any(|a| a == "--own-inflate-1t") {
         Some(1)
     } else if args.iter().any(|a| a == "--own-inflate-2t") {
@@ -63,6 +68,12 @@ fn main() {
                 .read_to_end(&mut out)
                 .map(|_| out.len())
                 .map_err(|e| e.to_string())
+        } else if labels {
+            surgforge_ct::stage::read_label_map(Path::new(path)).map(|v| v.data.len()).map_err(|e| e.to_string())
+        } else if inspect {
+            surgforge_ct::inspect::inspect_nifti(Path::new(path))
+                .map(|r| std::hint::black_box(r).values.finite as usize)
+                .map_err(|e| e.to_string())
         } else if streaming || two_threads {
             use surgforge_ct::nifti::Inflate;
             let how = if streaming { Inflate::Streaming } else { Inflate::TwoThreads };
@@ -84,7 +95,7 @@ fn main() {
     println!(
         "{}",
         serde_json::json!({
-            "file": path, "raw": raw, "streaming": streaming, "two_threads": two_threads, "runs": runs,
+            "file": path, "raw": raw, "streaming": streaming, "two_threads": two_threads, "labels": labels, "inspect": inspect, "runs": runs,
             "median_s": times[times.len() / 2], "min_s": times[0], "max_s": times[times.len() - 1],
             "decoded_bytes": bytes, "peak_rss_bytes": peak, "rss_before_bytes": baseline,
             "peak_over_decoded": peak.map(|p| p as f64 / bytes as f64),

@@ -56,7 +56,7 @@ pub fn inspect_nifti(path: &Path) -> Result<NiftiReport, NiftiError> {
         qform_code,
         scl_slope: slope_inter.map(|s| s.0),
         scl_inter: slope_inter.map(|s| s.1),
-        values: ValueStats::of(image.scaled_values()),
+        values: image.value_stats(),
         extensions: image.extensions.clone(),
         header: image.header.clone(),
     })

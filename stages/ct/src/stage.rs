@@ -108,7 +108,7 @@ fn fmt_affine(a: &Affine) -> String {
 
 /// Reads a label map a stage wrote (u8 labels on the CT's grid).
 pub fn read_label_map(path: &Path) -> Result<crate::LabelMap, CtError> {
-    nifti::read(path).map_err(|e| CtError { file: e.path, problem: e.problem })?.to_labels().map_err(err(path))
+    nifti::read(path).map_err(|e| CtError { file: e.path, problem: e.problem })?.into_labels().map_err(err(path))
 }
 
 /// Reads a patient's CT as HU: a NIfTI file, or a folder of DICOM slices.
@@ -135,7 +135,7 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
     let (source, assumptions) = read_ct_noting(&inputs.ct)?;
     let labels = match inputs.labels.as_deref() {
         Some(path) => {
-            let lab = nifti::read(path).map_err(nifti_err)?.to_labels().map_err(err(path))?;
+            let lab = nifti::read(path).map_err(nifti_err)?.into_labels().map_err(err(path))?;
             if !lab.same_grid(&source, params.grid_tolerance_mm) {
                 return Err(CtError {
                     file: path.to_path_buf(),

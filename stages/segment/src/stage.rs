@@ -241,7 +241,7 @@ pub fn run(inputs: &SegmentInputs, params: &SegmentParams, out_dir: &Path) -> Re
     let out = out_dir.join(LABELS_FILE);
     let read_labels = |path: &Path| -> Result<LabelMap, SegmentError> {
         let image = nifti::read(path).map_err(|e| SegmentError::io(&e.path, e.problem))?;
-        image.to_labels().map_err(|p| SegmentError::io(path, p))
+        image.into_labels().map_err(|p| SegmentError::io(path, p))
     };
     let provided = if provided_path.exists() { Some(read_labels(&provided_path)?) } else { None };
     let mut warnings = Vec::new();

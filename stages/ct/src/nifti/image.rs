@@ -3,6 +3,8 @@
 
 use super::convert::{push_hu, raw_value};
 use super::header::{self, Extension, NiftiHeader};
+use super::typed;
+use crate::value_stats::ValueStats;
 use crate::volume::{Affine, Volume};
 
 /// A NIfTI image held in memory: its header, its extensions and its voxel bytes as stored.
@@ -68,6 +70,13 @@ impl NiftiImage {
         self.data.chunks_exact(dt.size()).map(move |c| raw_value(dt, big, c) * slope + inter)
     }
 
+    /// Statistics of every voxel's scaled value, as [`ValueStats::of`] over [`Self::scaled_values`]
+    /// defines them, computed per stored type in parallel (see `typed.rs` for how sums are formed).
+    pub fn value_stats(&self) -> ValueStats {
+        let h = &self.header;
+        typed::value_stats(h.datatype, h.big_endian, h.scaling(), &self.data)
+    }
+
     /// The volume as i16 Hounsfield units: scaled values rounded to the nearest integer and clamped to
     /// the i16 range. NaNs become -1024 (air).
     pub fn to_hu(&self) -> Result<Volume<i16>, String> {
@@ -78,17 +87,35 @@ impl NiftiImage {
         Ok(Volume { dims, affine: self.affine(), data })
     }
 
-    /// The volume as u8 labels. Values must be whole numbers in 0..=255.
+    /// The volume as u8 labels. Values must be whole numbers in 0..=255. Copies the data: prefer
+    /// [`Self::into_labels`].
     pub fn to_labels(&self) -> Result<Volume<u8>, String> {
+        self.clone().into_labels()
+    }
+
+    /// The volume as u8 labels, taking the image: u8 data stored without scaling becomes the labels as
+    /// it is; other integers are checked and narrowed in parallel; floats and scaled values must be
+    /// whole numbers in 0..=255 after scaling.
+    pub fn into_labels(self) -> Result<Volume<u8>, String> {
         let dims = self.dims3()?;
+        let affine = self.affine();
+        let h = &self.header;
+        let (dt, big, scaling) = (h.datatype, h.big_endian, h.scaling());
+        let bad = |n: usize, v: f64| format!("voxel {n} holds {v}: a label map needs whole values in 0..=255");
+        if typed::typed_labels_apply(dt, scaling) {
+            return match typed::labels(dt, big, self.data) {
+                Ok(data) => Ok(Volume { dims, affine, data }),
+                Err((n, v)) => Err(bad(n, v as f64)),
+            };
+        }
         let mut data = Vec::with_capacity(self.header.voxel_count());
         for (n, v) in self.scaled_values().enumerate() {
             let r = v.round();
             if !(0.0..=255.0).contains(&r) || (v - r).abs() > 1e-3 {
-                return Err(format!("voxel {n} holds {v}: a label map needs whole values in 0..=255"));
+                return Err(bad(n, v));
             }
             data.push(r as u8);
         }
-        Ok(Volume { dims, affine: self.affine(), data })
+        Ok(Volume { dims, affine, data })
     }
 }

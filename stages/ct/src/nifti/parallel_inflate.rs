@@ -495,7 +495,7 @@ pub fn inflate_gzip_bytes(data: &[u8], threads: usize) -> Result<Vec<u8>, Inflat
     if len > data.len().saturating_mul(1032) {
         return Err(InflateError::Corrupt("ISIZE beyond what deflate can produce"));
     }
-    let mut out = vec![0u8; len + slack_for(len)];
+    let mut out: Vec<u8> = super::huge::zeroed(len + slack_for(len));
     let opts = Options { threads, ..Options::default() };
     let (n, _) = inflate_gzip(data, 0, &mut out, &opts)?;
     out.truncate(n);
@@ -504,9 +504,14 @@ pub fn inflate_gzip_bytes(data: &[u8], threads: usize) -> Result<Vec<u8>, Inflat
 
 /// Inflates the single-member gzip file at `path` into `out`, dropping its first `skip` bytes (see
 /// [`inflate_gzip`]): B reads its half from the file itself, so the compressed file is never held.
-pub(crate) fn inflate_gzip_file(path: &std::path::Path, skip: usize, out: &mut [u8]) -> Result<usize, InflateError> {
+pub(crate) fn inflate_gzip_file(
+    path: &std::path::Path,
+    skip: usize,
+    out: &mut [u8],
+    threads: usize,
+) -> Result<usize, InflateError> {
     let file = std::fs::File::open(path).map_err(|e| InflateError::Io(e.kind()))?;
-    inflate_gzip(&file, skip, out, &Options::default()).map(|(n, _)| n)
+    inflate_gzip(&file, skip, out, &Options { threads, ..Options::default() }).map(|(n, _)| n)
 }
 
 #[cfg(test)]

@@ -6,18 +6,18 @@ use super::error::NiftiError;
 use super::header::{Extension, NiftiHeader};
 use super::image::{NiftiImage, dims3_of};
 use super::inflate_choice::Inflate;
-use super::{parallel_inflate, source};
+use super::{huge, parallel_inflate, source};
 use crate::volume::Volume;
 use std::path::Path;
 
 /// Reads a whole image: `.nii`, `.nii.gz`, or either file of a `.hdr`/`.img` pair (`.hdr.gz`,
-/// `.img.gz` too).
+/// `.img.gz` too). A single-member `.nii.gz` is inflated by our decoder straight into the data's
+/// buffer, on two threads when a second core is free, else on one (with nothing to convert, the
+/// streaming path would only add a copy; on a label map its zlib-rs inflate also cost more CPU).
 pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
     let opened = source::open_image(path)?;
-    let two = Inflate::Auto.two_threads();
-    if let Some(mut data) =
-        two.then(|| inflate_parallel_with(&opened, 0, |len| vec![0u8; len], |b| b.as_mut_slice())).flatten()
-    {
+    let threads = if Inflate::Auto.two_threads() { 2 } else { 1 };
+    if let Some(mut data) = inflate_parallel_with(&opened, 0, threads, huge::zeroed::<u8>, |b| b.as_mut_slice()) {
         data.truncate(opened.header.data_len());
         data.shrink_to_fit();
         return Ok(NiftiImage { header: opened.header, extensions: opened.extensions, data });
@@ -26,7 +26,7 @@ pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
     Ok(NiftiImage { header, extensions, data })
 }
 
-/// The two-thread inflate of a single-file `.nii.gz` into a buffer made by `alloc(bytes)` (zeroed, so
+/// Our inflate (on `threads` threads) of a single-file `.nii.gz` into a buffer made by `alloc(bytes)` (zeroed, so
 /// that its untouched pages stay unmapped), viewed as bytes by `bytes`, with room for at least
 /// `min_bytes`: the stored data at its start. `None` when it does not apply (not gzip, a pair, several
 /// members, a trailer that disagrees with the header) or fails for any reason: the caller then takes
@@ -34,6 +34,7 @@ pub fn read(path: &Path) -> Result<NiftiImage, NiftiError> {
 fn inflate_parallel_with<B>(
     opened: &source::Opened,
     min_bytes: usize,
+    threads: usize,
     alloc: impl FnOnce(usize) -> B,
     bytes: impl FnOnce(&mut B) -> &mut [u8],
 ) -> Option<B> {
@@ -52,7 +53,7 @@ fn inflate_parallel_with<B>(
         return None;
     }
     let mut buf = alloc(produced.max(min_bytes) + parallel_inflate::slack_for(produced));
-    let n = parallel_inflate::inflate_gzip_file(&opened.stream.path, skip, bytes(&mut buf)).ok()?;
+    let n = parallel_inflate::inflate_gzip_file(&opened.stream.path, skip, bytes(&mut buf), threads).ok()?;
     (n == produced).then_some(buf)
 }
 
@@ -92,7 +93,8 @@ pub fn read_hu_with(path: &Path, inflate: Inflate) -> Result<Volume<i16>, NiftiE
         let buf = inflate_parallel_with(
             &opened,
             2 * voxels,
-            |len| vec![0i16; len.div_ceil(2)],
+            2,
+            |len| huge::zeroed::<i16>(len.div_ceil(2)),
             |b: &mut Vec<i16>| bytemuck::cast_slice_mut(b.as_mut_slice()),
         );
         if let Some(mut data) = buf {
@@ -102,7 +104,7 @@ pub fn read_hu_with(path: &Path, inflate: Inflate) -> Result<Volume<i16>, NiftiE
             return Ok(Volume { dims, affine: h.affine(), data });
         }
     }
-    let mut out: Vec<i16> = Vec::with_capacity(opened.stream.capacity_for(need) / h.datatype.size());
+    let mut out: Vec<i16> = huge::with_capacity(opened.stream.capacity_for(need) / h.datatype.size());
     let mut convert = HuConverter::new(&h);
     let source::Opened { mut stream, prefix, .. } = opened;
     let take = prefix.len().min(need);

@@ -245,7 +245,7 @@ impl Opened {
     pub fn read_all(mut self) -> Result<(NiftiHeader, Vec<Extension>, Vec<u8>), NiftiError> {
         self.check_plain_len()?;
         let need = self.header.data_len();
-        let mut data = Vec::with_capacity(self.stream.capacity_for(need).max(self.prefix.len().min(need)));
+        let mut data = super::huge::with_capacity(self.stream.capacity_for(need).max(self.prefix.len().min(need)));
         let take = self.prefix.len().min(need);
         data.extend_from_slice(&self.prefix[..take]);
         let more = (need - take) as u64;

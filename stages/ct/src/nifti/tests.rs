@@ -229,6 +229,48 @@ fn writes_are_reproducible() {
     assert_eq!(std::fs::read(a).unwrap(), std::fs::read(b).unwrap());
 }
 
+/// Label maps of every stored type, both byte orders, with and without scaling, through a file: the
+/// typed conversions give what the per-value definition gives, out-of-range and fractional values are
+/// errors naming the voxel and its value, and inspect's statistics match the scaled values.
+#[test]
+fn label_maps_of_every_type_convert_and_bad_values_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let values: Vec<f64> = (0..24).map(|n| ((n * 5) % 128) as f64).collect();
+    for dt in ALL {
+        for big in [false, true] {
+            for scaling in [None, Some((2.0, 1.0))] {
+                let mut h = NiftiHeader::for_volume([4, 3, 2], dt, &IDENTITY);
+                h.big_endian = big;
+                if let Some((s, i)) = scaling {
+                    h.scl_slope = s;
+                    h.scl_inter = i;
+                }
+                let p = dir.path().join(format!("{dt:?}-{big}-{}.nii.gz", scaling.is_some()));
+                std::fs::write(&p, gz(&image_bytes(&h, &stored(dt, big, &values)))).unwrap();
+                let img = read(&p).unwrap();
+                let scaled: Vec<f64> = img.scaled_values().collect();
+                let stats = img.value_stats();
+                assert_eq!(stats.sum, scaled.iter().sum::<f64>(), "{dt:?} big={big} {scaling:?}");
+                assert_eq!(stats.max, scaled.iter().copied().reduce(f64::max));
+                let labels = img.into_labels().unwrap();
+                assert_eq!(labels.data, scaled.iter().map(|&v| v as u8).collect::<Vec<_>>(), "{dt:?} big={big}");
+            }
+        }
+    }
+    // Out of range (every type but u8 can say 300 or -1), and fractional.
+    for (dt, v, says) in [(DataType::I16, 300.0, "300"), (DataType::I8, -1.0, "-1"), (DataType::F32, 2.5, "2.5")] {
+        let mut bad = values.clone();
+        bad[17] = v;
+        let h = NiftiHeader::for_volume([4, 3, 2], dt, &IDENTITY);
+        let img = parse(&image_bytes(&h, &stored(dt, false, &bad))).unwrap();
+        assert_eq!(
+            img.into_labels().unwrap_err(),
+            format!("voxel 17 holds {says}: a label map needs whole values in 0..=255"),
+            "{dt:?}"
+        );
+    }
+}
+
 #[test]
 fn scaling_and_float_data_are_applied() {
     let mut h = NiftiHeader::for_volume([2, 1, 1], DataType::F32, &IDENTITY);
