@@ -37,7 +37,8 @@ pub fn mesh_one(
             return Ok(ExitCode::from(1));
         }
     };
-    let map = surgforge_ct::orient::reorient(&map, surgforge_ct::orient::reorientation_to_ras(&map.affine));
+    let r = surgforge_ct::orient::reorientation_to_ras(&map.affine);
+    let map = surgforge_ct::orient::reorient_owned(map, r);
     let read_s = read.elapsed().as_secs_f64();
     let organ = match surgforge_mesh::mesh_organ(&map, label, &params) {
         Ok(o) => o,

@@ -5,7 +5,8 @@ data: the 512x512x256 int16 CT (74.6 MB .nii.gz) and its uint8 label map (0.4 MB
 
 Our paths (the release `ct_load` example, `cargo build --release -p surgforge-ct --example ct_load`):
 `read_hu` (the ct stage's CT read), `read_label_map` (labels, as the ct, segment, mesh and scene stages
-read them) and `inspect` (`pipeline inspect`'s report: header plus the statistics of every voxel), each
+read them), `mesh_read` (that plus the reorientation to RAS+: what `pipeline mesh` times as its read;
+these files are LPS, so it flips two axes) and `inspect` (`pipeline inspect`'s report: header plus the statistics of every voxel), each
 on both files. nibabel's load is `np.asanyarray(nib.load(path).dataobj)`: the stored array, no scaling,
 which is less than our paths do. Rounds alternate nibabel and us; each of our figures is the median of
 3 loads in one process, nibabel's one load per round in this process (warm). Prints JSON: per-path
@@ -40,8 +41,8 @@ def main():
     ct_load = os.path.join(target, "release", "examples", "ct_load")
     # Which of our paths apply to which file: read_hu on labels is legal (a u8 map as HU) but no stage
     # does it, and read_label_map on the CT fails (values outside 0..=255).
-    ours_paths = {"ct": ["read_hu", "inspect"], "labels": ["read_label_map", "inspect"]}
-    flag = {"read_hu": [], "read_label_map": ["--labels"], "inspect": ["--inspect"]}
+    ours_paths = {"ct": ["read_hu", "inspect"], "labels": ["read_label_map", "mesh_read", "inspect"]}
+    flag = {"read_hu": [], "read_label_map": ["--labels"], "mesh_read": ["--labels-ras"], "inspect": ["--inspect"]}
 
     def nibabel_load(path):
         t = time.perf_counter()

@@ -4,11 +4,12 @@
 //! whole compressed file in memory and only inflate it: `--inflate-only` with flate2/zlib-rs on one
 //! thread, `--own-inflate-1t` / `--own-inflate-2t` with our decoder on one or two threads. The other
 //! read paths: `--labels` reads a label map as the mesh, scene and segment stages do
-//! (`stage::read_label_map`), `--inspect` builds `pipeline inspect`'s report (the header and the
+//! (`stage::read_label_map`), `--labels-ras` also reorients it to RAS+ as `pipeline mesh` does before
+//! meshing (the read it times), `--inspect` builds `pipeline inspect`'s report (the header and the
 //! statistics of every voxel).
 //!
 //!     cargo run -q --release -p surgforge-ct --example ct_load -- FILE [RUNS] [--raw | --streaming | --two-threads |
-//!         --inflate-only | --own-inflate-1t | --own-inflate-2t | --labels | --inspect]
+//!         --inflate-only | --own-inflate-1t | --own-inflate-2t | --labels | --labels-ras | --inspect]
 
 use std::path::Path;
 use std::time::Instant;
@@ -42,6 +43,7 @@ fn main() {
     let streaming = args.iter().any(|a| a == "--streaming");
     let two_threads = args.iter().any(|a| a == "--two-threads");
     let labels = args.iter().any(|a| a == "--labels");
+    let labels_ras = args.iter().any(|a| a == "--labels-ras");
     let inspect = args.iter().any(|a| a == "--inspect");
     let own_threads = if args.iter().any(|a| a == "--own-inflate-1t") {
         Some(1)
@@ -67,6 +69,14 @@ fn main() {
             flate2::read::MultiGzDecoder::new(&blob[..])
                 .read_to_end(&mut out)
                 .map(|_| out.len())
+                .map_err(|e| e.to_string())
+        } else if labels_ras {
+            use surgforge_ct::orient::{reorient_owned, reorientation_to_ras};
+            surgforge_ct::stage::read_label_map(Path::new(path))
+                .map(|v| {
+                    let r = reorientation_to_ras(&v.affine);
+                    reorient_owned(v, r).data.len()
+                })
                 .map_err(|e| e.to_string())
         } else if labels {
             surgforge_ct::stage::read_label_map(Path::new(path)).map(|v| v.data.len()).map_err(|e| e.to_string())
@@ -95,7 +105,7 @@ fn main() {
     println!(
         "{}",
         serde_json::json!({
-            "file": path, "raw": raw, "streaming": streaming, "two_threads": two_threads, "labels": labels, "inspect": inspect, "runs": runs,
+            "file": path, "raw": raw, "streaming": streaming, "two_threads": two_threads, "labels": labels, "labels_ras": labels_ras, "inspect": inspect, "runs": runs,
             "median_s": times[times.len() / 2], "min_s": times[0], "max_s": times[times.len() - 1],
             "decoded_bytes": bytes, "peak_rss_bytes": peak, "rss_before_bytes": baseline,
             "peak_over_decoded": peak.map(|p| p as f64 / bytes as f64),

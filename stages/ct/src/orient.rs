@@ -73,11 +73,23 @@ pub fn reorientation_to_ras(affine: &Affine) -> Reorientation {
 }
 
 /// Applies `r` to `volume`: the output's voxel `(o0, o1, o2)` is the input voxel at
-/// `in[axis[n]] = flip[n] ? dims_in[axis[n]] - 1 - o_n : o_n`.
-pub fn reorient<T: Copy + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> Volume<T> {
+/// `in[axis[n]] = flip[n] ? dims_in[axis[n]] - 1 - o_n : o_n`. A copy even when `r` is the identity:
+/// [`reorient_owned`] avoids it.
+pub fn reorient<T: Copy + Default + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> Volume<T> {
     if r.is_identity() {
         return volume.clone();
     }
+    let (dims, affine) = reoriented_grid(volume, r);
+    Volume { dims, affine, data: reoriented_data(volume, r, dims) }
+}
+
+/// [`reorient`] taking the volume: returned as it is when `r` is the identity (a RAS+ file).
+pub fn reorient_owned<T: Copy + Default + Send + Sync>(volume: Volume<T>, r: Reorientation) -> Volume<T> {
+    if r.is_identity() { volume } else { reorient(&volume, r) }
+}
+
+/// The output's dims and affine.
+fn reoriented_grid<T>(volume: &Volume<T>, r: Reorientation) -> ([usize; 3], Affine) {
     let din = volume.dims;
     let dout = [din[r.axis[0]], din[r.axis[1]], din[r.axis[2]]];
     // Index transform: input index = M · [output index, 1].
@@ -92,7 +104,14 @@ pub fn reorient<T: Copy + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> 
             m[a][n] = 1.0;
         }
     }
-    let affine = matmul(&volume.affine, &m);
+    (dout, matmul(&volume.affine, &m))
+}
+
+/// The voxels in the output's order: output slices (along axis 2) in parallel, each row a contiguous
+/// copy (forwards or backwards) when the output's fastest axis is the input's.
+fn reoriented_data<T: Copy + Default + Send + Sync>(volume: &Volume<T>, r: Reorientation, dout: [usize; 3]) -> Vec<T> {
+    use rayon::prelude::*;
+    let din = volume.dims;
     // Strides of the input along each output axis.
     let stride_in = [1isize, din[0] as isize, (din[0] * din[1]) as isize];
     let mut step = [0isize; 3];
@@ -106,14 +125,30 @@ pub fn reorient<T: Copy + Send + Sync>(volume: &Volume<T>, r: Reorientation) -> 
             *s = stride_in[a];
         }
     }
-    let mut data = Vec::with_capacity(volume.data.len());
-    for k in 0..dout[2] as isize {
-        for j in 0..dout[1] as isize {
-            let base = start + k * step[2] + j * step[1];
-            data.extend((0..dout[0] as isize).map(|i| volume.data[(base + i * step[0]) as usize]));
+    let src = &volume.data;
+    let (nx, ny) = (dout[0], dout[1]);
+    // Zeroed (calloc: untouched pages stay unmapped) and advised for huge pages, as the readers' buffers.
+    let mut data: Vec<T> = crate::nifti::huge::zeroed(volume.data.len());
+    data.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slice)| {
+        for (j, row) in slice.chunks_exact_mut(nx).enumerate() {
+            let base = start + k as isize * step[2] + j as isize * step[1];
+            match step[0] {
+                1 => row.copy_from_slice(&src[base as usize..base as usize + nx]),
+                -1 => {
+                    let from = &src[base as usize + 1 - nx..=base as usize];
+                    for (d, &v) in row.iter_mut().zip(from.iter().rev()) {
+                        *d = v;
+                    }
+                }
+                s => {
+                    for (i, d) in row.iter_mut().enumerate() {
+                        *d = src[(base + i as isize * s) as usize];
+                    }
+                }
+            }
         }
-    }
-    Volume { dims: dout, affine, data }
+    });
+    data
 }
 
 #[cfg(test)]
@@ -148,6 +183,37 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Every one of the 48 axis permutations and flips against the definition, voxel by voxel.
+    #[test]
+    fn every_orientation_matches_the_definition() {
+        let v = numbered([5, 3, 4], IDENTITY);
+        let perms = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+        for axis in perms {
+            for f in 0..8 {
+                let r = Reorientation { axis, flip: [f & 1 != 0, f & 2 != 0, f & 4 != 0] };
+                let out = reorient(&v, r);
+                let d = out.dims;
+                assert_eq!(d, [v.dims[axis[0]], v.dims[axis[1]], v.dims[axis[2]]]);
+                for o2 in 0..d[2] {
+                    for o1 in 0..d[1] {
+                        for o0 in 0..d[0] {
+                            let o = [o0, o1, o2];
+                            let mut i = [0usize; 3];
+                            for n in 0..3 {
+                                i[axis[n]] = if r.flip[n] { v.dims[axis[n]] - 1 - o[n] } else { o[n] };
+                            }
+                            let want = v.data[i[0] + v.dims[0] * (i[1] + v.dims[1] * i[2])];
+                            assert_eq!(out.data[o0 + d[0] * (o1 + d[1] * o2)], want, "{r:?}");
+                        }
+                    }
+                }
+                assert_eq!(reorient_owned(v.clone(), r), out);
+            }
+        }
+        let id = Reorientation { axis: [0, 1, 2], flip: [false; 3] };
+        assert_eq!(reorient_owned(v.clone(), id), v);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The `ct` stage: a patient's CT (and provided labels) → canonical `ct.nii.gz` (+ `labels.nii.gz`).
 
 use crate::nifti;
-use crate::orient::{axcodes, reorient, reorientation_to_ras};
+use crate::orient::{axcodes, reorient_owned, reorientation_to_ras};
 use crate::resample::{Interpolation, resample};
 use crate::volume::{Affine, Volume};
 use serde::{Deserialize, Serialize};
@@ -154,8 +154,10 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
         None => None,
     };
     let r = reorientation_to_ras(&source.affine);
-    let mut ct = reorient(&source, r);
-    let mut labels = labels.map(|l| reorient(&l, r));
+    let (source_dims, source_affine) = (source.dims, source.affine);
+    // Taken, not copied: a RAS+ source is the canonical volume as it is.
+    let mut ct = reorient_owned(source, r);
+    let mut labels = labels.map(|l| reorient_owned(l, r));
     if let Some(spacing) = params.spacing {
         if spacing.iter().any(|&s| !(s.is_finite() && s > 0.0)) {
             return Err(CtError {
@@ -180,9 +182,9 @@ pub fn run(inputs: &CtInputs, params: &CtParams, out_dir: &Path) -> Result<serde
     }
     let (lo, hi) = ct.data.iter().fold((i16::MAX, i16::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
     let mut metrics = serde_json::json!({
-        "source_shape": source.dims,
-        "source_orientation": axcodes(&source.affine),
-        "source_affine": source.affine,
+        "source_shape": source_dims,
+        "source_orientation": axcodes(&source_affine),
+        "source_affine": source_affine,
         "reorientation": r,
         "shape": ct.dims,
         "spacing_mm": ct.spacing(),

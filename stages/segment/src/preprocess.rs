@@ -110,7 +110,7 @@ pub fn ras_reorientation<T>(v: &Volume<T>) -> Reorientation {
     reorientation_to_ras(&v.affine)
 }
 
-pub fn to_ras<T: Copy + Send + Sync>(v: &Volume<T>) -> Volume<T> {
+pub fn to_ras<T: Copy + Default + Send + Sync>(v: &Volume<T>) -> Volume<T> {
     reorient(v, ras_reorientation(v))
 }
 

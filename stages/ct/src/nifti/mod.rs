@@ -19,7 +19,7 @@
 mod convert;
 mod error;
 pub mod header;
-mod huge;
+pub(crate) mod huge;
 mod image;
 pub(crate) mod inflate;
 mod inflate_choice;
