@@ -83,9 +83,52 @@ pub fn reorient<T: Copy + Default + Send + Sync>(volume: &Volume<T>, r: Reorient
     Volume { dims, affine, data: reoriented_data(volume, r, dims) }
 }
 
-/// [`reorient`] taking the volume: returned as it is when `r` is the identity (a RAS+ file).
-pub fn reorient_owned<T: Copy + Default + Send + Sync>(volume: Volume<T>, r: Reorientation) -> Volume<T> {
-    if r.is_identity() { volume } else { reorient(&volume, r) }
+/// [`reorient`] taking the volume: returned as it is when `r` is the identity (a RAS+ file), flipped in
+/// place when `r` only flips axes (an LPS file, the commonest other case), copied otherwise.
+pub fn reorient_owned<T: Copy + Default + Send + Sync>(mut volume: Volume<T>, r: Reorientation) -> Volume<T> {
+    if r.is_identity() {
+        return volume;
+    }
+    if r.axis != [0, 1, 2] {
+        return reorient(&volume, r);
+    }
+    let (dims, affine) = reoriented_grid(&volume, r);
+    flip_in_place(&mut volume.data, dims, r.flip);
+    Volume { dims, affine, data: volume.data }
+}
+
+/// Reverses the axes `flip` of `data` (dims `d`, x fastest) in place: rows and row order within each
+/// slice in parallel, then slices pairwise.
+fn flip_in_place<T: Copy + Send + Sync>(data: &mut [T], d: [usize; 3], flip: [bool; 3]) {
+    use rayon::prelude::*;
+    let (nx, ny) = (d[0], d[1]);
+    let plane = nx * ny;
+    if plane == 0 || data.is_empty() {
+        return;
+    }
+    if flip[0] || flip[1] {
+        data.par_chunks_mut(plane).for_each(|slice| {
+            if flip[0] {
+                slice.chunks_exact_mut(nx).for_each(|row| row.reverse());
+            }
+            if flip[1] {
+                for j in 0..ny / 2 {
+                    let (front, back) = slice.split_at_mut((ny - 1 - j) * nx);
+                    front[j * nx..(j + 1) * nx].swap_with_slice(&mut back[..nx]);
+                }
+            }
+        });
+    }
+    if flip[2] {
+        let nz = d[2];
+        let (front, back) = data.split_at_mut(nz / 2 * plane);
+        // Slice k of the front half trades with slice nz - 1 - k: the back half's slices reversed.
+        let back_start = back.len() - nz / 2 * plane;
+        front
+            .par_chunks_mut(plane)
+            .zip(back[back_start..].par_chunks_mut(plane).rev())
+            .for_each(|(a, b)| a.swap_with_slice(b));
+    }
 }
 
 /// The output's dims and affine.
@@ -188,7 +231,13 @@ mod tests {
     /// Every one of the 48 axis permutations and flips against the definition, voxel by voxel.
     #[test]
     fn every_orientation_matches_the_definition() {
-        let v = numbered([5, 3, 4], IDENTITY);
+        // Odd and even sizes along every axis (the in-place flips pair rows and slices).
+        for dims in [[5, 3, 4], [4, 2, 3]] {
+            every_orientation_of(numbered(dims, IDENTITY));
+        }
+    }
+
+    fn every_orientation_of(v: Volume<u32>) {
         let perms = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
         for axis in perms {
             for f in 0..8 {

@@ -80,15 +80,18 @@ fn slice_extent<T: StoredInt + Ord>(s: &[T]) -> Option<(i128, i128, i128)> {
     if s.is_empty() {
         return None;
     }
-    let lo = s.iter().fold(T::MAX, |a, &b| a.min(b));
-    let hi = s.iter().fold(T::MIN, |a, &b| a.max(b));
-    let sum = match T::SIZE {
-        // 4096 values of 16 bits or less sum exactly in i32.
-        1 | 2 => s.chunks(4096).map(|c| c.iter().map(|v| v.small()).sum::<i32>() as i64).sum::<i64>() as i128,
-        // A block (2^20 values of under 2^32 each) sums exactly in i64.
-        4 => s.iter().map(|v| v.narrow()).sum::<i64>() as i128,
-        _ => s.iter().map(|v| v.wide()).sum(),
-    };
+    let (mut lo, mut hi, mut sum) = (T::MAX, T::MIN, 0i128);
+    // Three passes per 4096 values, which stay in L1 between them.
+    for c in s.chunks(4096) {
+        lo = c.iter().fold(lo, |a, &b| a.min(b));
+        hi = c.iter().fold(hi, |a, &b| a.max(b));
+        sum += match T::SIZE {
+            // 4096 values of 16 bits or less sum exactly in i32.
+            1 | 2 => c.iter().map(|v| v.small()).sum::<i32>() as i128,
+            4 => c.iter().map(|v| v.narrow()).sum::<i64>() as i128,
+            _ => c.iter().map(|v| v.wide()).sum::<i128>(),
+        };
+    }
     Some((lo.wide(), hi.wide(), sum))
 }
 
