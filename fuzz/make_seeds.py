@@ -1,11 +1,11 @@
 """Writes the fuzz targets' seed corpora into fuzz/seeds/<target>/ (committed; scripts/fuzz reads
 them beside the growing corpus in fuzz/corpus/<target>/). Run with the test venv:
     .venv/bin/python fuzz/make_seeds.py
-Everything is made by the tools users have (gzip, pydicom, rosbags, mcap, trimesh, nibabel), small."""
+Everything is made by the tools users have (gzip, pydicom, rosbags, mcap, trimesh, nibabel), small;
+the `found-*` files are inputs that fuzzing found, kept as regression seeds."""
 
 import gzip
 import io
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -35,7 +35,10 @@ def nifti_bytes(compress: bool, dtype=np.int16, shape=(6, 5, 4)):
 
 
 def main():
-    shutil.rmtree(SEEDS, ignore_errors=True)
+    # Remade from scratch, except the inputs fuzzing found (`found-*`): they are kept as they are.
+    for f in SEEDS.glob("*/*"):
+        if f.is_file() and not f.name.startswith("found-"):
+            f.unlink()
     # inflate: gzip members of several kinds (stored, fixed, dynamic Huffman; empty).
     put("inflate", "empty.gz", gzip.compress(b"", mtime=0))
     put("inflate", "text-9.gz", gzip.compress(b"surgforge " * 200 + bytes(range(256)), compresslevel=9, mtime=0))

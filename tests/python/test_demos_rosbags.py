@@ -126,11 +126,12 @@ def messages(ts, ros1: bool, extra=()):
     return out
 
 
-def write_rosbag2(path: Path, compress: bool, skip: tuple[str, ...] = (), extra=lambda ts, ros1: ()) -> Path:
+def write_rosbag2(path: Path, compress: bool, skip: tuple[str, ...] = (), extra=lambda ts, ros1: (),
+                  storage=StoragePlugin.MCAP, mode=CompressionMode.STORAGE) -> Path:
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    w = Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    w = Ros2Writer(path, version=9, storage_plugin=storage)
     if compress:
-        w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        w.set_compression(mode, CompressionFormat.ZSTD)
     conns = {}
     with w:
         for topic, ty, t, msg in messages(ts, ros1=False, extra=extra(ts, False)):
@@ -273,6 +274,47 @@ def test_rosbag2_directory(tmp_path, compress):
     r = ingest(bag, tmp_path / "out")
     assert r.returncode == 0, r.stderr
     check_episode(tmp_path / "out", r.stdout)
+
+
+def test_rosbag2_sqlite3_storage(tmp_path):
+    """rosbag2's sqlite3 storage (the default up to Humble): the directory, and its .db3 file alone."""
+    bag = write_rosbag2(tmp_path / "humble_bag", False, storage=StoragePlugin.SQLITE3)
+    meta = (bag / "metadata.yaml").read_text()
+    assert "sqlite3" in meta
+    (db3,) = sorted(bag.glob("*.db3"))
+    assert db3.read_bytes()[:16] == b"SQLite format 3\0"
+    dirs = []
+    for source, out in [(bag, "out"), (db3, "out_file"), (write_rosbag2(tmp_path / "iron_bag", False), "out_mcap")]:
+        r = ingest(source, tmp_path / out)
+        assert r.returncode == 0, r.stderr
+        check_episode(tmp_path / out, r.stdout)
+        dirs.append(Path(json.loads(r.stdout)["episodes"][0]["dir"]))
+    # The same episode as the MCAP storage gives, file for file (report.json names its source, and
+    # episode.json's id is the source's name).
+    files = sorted(p.relative_to(dirs[2]) for p in dirs[2].rglob("*") if p.is_file() and p.name != "report.json")
+    assert len(files) > 2 * N
+    for d in dirs[:2]:
+        for f in files:
+            if f.name == "episode.json":
+                a, b = json.loads((d / f).read_text()), json.loads((dirs[2] / f).read_text())
+                assert a.pop("id") in ("humble_bag", db3.stem) and b.pop("id") == "iron_bag"
+                assert a == b
+            else:
+                assert (d / f).read_bytes() == (dirs[2] / f).read_bytes(), f
+
+
+def test_rosbag2_sqlite3_broken_and_compressed_are_clear_errors(tmp_path):
+    bag = write_rosbag2(tmp_path / "msg_zstd", True, storage=StoragePlugin.SQLITE3, mode=CompressionMode.MESSAGE)
+    r = ingest(bag, tmp_path / "out")
+    assert r.returncode == 1 and "msg_zstd" in r.stderr and "compression" in r.stderr.lower(), r.stderr
+    assert "not supported" in r.stderr and "panicked" not in r.stderr, r.stderr
+    good = write_rosbag2(tmp_path / "good", False, storage=StoragePlugin.SQLITE3)
+    (db3,) = sorted(good.glob("*.db3"))
+    data = db3.read_bytes()
+    cut = tmp_path / "cut.db3"
+    cut.write_bytes(data[: len(data) // 3])
+    r = ingest(cut, tmp_path / "out_cut")
+    assert r.returncode == 1 and "cut.db3" in r.stderr and "panicked" not in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("fmt", [None, Ros1Writer.CompressionFormat.LZ4, Ros1Writer.CompressionFormat.BZ2])

@@ -67,6 +67,20 @@ def test_inspect_lists_topics_with_counts_and_times(tmp_path, pipeline_bin):
     assert color["first_log_time_ns"] < color["last_log_time_ns"]
     r = run(pipeline_bin, "inspect", tmp_path / "missing.mcap")
     assert r.returncode == 1 and "missing.mcap" in r.stderr
+    # rosbag2's sqlite3 storage: the directory and its .db3 file give the same topics.
+    from rosbags.rosbag2 import StoragePlugin
+
+    humble = write_rosbag2(tmp_path / "humble", False, storage=StoragePlugin.SQLITE3)
+    for path in [humble, next(humble.glob("*.db3"))]:
+        r = run(pipeline_bin, "inspect", path, "--json")
+        assert r.returncode == 0, r.stderr
+        summary = json.loads(r.stdout)
+        assert summary["kind"] == "bag" and summary["profile"] == "ros2", path
+        got = {t["topic"]: t for t in summary["topics"]}
+        assert got.keys() == topics.keys(), path
+        for name, t in got.items():
+            assert t["message_count"] == topics[name]["message_count"], name
+            assert t["type"] == topics[name]["type"], name
 
 
 def test_work_files_do_not_depend_on_where_the_data_sit(pipeline_bin, tmp_path):

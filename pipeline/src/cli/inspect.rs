@@ -8,7 +8,7 @@ fn kind(path: &Path) -> &'static str {
     if path.is_dir() {
         return if path.join("metadata.yaml").exists() { "bag" } else { "dicom" };
     }
-    if name.ends_with(".mcap") || name.ends_with(".bag") {
+    if name.ends_with(".mcap") || name.ends_with(".bag") || name.ends_with(".db3") {
         return "bag";
     }
     if [".ply", ".obj", ".stl", ".glb"].iter().any(|e| name.ends_with(e)) {

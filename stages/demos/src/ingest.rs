@@ -44,7 +44,7 @@ fn read_any(
     })
 }
 
-/// Ingests one recording: a bag (`.mcap`, rosbag2 directory, ROS 1 `.bag`), a recording folder
+/// Ingests one recording: a bag (`.mcap`, rosbag2 directory of MCAP or sqlite3 storage, `.db3`, ROS 1 `.bag`), a recording folder
 /// (with `tools.csv`) or a JIGSAWS trial folder (preset `jigsaws`).
 pub fn ingest_path(path: &Path, params: &DemoParams) -> Result<Vec<Episode>> {
     if crate::lerobot::is_lerobot_dir(path) {

@@ -416,6 +416,42 @@ mod tests {
     }
 
     #[test]
+    fn char_arrays_round_trip_whatever_their_text_holds() {
+        // A fuzz finding: a one-row text holding a newline was written as two rows. Rows joined by the
+        // reader (equal length, one `\n` between) are interleaved again, anything else kept in order.
+        let cases: [(&str, Vec<usize>); 6] = [
+            ("\0\0\0\0\0\0\ntton", vec![1, 11]),
+            ("ab\ncd", vec![2, 2]),
+            ("a\nb\nc\n\nd\ne", vec![3, 3]),
+            ("abc", vec![2, 2]),
+            ("\n\n", vec![3, 0]),
+            ("x\ny\nz", vec![2, 3]),
+        ];
+        for (text, dims) in cases {
+            let file = MatFile {
+                header: "MATLAB 5.0 MAT-file".into(),
+                variables: vec![MatArray { name: "t".into(), dims: dims.clone(), value: MatValue::Char(text.into()) }],
+            };
+            for compress in [false, true] {
+                let back = parse(&encode(&file, compress)).expect("parse");
+                let again = parse(&encode(&back, compress)).expect("parse");
+                assert_eq!(again, back, "{text:?} {dims:?}");
+                if dims[0] == 1 || text == "ab\ncd" || text == "a\nb\nc\n\nd\ne" {
+                    assert_eq!(back.variables[0].value, MatValue::Char(text.into()), "{text:?} {dims:?}");
+                }
+            }
+        }
+        // The column-major order of a 2×2 matrix in the file: a, c, b, d.
+        let file = MatFile {
+            header: "MATLAB 5.0 MAT-file".into(),
+            variables: vec![MatArray { name: "t".into(), dims: vec![2, 2], value: MatValue::Char("ab\ncd".into()) }],
+        };
+        let bytes = encode(&file, false);
+        let units: Vec<u8> = "acbd".encode_utf16().flat_map(|u| u.to_le_bytes()).collect();
+        assert!(bytes.windows(units.len()).any(|w| w == units.as_slice()));
+    }
+
+    #[test]
     fn refuses_broken_files_clearly() {
         let good = encode(&sample(), false);
         assert!(matches!(parse(&good[..100]), Err(MatError::Truncated(_))));

@@ -24,6 +24,26 @@ fn tag(out: &mut Vec<u8>, ty: u32, data: &[u8]) {
     }
 }
 
+/// The characters of a char array's text in the file's column-major order. The reader gives a
+/// matrix of `rows` > 1 rows as its rows joined by `\n`: where `text` is exactly that (`rows` rows of
+/// equal length, a `\n` after each but the last, whatever the rows hold, `\n` included), the rows
+/// are interleaved; any other text (one row, or rows that are not equal) is written in order, as the
+/// reader took it. So what the reader gives, this writes back unchanged.
+fn char_matrix_order(text: &str, rows: usize) -> Vec<char> {
+    let chars: Vec<char> = text.chars().collect();
+    if rows > 1 && (chars.len() + 1).is_multiple_of(rows) {
+        let cols = (chars.len() + 1) / rows - 1;
+        let joined = (1..rows).all(|r| chars[r * (cols + 1) - 1] == '\n');
+        if joined {
+            return (0..cols)
+                .flat_map(|c| (0..rows).map(move |r| (r, c)))
+                .map(|(r, c)| chars[r * (cols + 1) + c])
+                .collect();
+        }
+    }
+    chars
+}
+
 fn matrix(a: &MatArray) -> Vec<u8> {
     let mut body = Vec::new();
     let (class, flags_extra) = match &a.value {
@@ -48,13 +68,10 @@ fn matrix(a: &MatArray) -> Vec<u8> {
             }
         }
         MatValue::Char(s) => {
-            // Column-major: rows of equal length interleaved.
-            let rows: Vec<Vec<u16>> = s.split('\n').map(|r| r.encode_utf16().collect()).collect();
-            let cols = rows.first().map_or(0, Vec::len);
             let mut units = Vec::new();
-            for c in 0..cols {
-                for r in &rows {
-                    units.extend_from_slice(&r.get(c).copied().unwrap_or(b' ' as u16).to_le_bytes());
+            for c in char_matrix_order(s, a.dims.first().copied().unwrap_or(1)) {
+                for u in c.encode_utf16(&mut [0; 2]) {
+                    units.extend_from_slice(&u.to_le_bytes());
                 }
             }
             tag(&mut body, 4, &units);

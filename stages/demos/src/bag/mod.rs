@@ -1,4 +1,5 @@
-//! Bag containers: ROS 2 MCAP (one file or a rosbag2 directory) and ROS 1 `.bag`.
+//! Bag containers: ROS 2 MCAP (one file or a rosbag2 directory), rosbag2's sqlite3 storage (`.db3`
+//! files or their directory) and ROS 1 `.bag`.
 //!
 //! [`read_bag`] visits every message in file order with its [`Channel`]; it checks the container,
 //! not the encodings, so that `inspect` can describe any bag and ingestion can refuse only the
@@ -9,6 +10,7 @@ mod mcap_file;
 mod mcap_write;
 mod ros1;
 mod rosbag2;
+mod sqlite3;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -129,8 +131,9 @@ impl Channel {
     }
 }
 
-/// Visits every message of the bag at `path` — an `.mcap` file, a rosbag2 directory (with
-/// `metadata.yaml`) or a ROS 1 `.bag` — in file order. `visit` gets the channel, the log time
+/// Visits every message of the bag at `path` — an `.mcap` file, a rosbag2 sqlite3 `.db3` file, a
+/// rosbag2 directory (with `metadata.yaml`) or a ROS 1 `.bag` — in file order (a `.db3` file's in
+/// timestamp order). `visit` gets the channel, the log time
 /// (ns) and the serialized bytes; an error it returns stops the walk and is returned.
 pub fn read_bag(path: &Path, visit: &mut Visitor<'_>) -> Result<BagProfile> {
     read_bag_messages(path, &mut |ch, t, bytes| visit(ch, t, bytes.as_slice()))
@@ -144,10 +147,20 @@ pub fn read_bag_messages(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<
             mcap_file::read(path, visit)?;
             Ok(BagProfile::Ros2)
         }
-        Detected::Rosbag2Dir(files) => {
+        Detected::Rosbag2Dir(rosbag2::Storage::Mcap, files) => {
             for f in files {
                 mcap_file::read(&f, visit)?;
             }
+            Ok(BagProfile::Ros2)
+        }
+        Detected::Rosbag2Dir(rosbag2::Storage::Sqlite3, files) => {
+            for f in files {
+                sqlite3::read(&f, visit)?;
+            }
+            Ok(BagProfile::Ros2)
+        }
+        Detected::Sqlite3 => {
+            sqlite3::read(path, visit)?;
             Ok(BagProfile::Ros2)
         }
         Detected::Ros1 => {
@@ -159,16 +172,17 @@ pub fn read_bag_messages(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<
 
 enum Detected {
     Mcap,
-    Rosbag2Dir(Vec<PathBuf>),
+    Rosbag2Dir(rosbag2::Storage, Vec<PathBuf>),
+    Sqlite3,
     Ros1,
 }
 
 fn detect(path: &Path) -> Result<Detected> {
     let meta = std::fs::metadata(path).map_err(crate::error::io_err(path))?;
     if meta.is_dir() {
-        return rosbag2::files(path).map(Detected::Rosbag2Dir);
+        return rosbag2::files(path).map(|(storage, files)| Detected::Rosbag2Dir(storage, files));
     }
-    let mut head = [0u8; 13];
+    let mut head = [0u8; 16];
     let n = {
         use std::io::Read;
         let mut f = std::fs::File::open(path).map_err(crate::error::io_err(path))?;
@@ -185,12 +199,17 @@ fn detect(path: &Path) -> Result<Detected> {
         Ok(Detected::Mcap)
     } else if head[..n].starts_with(ros1::MAGIC) {
         Ok(Detected::Ros1)
+    } else if head[..n].starts_with(sqlite3::MAGIC) {
+        Ok(Detected::Sqlite3)
     } else if head[..n].starts_with(b"#ROSBAG V") {
         Err(DemoError::Container { path: path.to_path_buf(), reason: "ROS 1 bag of a version other than 2.0".into() })
     } else {
         Err(DemoError::Container {
             path: path.to_path_buf(),
-            reason: format!("not an MCAP file, a ROS 1 bag or a rosbag2 directory (starts with {:02x?})", &head[..n]),
+            reason: format!(
+                "not an MCAP file, a rosbag2 sqlite3 file, a ROS 1 bag or a rosbag2 directory (starts with {:02x?})",
+                &head[..n]
+            ),
         })
     }
 }

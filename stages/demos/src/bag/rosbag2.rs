@@ -1,7 +1,8 @@
 //! rosbag2 directories: `metadata.yaml` names the storage plugin and the files, in order. This module
 //! owns the file: [`Rosbag2Metadata`] is its typed form (rosbag2's `BagMetadata`, format version 9, as
 //! `ros2 bag` and rosbags write it), read and written through a YAML crate (serde_norway, the
-//! maintained fork of serde_yaml). A directory without it is read as its `*.mcap` files in name order.
+//! maintained fork of serde_yaml). A directory without it is read as its `*.mcap` files in name order
+//! (or, when it has none, its `*.db3` files).
 
 use std::path::{Path, PathBuf};
 
@@ -132,30 +133,42 @@ pub fn parse_metadata_yaml(text: &str) -> std::result::Result<Rosbag2Metadata, S
     serde_norway::from_str::<Rosbag2Document>(text).map(|d| d.rosbag2_bagfile_information).map_err(|e| e.to_string())
 }
 
-/// The MCAP files of the rosbag2 directory `dir`, in reading order.
-pub(super) fn files(dir: &Path) -> Result<Vec<PathBuf>> {
+/// How a rosbag2 directory stores its messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Storage {
+    Mcap,
+    /// rosbag2_storage_default_plugins' sqlite3 (`.db3`), see [`super::sqlite3`].
+    Sqlite3,
+}
+
+/// The storage files of the rosbag2 directory `dir`, in reading order.
+pub(super) fn files(dir: &Path) -> Result<(Storage, Vec<PathBuf>)> {
     let err = |reason: String| DemoError::Container { path: dir.to_path_buf(), reason };
     let meta_path = dir.join("metadata.yaml");
     if !meta_path.exists() {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-            .map_err(io_err(dir))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-            .collect();
-        files.sort();
-        if files.is_empty() {
-            return Err(err("a directory with neither metadata.yaml nor .mcap files".into()));
+        let listed: Vec<PathBuf> =
+            std::fs::read_dir(dir).map_err(io_err(dir))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        for (storage, ext) in [(Storage::Mcap, "mcap"), (Storage::Sqlite3, "db3")] {
+            let mut files: Vec<PathBuf> =
+                listed.iter().filter(|p| p.extension().is_some_and(|e| e == ext)).cloned().collect();
+            if !files.is_empty() {
+                files.sort();
+                return Ok((storage, files));
+            }
         }
-        return Ok(files);
+        return Err(err("a directory with neither metadata.yaml nor .mcap or .db3 files".into()));
     }
     let text = std::fs::read_to_string(&meta_path).map_err(io_err(&meta_path))?;
     let m = parse_metadata_yaml(&text).map_err(|e| DemoError::Container { path: meta_path.clone(), reason: e })?;
-    if m.storage_identifier != "mcap" {
-        return Err(err(format!(
-            "storage {:?} is not supported, only mcap (convert with `ros2 bag convert`)",
-            m.storage_identifier
-        )));
-    }
+    let storage = match m.storage_identifier.as_str() {
+        "mcap" => Storage::Mcap,
+        "sqlite3" => Storage::Sqlite3,
+        other => {
+            return Err(err(format!(
+                "storage {other:?} is not supported, only mcap and sqlite3 (convert with `ros2 bag convert`)"
+            )));
+        }
+    };
     if !m.compression_mode.is_empty() && !m.compression_mode.eq_ignore_ascii_case("none") {
         return Err(err(format!(
             "rosbag2 {} compression ({}) is not supported; record with MCAP chunk compression instead",
@@ -165,7 +178,7 @@ pub(super) fn files(dir: &Path) -> Result<Vec<PathBuf>> {
     if m.relative_file_paths.is_empty() {
         return Err(err("metadata.yaml lists no relative_file_paths".into()));
     }
-    Ok(m.relative_file_paths.iter().map(|f| dir.join(f)).collect())
+    Ok((storage, m.relative_file_paths.iter().map(|f| dir.join(f)).collect()))
 }
 
 #[cfg(test)]
