@@ -3,7 +3,12 @@
 //! holds a `topics` table (`id`, `name`, `type`, `serialization_format`, `offered_qos_profiles`)
 //! and a `messages` table (`id`, `topic_id`, `timestamp` in ns, `data`: the CDR bytes). Read through
 //! rusqlite (SQLite itself, bundled), read-only, messages in timestamp order as `ros2 bag play`
-//! replays them (ties in insertion order).
+//! replays them (ties in insertion order). Recorders insert in receive order, so the rows are
+//! nearly always in timestamp order already: a scan of the timestamps alone (which lie in the
+//! table's leaf pages, before the data's overflow pages) checks that, and the messages are then
+//! read in row order without sorting. Otherwise only the row ids are sorted by timestamp and the
+//! messages read one by one: an `ORDER BY timestamp` over the messages would put every image of the
+//! bag through SQLite's sorter, in temporary files as large as the bag.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -25,22 +30,20 @@ pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
     let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX)
         .map_err(|e| err("cannot open the database", e))?;
     let channels = topics(&conn).map_err(|e| err("reading the topics table", e))?;
-    let mut stmt = conn
-        .prepare("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id")
+    let in_order = conn
+        .query_row(
+            "SELECT NOT EXISTS (SELECT 1 FROM (SELECT timestamp < LAG(timestamp) OVER (ORDER BY id) AS back \
+             FROM messages) WHERE back)",
+            [],
+            |r| r.get::<_, bool>(0),
+        )
         .map_err(|e| err("reading the messages table", e))?;
-    let mut rows = stmt.query([]).map_err(|e| err("reading the messages table", e))?;
-    loop {
-        let row = match rows.next() {
-            Ok(Some(row)) => row,
-            Ok(None) => return Ok(()),
-            Err(e) => return Err(err("reading the messages table", e)),
-        };
+    let mut visit_row = |row: &rusqlite::Row<'_>| -> Result<()> {
         let (topic_id, t): (i64, i64) = (
             row.get(0).map_err(|e| err("a message's topic_id", e))?,
             row.get(1).map_err(|e| err("a message's timestamp", e))?,
         );
-        let data = row.get_ref(2).map_err(|e| err("a message's data", e))?;
-        let data = match data {
+        let data = match row.get_ref(2).map_err(|e| err("a message's data", e))? {
             rusqlite::types::ValueRef::Blob(b) => b,
             rusqlite::types::ValueRef::Null => &[][..],
             other => {
@@ -59,8 +62,34 @@ pub(super) fn read(path: &Path, visit: &mut MessageVisitor<'_>) -> Result<()> {
                 "rosbag2 sqlite3 storage: a message at {t} ns names topic id {topic_id}, which the topics table lacks"
             ),
         })?;
-        visit(ch, t, MessageBytes::borrowed(data))?;
+        visit(ch, t, MessageBytes::borrowed(data))
+    };
+    const COLUMNS: &str = "SELECT topic_id, timestamp, data FROM messages";
+    if in_order {
+        let mut stmt =
+            conn.prepare(&format!("{COLUMNS} ORDER BY id")).map_err(|e| err("reading the messages table", e))?;
+        let mut rows = stmt.query([]).map_err(|e| err("reading the messages table", e))?;
+        while let Some(row) = rows.next().map_err(|e| err("reading the messages table", e))? {
+            visit_row(row)?;
+        }
+        return Ok(());
     }
+    let ids: Vec<i64> = {
+        let mut stmt = conn
+            .prepare("SELECT id FROM messages ORDER BY timestamp, id")
+            .map_err(|e| err("reading the messages table", e))?;
+        let ids = stmt.query_map([], |r| r.get(0)).map_err(|e| err("reading the messages table", e))?;
+        ids.collect::<rusqlite::Result<_>>().map_err(|e| err("reading the messages table", e))?
+    };
+    let mut stmt =
+        conn.prepare(&format!("{COLUMNS} WHERE id = ?1")).map_err(|e| err("reading the messages table", e))?;
+    for id in ids {
+        let mut rows = stmt.query([id]).map_err(|e| err("reading the messages table", e))?;
+        if let Some(row) = rows.next().map_err(|e| err("reading the messages table", e))? {
+            visit_row(row)?;
+        }
+    }
+    Ok(())
 }
 
 /// The `topics` table as channels by id. The schema encoding is not stored: ROS 2 types are
@@ -120,6 +149,11 @@ mod tests {
         let order: Vec<(&str, i64, &[u8])> = seen.iter().map(|(t, _, ts, d)| (t.as_str(), *ts, d.as_slice())).collect();
         assert_eq!(order, vec![("/a", 10, &b"a"[..]), ("/b", 10, b"b"), ("/a", 20, b""), ("/b", 30, b"c")]);
         assert_eq!(seen[1].1, "std_msgs/msg/Float32");
+        // Rows already in timestamp order (the common case, read without sorting), ties by row.
+        let q = dir.path().join("in_order.db3");
+        db3(&q, &[(1, 10, b"a"), (2, 10, b"b"), (2, 20, b"c"), (1, 30, b"d")]);
+        let order: Vec<(String, i64)> = collect(&q).unwrap().into_iter().map(|(t, _, ts, _)| (t, ts)).collect();
+        assert_eq!(order, vec![("/a".into(), 10), ("/b".into(), 10), ("/b".into(), 20), ("/a".into(), 30)]);
     }
 
     #[test]
