@@ -29,7 +29,7 @@ fn gz(bytes: &[u8]) -> Vec<u8> {
 }
 
 /// Stored bytes of `values` as datatype `dt`, in the given byte order.
-fn stored(dt: DataType, big: bool, values: &[f64]) -> Vec<u8> {
+pub(super) fn stored(dt: DataType, big: bool, values: &[f64]) -> Vec<u8> {
     let mut out = Vec::new();
     for &v in values {
         let mut b: Vec<u8> = match dt {
@@ -52,7 +52,7 @@ fn stored(dt: DataType, big: bool, values: &[f64]) -> Vec<u8> {
     out
 }
 
-const ALL: [DataType; 10] = [
+pub(super) const ALL: [DataType; 10] = [
     DataType::U8,
     DataType::I8,
     DataType::I16,

@@ -248,45 +248,8 @@ pub(super) fn labels(dt: DataType, big: bool, data: Vec<u8>) -> Result<Vec<u8>, 
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::{ALL, stored};
     use super::*;
-
-    fn stored(dt: DataType, big: bool, values: &[f64]) -> Vec<u8> {
-        let mut out = Vec::new();
-        macro_rules! put {
-            ($t:ty) => {
-                for &v in values {
-                    let x = v as $t;
-                    out.extend_from_slice(&if big { x.to_be_bytes() } else { x.to_le_bytes() });
-                }
-            };
-        }
-        match dt {
-            DataType::U8 => put!(u8),
-            DataType::I8 => put!(i8),
-            DataType::I16 => put!(i16),
-            DataType::U16 => put!(u16),
-            DataType::I32 => put!(i32),
-            DataType::U32 => put!(u32),
-            DataType::I64 => put!(i64),
-            DataType::U64 => put!(u64),
-            DataType::F32 => put!(f32),
-            DataType::F64 => put!(f64),
-        }
-        out
-    }
-
-    const ALL: [DataType; 10] = [
-        DataType::U8,
-        DataType::I8,
-        DataType::I16,
-        DataType::U16,
-        DataType::I32,
-        DataType::U32,
-        DataType::I64,
-        DataType::U64,
-        DataType::F32,
-        DataType::F64,
-    ];
 
     /// Against the per-value definition, for every type, both byte orders, with and without scaling,
     /// over more than one block.
