@@ -483,14 +483,23 @@ fn meta_group_end(bytes: &[u8], start: usize) -> Result<(usize, String), String>
     Ok((at, syntax.ok_or("the file meta group names no transfer syntax (0002,0010)")?))
 }
 
-/// Walks a data set's elements (little endian, or big endian for the retired syntax) (into sequences and items) and checks that no defined
-/// length reaches past the bytes left. Undefined lengths (sequences, encapsulated pixel data) are
-/// walked into. Implicit VR needs the dictionary to know a sequence; an implicit sequence of defined
-/// length is checked as a whole and walked into as well.
+/// Walks a data set's elements (little endian, or big endian for the retired syntax), into sequences
+/// and items, and checks that no defined length reaches past the bytes left, in the file and in the
+/// sequence or item of defined length that holds the element. Undefined lengths (sequences,
+/// encapsulated pixel data) are walked into. Implicit VR needs the dictionary to know a sequence; an
+/// implicit sequence of defined length is checked as a whole and walked into as well.
+///
+/// Group FFFE is read as dicom-parser reads it: (FFFE,E000) is an item, whose content is elements;
+/// the delimiters (FFFE,E00D) and (FFFE,E0DD) must have length 0 (the parser reads no value for them
+/// inside a sequence and one of their length outside, so any other length puts the two readings
+/// apart); every other FFFE tag is a plain element of VR UN (a fuzz finding: read as an item, its
+/// value put the walk off the elements that dicom-parser reads, one of which reserved 4 GiB).
 fn check_element_lengths(data: &[u8], explicit: bool, big: bool) -> Result<(), String> {
     use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry};
     let dictionary = dicom_object::StandardDataDictionary;
     let mut at = 0usize;
+    // Where each enclosing sequence or item of defined length ends, innermost last.
+    let mut ends: Vec<usize> = Vec::new();
     let u16_at = |i: usize| {
         let b = [data[i], data[i + 1]];
         if big { u16::from_be_bytes(b) } else { u16::from_le_bytes(b) }
@@ -499,18 +508,36 @@ fn check_element_lengths(data: &[u8], explicit: bool, big: bool) -> Result<(), S
         let b = [data[i], data[i + 1], data[i + 2], data[i + 3]];
         if big { u32::from_be_bytes(b) } else { u32::from_le_bytes(b) }
     };
-    while data.len() - at >= 8 {
+    loop {
+        let end = ends.last().copied().unwrap_or(data.len());
+        if end - at < 8 {
+            match ends.pop() {
+                // What is left of an item too short for an element is the parser's to judge.
+                Some(e) => {
+                    at = e;
+                    continue;
+                }
+                None => break,
+            }
+        }
         let (group, elem) = (u16_at(at), u16_at(at + 2));
         // The VR: written (explicit), else the dictionary's (implicit; unknown tags are UN).
         let mut vr = [b'U', b'N'];
         let (len, head, sequence) = if group == 0xFFFE {
-            // Item and delimiters: no VR, a 4-byte length; an item's content is elements.
+            // No VR, a 4-byte length.
             vr = [0, 0];
-            (u32_at(at + 4), 8, true)
+            let len = u32_at(at + 4);
+            if matches!(elem, 0xE00D | 0xE0DD) && len != 0 {
+                return Err(format!("delimiter (FFFE,{elem:04X}) has length {len}, not 0"));
+            }
+            if elem != 0xE000 {
+                vr = [b'U', b'N'];
+            }
+            (len, 8, elem == 0xE000)
         } else if explicit {
             vr = [data[at + 4], data[at + 5]];
             if long_vr(&vr) {
-                if data.len() - at < 12 {
+                if end - at < 12 {
                     return Err(format!("element ({group:04X},{elem:04X}) is cut off"));
                 }
                 (u32_at(at + 8), 12, &vr == b"SQ")
@@ -530,14 +557,15 @@ fn check_element_lengths(data: &[u8], explicit: bool, big: bool) -> Result<(), S
         if len == UNDEFINED_LENGTH {
             continue;
         }
-        let left = data.len() - at;
+        let left = end - at;
         if len as usize > left {
-            return Err(format!("element ({group:04X},{elem:04X}) claims {len} bytes, {left} left in the file"));
+            let whole = if ends.is_empty() { "in the file" } else { "in the sequence or item that holds it" };
+            return Err(format!("element ({group:04X},{elem:04X}) claims {len} bytes, {left} left {whole}"));
         }
         // Binary values come in whole numbers: dicom-parser misreads the rest (fuzz findings: a
         // 26-byte FD put it off the element boundaries and onto a length of 775 MB; an implicit UL
         // of odd length, onto 3.5 GB).
-        if group != 0xFFFE {
+        if !sequence {
             let size = match &vr {
                 b"FD" | b"OD" | b"SV" | b"UV" | b"OV" => 8,
                 b"FL" | b"OF" | b"SL" | b"UL" | b"OL" | b"AT" => 4,
@@ -550,9 +578,9 @@ fn check_element_lengths(data: &[u8], explicit: bool, big: bool) -> Result<(), S
                     "element ({group:04X},{elem:04X}) of VR {vr} holds {len} bytes, not a whole number of {size}-byte values"
                 ));
             }
-        }
-        if !sequence {
             at += len as usize;
+        } else {
+            ends.push(at + len as usize);
         }
     }
     Ok(())
@@ -890,6 +918,35 @@ mod tests {
         std::fs::write(dir.path().join("0.dcm"), &odd).unwrap();
         let e = read_series(dir.path()).expect_err("an odd length").to_string();
         assert!(e.contains("element (0008,0016) of VR FD holds 26 bytes, not a whole number of 8-byte values"), "{e}");
+    }
+
+    #[test]
+    fn group_fffe_is_walked_as_dicom_parser_reads_it() {
+        // The fuzz finding (37 bytes, implicit VR): (FFFE,00FF) is no item but a 10-byte UN element,
+        // after which dicom-parser reads (000A,0000), a UL of 4,294,836,224 bytes, and reserved them.
+        let finding =
+            std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fuzz/seeds/dicom/found-oom-fffe-not-an-item"))
+                .expect("the seed");
+        let e = check_element_lengths(&finding, false, false).expect_err("a lying length");
+        assert_eq!(e, "element (000A,0000) claims 4294836224 bytes, 3 left in the file");
+        let el =
+            |g: u16, e: u16, len: u32| [g.to_le_bytes(), e.to_le_bytes()].concat().into_iter().chain(len.to_le_bytes());
+        // A delimiter with a length.
+        let d: Vec<u8> = el(0xFFFE, 0xE00D, 4).chain([0; 4]).collect();
+        assert_eq!(check_element_lengths(&d, false, false).unwrap_err(), "delimiter (FFFE,E00D) has length 4, not 0");
+        // An item of defined length whose element reaches past the item, though not past the file.
+        let mut item: Vec<u8> = el(0x0008, 0x1115, 24).collect(); // Referenced Series Sequence, SQ
+        item.extend(el(0xFFFE, 0xE000, 16));
+        item.extend(el(0x0020, 0x000E, 12)); // Series Instance UID: 12 bytes claimed, 8 in the item
+        item.extend([b'1'; 8]);
+        item.extend(el(0x0010, 0x0010, 4).chain(*b"Anon"));
+        let e = check_element_lengths(&item, false, false).unwrap_err();
+        assert_eq!(e, "element (0020,000E) claims 12 bytes, 8 left in the sequence or item that holds it");
+        // The same, honest: the walk goes on after the item.
+        item[20..24].copy_from_slice(&8u32.to_le_bytes());
+        check_element_lengths(&item, false, false).expect("an honest item");
+        item.truncate(item.len() - 2);
+        assert!(check_element_lengths(&item, false, false).unwrap_err().contains("(0010,0010) claims 4 bytes, 2 left"));
     }
 
     #[test]

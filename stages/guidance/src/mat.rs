@@ -212,6 +212,25 @@ fn numbers(e: &Element, what: &str) -> Result<Vec<f64>, MatError> {
     })
 }
 
+/// A stored value converted to the array's class as MATLAB converts: integers round half away from
+/// zero and saturate at the type's range, NaN becomes 0; `single` keeps single precision.
+fn in_class(class: NumericClass, v: f64) -> f64 {
+    use NumericClass::*;
+    let r = v.round();
+    match class {
+        Double => v,
+        Single => v as f32 as f64,
+        Int8 => r as i8 as f64,
+        Uint8 => r as u8 as f64,
+        Int16 => r as i16 as f64,
+        Uint16 => r as u16 as f64,
+        Int32 => r as i32 as f64,
+        Uint32 => r as u32 as f64,
+        Int64 => r as i64 as f64,
+        Uint64 => r as u64 as f64,
+    }
+}
+
 /// Column-major char codes → text, rows joined with `\n`.
 fn text(e: &Element, dims: &[usize], what: &str) -> Result<String, MatError> {
     let chars: Vec<char> = match e.ty {
@@ -314,6 +333,10 @@ fn matrix(b: &[u8], depth: usize, what: &str) -> Result<MatArray, MatError> {
             if real.len() != count {
                 return Err(MatError::Malformed(format!("{what}: {} values for dimensions {dims:?}", real.len())));
             }
+            // A value already of the class is left as it is; others (doubles with fractions in a
+            // uint32 array, say) are what MATLAB would hold.
+            let real =
+                if nc == NumericClass::Double { real } else { real.into_iter().map(|v| in_class(nc, v)).collect() };
             MatValue::Numeric { class: nc, logical, real }
         }
     };
@@ -449,6 +472,45 @@ mod tests {
         let bytes = encode(&file, false);
         let units: Vec<u8> = "acbd".encode_utf16().flat_map(|u| u.to_le_bytes()).collect();
         assert!(bytes.windows(units.len()).any(|w| w == units.as_slice()));
+    }
+
+    #[test]
+    fn values_stored_in_another_type_take_the_arrays_class() {
+        // A fuzz finding: a uint32 array whose data are doubles with fractions kept the fractions, so
+        // it did not survive a write (which stores uint32). MATLAB rounds half away from zero,
+        // saturates and makes NaN 0; single keeps single precision.
+        let stored = vec![0.5, -0.5, 1.5, 2.49, -3.7, f64::NAN, 1e12, -1.0, 0.1];
+        let file = MatFile {
+            header: "MATLAB 5.0 MAT-file".into(),
+            variables: vec![MatArray {
+                name: "v".into(),
+                dims: vec![1, stored.len()],
+                value: MatValue::Numeric { class: NumericClass::Double, logical: false, real: stored },
+            }],
+        };
+        let bytes = encode(&file, false);
+        let cases: [(u8, NumericClass, Vec<f64>); 3] = [
+            (13, NumericClass::Uint32, vec![1.0, 0.0, 2.0, 2.0, 0.0, 0.0, 4294967295.0, 0.0, 0.0]),
+            (8, NumericClass::Int8, vec![1.0, -1.0, 2.0, 2.0, -4.0, 0.0, 127.0, -1.0, 0.0]),
+            (
+                7,
+                NumericClass::Single,
+                vec![0.5, -0.5, 1.5, 2.49f32 as f64, -3.7f32 as f64, f64::NAN, 1e12f32 as f64, -1.0, 0.1f32 as f64],
+            ),
+        ];
+        for (class_byte, class, want) in cases {
+            let mut b = bytes.clone();
+            b[128 + 16] = class_byte;
+            let back = parse(&b).expect("parse");
+            let MatValue::Numeric { class: got_class, real, .. } = &back.variables[0].value else {
+                panic!("not numeric: {:?}", back.variables[0].value)
+            };
+            assert_eq!(*got_class, class);
+            assert_eq!(format!("{real:?}"), format!("{want:?}"), "{class:?}");
+            for compress in [false, true] {
+                assert_eq!(format!("{:?}", parse(&encode(&back, compress)).expect("again")), format!("{back:?}"));
+            }
+        }
     }
 
     #[test]
