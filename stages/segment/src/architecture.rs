@@ -39,6 +39,14 @@ pub struct UNetConfig {
     /// LeakyReLU slope for negative inputs (nnU-Net: 0.01).
     #[serde(default = "default_slope")]
     pub negative_slope: f64,
+    /// nnU-Net's `ResidualEncoderUNet` (the ResEnc M/L/XL presets) when given: a one-conv stem of
+    /// `features_per_stage[0]` features, then per encoder stage this many residual blocks
+    /// (`BasicBlockD`: conv → norm → LeakyReLU → conv → norm, plus the input — average-pooled by the
+    /// stride and projected by a 1×1×1 conv + norm where the shape changes — then LeakyReLU), the
+    /// first one strided; `n_conv_per_stage` is then unused. The decoder is the same as the plain
+    /// network's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_blocks_per_stage: Option<Vec<usize>>,
 }
 
 fn default_true() -> bool {
@@ -67,6 +75,7 @@ impl UNetConfig {
             conv_bias: true,
             norm_eps: 1e-5,
             negative_slope: 0.01,
+            n_blocks_per_stage: None,
         }
     }
 
@@ -78,6 +87,18 @@ impl UNetConfig {
         c.kernel_sizes = vec![[1, 3, 3]; features.len()];
         c.strides = (0..features.len()).map(|s| if s == 0 { [1, 1, 1] } else { [1, 2, 2] }).collect();
         c
+    }
+
+    /// The residual-encoder variant of [`UNetConfig::plain_3d`] (two blocks per stage after the first).
+    pub fn residual_3d(input_channels: usize, num_classes: usize, features: &[usize]) -> Self {
+        let mut c = Self::plain_3d(input_channels, num_classes, features);
+        c.n_blocks_per_stage = Some((0..features.len()).map(|s| if s == 0 { 1 } else { 2 }).collect());
+        c
+    }
+
+    /// Whether the encoder is residual (`ResidualEncoderUNet`).
+    pub fn is_residual(&self) -> bool {
+        self.n_blocks_per_stage.is_some()
     }
 
     /// The number of resolution stages.
@@ -157,6 +178,14 @@ impl UNetConfig {
         }
         if self.n_conv_per_stage.iter().chain(&self.n_conv_per_stage_decoder).any(|&c| c == 0) {
             return bad("n_conv_per_stage", "every stage needs at least one convolution".into());
+        }
+        if let Some(blocks) = &self.n_blocks_per_stage {
+            if blocks.len() != n {
+                return bad("n_blocks_per_stage", format!("has {} entries for {n} stages", blocks.len()));
+            }
+            if blocks.contains(&0) {
+                return bad("n_blocks_per_stage", "every stage needs at least one residual block".into());
+            }
         }
         Ok(())
     }

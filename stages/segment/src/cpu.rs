@@ -326,7 +326,7 @@ impl Conv {
     }
 }
 
-/// conv → instance norm → LeakyReLU.
+/// conv → instance norm → LeakyReLU (a `slope` of 1 leaves the LeakyReLU out).
 #[derive(Debug, Clone)]
 struct Block {
     conv: Conv,
@@ -348,7 +348,8 @@ impl Block {
             Some(v) => values(v.val())?,
             None => vec![0.0; c],
         };
-        Ok(Block { conv, gamma, beta, eps: b.norm.epsilon, slope: b.negative_slope as f32 })
+        let slope = if b.activation { b.negative_slope as f32 } else { 1.0 };
+        Ok(Block { conv, gamma, beta, eps: b.norm.epsilon, slope })
     }
 
     fn forward(&self, x: &Activations, buffers: &Buffers) -> Activations {
@@ -372,6 +373,88 @@ impl Block {
             });
         });
         y
+    }
+}
+
+/// A residual block (`BasicBlockD`): `LeakyReLU(conv2(conv1(x)) + projection(pool(x)))`.
+#[derive(Debug, Clone)]
+struct Residual {
+    conv1: Block,
+    conv2: Block,
+    pool: [usize; 3],
+    projection: Option<Block>,
+    slope: f32,
+}
+
+impl Residual {
+    fn from_burn(b: &crate::network::ResidualBlock) -> Result<Residual, String> {
+        Ok(Residual {
+            conv1: Block::from_burn(&b.conv1)?,
+            conv2: Block::from_burn(&b.conv2)?,
+            pool: b.pool,
+            projection: b.skip.first().map(Block::from_burn).transpose()?,
+            slope: b.negative_slope as f32,
+        })
+    }
+
+    fn forward(&self, x: &Activations, buffers: &Buffers) -> Activations {
+        let inner = self.conv1.forward(x, buffers);
+        let mut y = self.conv2.forward(&inner, buffers);
+        buffers.give(inner.data);
+        let pooled = (self.pool != [1, 1, 1]).then(|| avg_pool(x, self.pool, buffers));
+        let projected = self.projection.as_ref().map(|p| p.forward(pooled.as_ref().unwrap_or(x), buffers));
+        let residual = projected.as_ref().or(pooled.as_ref()).unwrap_or(x);
+        assert_eq!(residual.data.len(), y.data.len(), "residual shape");
+        let slope = self.slope;
+        y.data.par_chunks_mut(1 << 14).zip(residual.data.par_chunks(1 << 14)).for_each(|(o, r)| {
+            for (o, r) in o.iter_mut().zip(r) {
+                let v = *o + r;
+                *o = if v >= 0.0 { v } else { v * slope };
+            }
+        });
+        for a in [pooled, projected].into_iter().flatten() {
+            buffers.give(a.data);
+        }
+        y
+    }
+}
+
+/// Average pooling with kernel = stride (a rest beyond whole windows dropped, as PyTorch's).
+fn avg_pool(x: &Activations, k: [usize; 3], buffers: &Buffers) -> Activations {
+    let [d, h, w] = x.dims;
+    let o = [d / k[0], h / k[1], w / k[2]];
+    let n_out = o[0] * o[1] * o[2];
+    let mut y = buffers.take(x.batch * x.channels * n_out);
+    let scale = 1.0 / (k[0] * k[1] * k[2]) as f32;
+    y.par_chunks_mut(n_out).zip(x.data.par_chunks(d * h * w)).for_each(|(dst, src)| {
+        dst.fill(0.0);
+        for z in 0..o[0] * k[0] {
+            for yy in 0..o[1] * k[1] {
+                let row = &src[(z * h + yy) * w..][..o[2] * k[2]];
+                let out = &mut dst[((z / k[0]) * o[1] + yy / k[1]) * o[2]..][..o[2]];
+                for (i, win) in row.chunks_exact(k[2]).enumerate() {
+                    out[i] += win.iter().sum::<f32>();
+                }
+            }
+        }
+        dst.iter_mut().for_each(|v| *v *= scale);
+    });
+    Activations { data: y, batch: x.batch, channels: x.channels, dims: o }
+}
+
+/// An encoder stage's layers.
+#[derive(Debug, Clone)]
+enum Layer {
+    Plain(Block),
+    Residual(Residual),
+}
+
+impl Layer {
+    fn forward(&self, x: &Activations, buffers: &Buffers) -> Activations {
+        match self {
+            Layer::Plain(b) => b.forward(x, buffers),
+            Layer::Residual(r) => r.forward(x, buffers),
+        }
     }
 }
 
@@ -479,7 +562,8 @@ fn concat(a: &Activations, b: &Activations, buffers: &Buffers) -> Activations {
 /// A [`UNet`]'s inference forward pass on the CPU (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct CpuUNet {
-    encoder: Vec<Vec<Block>>,
+    stem: Vec<Block>,
+    encoder: Vec<Vec<Layer>>,
     up: Vec<Up>,
     decoder: Vec<Vec<Block>>,
     head: Conv,
@@ -488,14 +572,28 @@ pub struct CpuUNet {
 
 impl CpuUNet {
     /// Reads `net`'s parameters. Fails (and the caller keeps burn's operators) for layers outside what
-    /// nnU-Net's `PlainConvUNet` uses: grouped or dilated convolutions, other transposed convolutions.
+    /// nnU-Net's `PlainConvUNet` and `ResidualEncoderUNet` use: grouped or dilated convolutions, other
+    /// transposed convolutions.
     pub fn new(net: &UNet) -> Result<CpuUNet, String> {
-        let blocks = |s: &crate::network::StackedConvBlocks| s.convs.iter().map(Block::from_burn).collect();
-        let encoder = net.encoder.stages.iter().map(blocks).collect::<Result<Vec<_>, _>>()?;
-        let decoder = net.decoder.stages.iter().map(blocks).collect::<Result<Vec<_>, _>>()?;
+        let blocks = |s: &[ConvNormAct]| s.iter().map(Block::from_burn).collect::<Result<Vec<_>, _>>();
+        let stem = net.encoder.stem.as_ref().map(|s| blocks(&s.convs)).transpose()?.unwrap_or_default();
+        let encoder = net
+            .encoder
+            .stages
+            .iter()
+            .map(|s| {
+                let plain = s.convs.iter().map(|c| Block::from_burn(c).map(Layer::Plain));
+                let res = s.blocks.iter().map(|b| Residual::from_burn(b).map(Layer::Residual));
+                plain.chain(res).collect::<Result<Vec<_>, _>>()
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        if encoder.iter().any(|s| s.is_empty()) {
+            return Err("an encoder stage without layers".into());
+        }
+        let decoder = net.decoder.stages.iter().map(|s| blocks(&s.convs)).collect::<Result<Vec<_>, _>>()?;
         let up = net.decoder.transpconvs.iter().map(Up::from_burn).collect::<Result<Vec<_>, _>>()?;
         let head = net.decoder.seg_layers.last().ok_or("a network without a segmentation head")?;
-        Ok(CpuUNet { encoder, up, decoder, head: Conv::from_burn(head)?, buffers: Buffers::default() })
+        Ok(CpuUNet { stem, encoder, up, decoder, head: Conv::from_burn(head)?, buffers: Buffers::default() })
     }
 
     /// Logits `[batch, classes, D, H, W]` at full resolution, as [`UNet::forward`]. Intermediate
@@ -510,10 +608,23 @@ impl CpuUNet {
             }
             y
         };
+        let run_layers = |layers: &[Layer], x: &Activations| {
+            let mut y = layers[0].forward(x, buffers);
+            for l in &layers[1..] {
+                let next = l.forward(&y, buffers);
+                buffers.give(std::mem::replace(&mut y, next).data);
+            }
+            y
+        };
+        let stemmed = (!self.stem.is_empty()).then(|| run(&self.stem, x));
+        let x = stemmed.as_ref().unwrap_or(x);
         let mut skips = Vec::with_capacity(self.encoder.len());
-        let mut low = run(&self.encoder[0], x);
+        let mut low = run_layers(&self.encoder[0], x);
+        if let Some(s) = stemmed {
+            buffers.give(s.data);
+        }
         for stage in &self.encoder[1..] {
-            let next = run(stage, &low);
+            let next = run_layers(stage, &low);
             skips.push(std::mem::replace(&mut low, next));
         }
         for (up, stage) in self.up.iter().zip(&self.decoder) {
@@ -588,6 +699,31 @@ mod tests {
         let mut cfg = UNetConfig::plain_3d(1, 2, &[8, 96]);
         cfg.strides = vec![[1, 1, 1], [2, 2, 2]];
         agrees_with_burn(&cfg, &input(1, [6, 10, 14], 3));
+    }
+
+    #[test]
+    fn the_cpu_kernels_agree_with_burn_on_residual_encoders() {
+        // Every kind of skip: identity (stage 0 after the stem), pooled and projected (stage 1),
+        // pooled only (stage 2: the features stay), anisotropic strides, batch 2.
+        let mut cfg = UNetConfig::residual_3d(1, 3, &[4, 8, 8]);
+        cfg.strides = vec![[1, 1, 1], [1, 2, 2], [2, 2, 2]];
+        cfg.kernel_sizes = vec![[1, 3, 3], [3, 3, 3], [3, 3, 3]];
+        cfg.n_blocks_per_stage = Some(vec![1, 2, 3]);
+        assert!(cfg.validate().is_ok());
+        let got = agrees_with_burn(&cfg, &input(2, [4, 8, 12], 5));
+        assert_eq!((got.batch, got.channels, got.dims), (2, 3, [4, 8, 12]));
+        let net = UNet::new(&cfg, &Device::flex());
+        assert!(net.encoder.stem.is_some());
+        let skips: Vec<(usize, [usize; 3])> =
+            net.encoder.stages.iter().map(|s| (s.blocks[0].skip.len(), s.blocks[0].pool)).collect();
+        assert_eq!(skips, vec![(0, [1, 1, 1]), (1, [1, 2, 2]), (0, [2, 2, 2])]);
+        // A stride that leaves a rest is dropped by the pooling, as PyTorch drops it.
+        let x = Activations::new((0..2 * 5 * 3).map(|v| v as f32).collect(), 1, 2, [1, 5, 3]);
+        let p = avg_pool(&x, [1, 2, 2], &Buffers::default());
+        assert_eq!((p.dims, p.data.clone()), ([1, 2, 1], vec![2.0, 8.0, 17.0, 23.0]));
+        let t = Tensor::<5>::from_data(TensorData::new(x.data.clone(), [1, 2, 1, 5, 3]), &Device::flex());
+        let b: Vec<f32> = crate::network::avg_pool(t, [1, 2, 2]).into_data().try_into_vec().unwrap();
+        assert_eq!(b, p.data);
     }
 
     #[test]

@@ -14,7 +14,19 @@ use std::path::Path;
 pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
     let mut store = SafetensorsStore::from_file(path)
         .with_to_adapter(BurnToPyTorchAdapter)
-        .with_key_remapping(r"^encoder\.stages\.(\d+)\.", "encoder.stages.$1.0.")
+        .with_key_remapping(r"^encoder\.stages\.(\d+)\.convs\.", "encoder.stages.$1.0.convs.");
+    // A residual block's projection follows its pooling in PyTorch's `skip` sequence.
+    for (s, stage) in net.encoder.stages.iter().enumerate() {
+        for (b, block) in stage.blocks.iter().enumerate() {
+            if block.pool != [1, 1, 1] && !block.skip.is_empty() {
+                store = store.with_key_remapping(
+                    &format!(r"^encoder\.stages\.{s}\.blocks\.{b}\.skip\.0\."),
+                    &format!("encoder.stages.{s}.blocks.{b}.skip.1."),
+                );
+            }
+        }
+    }
+    let mut store = store
         // burn 0.22's adapters rename BatchNorm/LayerNorm/GroupNorm parameters, not InstanceNorm's.
         .with_key_remapping(r"\.norm\.gamma$", ".norm.weight")
         .with_key_remapping(r"\.norm\.beta$", ".norm.bias")
@@ -35,7 +47,8 @@ pub fn load(net: UNet, path: &Path) -> Result<UNet, String> {
 pub fn load_bytes(mut net: UNet, bytes: Vec<u8>) -> Result<UNet, String> {
     let mut store = SafetensorsStore::from_bytes(Some(bytes))
         .with_from_adapter(PyTorchToBurnAdapter)
-        .with_key_remapping(r"^encoder\.stages\.(\d+)\.0\.", "encoder.stages.$1.")
+        .with_key_remapping(r"^encoder\.stages\.(\d+)\.0\.convs\.", "encoder.stages.$1.convs.")
+        .with_key_remapping(r"\.skip\.1\.", ".skip.0.")
         .with_key_remapping(r"\.norm\.weight$", ".norm.gamma")
         .with_key_remapping(r"\.norm\.bias$", ".norm.beta")
         .allow_partial(false)

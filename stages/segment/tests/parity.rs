@@ -1,6 +1,7 @@
-//! PyTorch parity: nnU-Net's PlainConvUNet with random weights (fixtures/make_parity.py) loaded into the
-//! burn network gives the same logits on the same input, to 1e-4 relative L2 — through burn's
-//! operators and through the CPU kernels (`surgforge_segment::cpu`) alike.
+//! PyTorch parity: nnU-Net's PlainConvUNet and ResidualEncoderUNet with random weights
+//! (fixtures/make_parity.py, dynamic_network_architectures' own classes) loaded into the burn network
+//! give the same logits on the same input, to 1e-4 relative L2 — through burn's operators and through
+//! the CPU kernels (`surgforge_segment::cpu`) alike.
 
 use burn::prelude::*;
 use std::path::Path;
@@ -37,8 +38,8 @@ struct Fixture {
     output: Vec<f32>,
 }
 
-fn fixture() -> Fixture {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/parity");
+fn fixture(name: &str) -> Fixture {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name);
     let model = Model::load(&dir, &cpu_device()).expect("parity model loads");
     let io = std::fs::read(dir.join("io.safetensors")).expect("io fixture");
     let (input_shape, input) = read_tensor(&io, "input");
@@ -46,27 +47,47 @@ fn fixture() -> Fixture {
     Fixture { model, input_shape, input, output_shape, output }
 }
 
-#[test]
-fn burn_matches_pytorch_plain_conv_unet() {
-    let f = fixture();
+fn burn_matches_pytorch(name: &str) {
+    let f = fixture(name);
     let s = &f.input_shape;
     let input = Tensor::<5>::from_data(TensorData::new(f.input, [s[0], s[1], s[2], s[3], s[4]]), &f.model.device);
     let out = f.model.net.forward(input);
     assert_eq!(out.dims().to_vec(), f.output_shape);
     let rel = relative_l2(&out.into_data().try_into_vec::<f32>().unwrap(), &f.output);
-    eprintln!("burn's operators: relative L2 {rel:.3e} over {} logits", f.output.len());
+    eprintln!("{name}, burn's operators: relative L2 {rel:.3e} over {} logits", f.output.len());
     assert!(rel <= 1e-4, "relative L2 {rel}");
 }
 
-#[test]
-fn cpu_kernels_match_pytorch_plain_conv_unet() {
-    let f = fixture();
+fn cpu_kernels_match_pytorch(name: &str) {
+    let f = fixture(name);
     let s = &f.input_shape;
-    let cpu = CpuUNet::new(&f.model.net).expect("the CPU kernels cover PlainConvUNet");
+    let cpu = CpuUNet::new(&f.model.net).expect("the CPU kernels cover the network");
     let out = cpu.forward(&Activations::new(f.input, s[0], s[1], [s[2], s[3], s[4]]));
     let shape = [out.batch, out.channels, out.dims[0], out.dims[1], out.dims[2]];
     assert_eq!(shape.to_vec(), f.output_shape);
     let rel = relative_l2(&out.data, &f.output);
-    eprintln!("CPU kernels: relative L2 {rel:.3e} over {} logits", f.output.len());
+    eprintln!("{name}, CPU kernels: relative L2 {rel:.3e} over {} logits", f.output.len());
     assert!(rel <= 1e-4, "relative L2 {rel}");
+}
+
+#[test]
+fn burn_matches_pytorch_plain_conv_unet() {
+    burn_matches_pytorch("parity");
+}
+
+#[test]
+fn cpu_kernels_match_pytorch_plain_conv_unet() {
+    cpu_kernels_match_pytorch("parity");
+}
+
+#[test]
+fn burn_matches_pytorch_residual_encoder_unet() {
+    let f = fixture("parity-resenc");
+    assert!(f.model.net.encoder.stem.is_some(), "a residual encoder");
+    burn_matches_pytorch("parity-resenc");
+}
+
+#[test]
+fn cpu_kernels_match_pytorch_residual_encoder_unet() {
+    cpu_kernels_match_pytorch("parity-resenc");
 }
