@@ -44,7 +44,14 @@ fn bench(c: &mut Criterion) {
     };
     g.sample_size(10).measurement_time(Duration::from_secs(60));
     for (name, kernels) in [("cpu_kernels", Kernels::Auto), ("burn_ops", Kernels::Burn)] {
-        let opts = WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1, kernels };
+        let opts = WindowOptions {
+            patch: [96, 96, 96],
+            overlap: 0.5,
+            mirror_axes: vec![],
+            batch_size: 1,
+            kernels,
+            half_accumulation: false,
+        };
         g.bench_function(format!("sliding_window_256x256x128_overlap0.5/{name}"), |b| {
             b.iter(|| sliding_window(&net, &image, 4, &opts, &device))
         });

@@ -140,8 +140,14 @@ fn main() {
                     dims: [128, 256, 256],
                     data: (0..128 * 256 * 256u64).map(|v| ((v * 7919 % 1000) as f32) / 500.0 - 1.0).collect(),
                 };
-                let opts =
-                    WindowOptions { patch: [96, 96, 96], overlap: 0.5, mirror_axes: vec![], batch_size: 1, kernels };
+                let opts = WindowOptions {
+                    patch: [96, 96, 96],
+                    overlap: 0.5,
+                    mirror_axes: vec![],
+                    batch_size: 1,
+                    kernels,
+                    half_accumulation: false,
+                };
                 let t = Instant::now();
                 let _ = sliding_window(&net, &image, 4, &opts, &device);
                 println!("{kernels:?}: sliding_window_256x256x128 {:.3} s (50 windows)", t.elapsed().as_secs_f64());

@@ -47,6 +47,39 @@ pub struct LabelSpec {
     pub value: u8,
 }
 
+/// How a CT is prepared for the network, and its output turned into labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preparation {
+    /// surgforge's: the CT reoriented to RAS+ (axis permutations and flips), cropped to the body
+    /// (HU > −500, +2 voxels); post-processing as the segment options say.
+    #[default]
+    Surgforge,
+    /// nnU-Net's, for imported nnU-Net models: the file's own voxel order (nnU-Net's SimpleITK reader
+    /// does not reorient), cropped to the box of nonzero voxels (`crop_to_nonzero`), no
+    /// post-processing (nnU-Net's prediction applies none).
+    Nnunet,
+}
+
+impl Preparation {
+    fn is_surgforge(&self) -> bool {
+        *self == Preparation::Surgforge
+    }
+}
+
+/// One output channel of a region-based model (nnU-Net's `regions`, e.g. KiTS's kidney + masses,
+/// masses, tumour): a sigmoid per channel, and where it exceeds 0.5 the region's `value` is written,
+/// regions in order, later ones over earlier ones (nnU-Net's `regions_class_order`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    pub name: String,
+    /// The label values the region covers.
+    pub labels: Vec<u8>,
+    /// The label value written where the region wins.
+    pub value: u8,
+}
+
 /// What `model.json` says. Axis orders are `[D, H, W]` = `[k, j, i]` (see [`crate::architecture`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -69,6 +102,16 @@ pub struct ModelDescription {
     pub mirror_axes: Vec<usize>,
     /// The weights file, relative to the model directory.
     pub weights: String,
+    /// Further weights files of the same network (nnU-Net's folds): the logits of all of them,
+    /// `weights` included, are averaged.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ensemble: Vec<String>,
+    /// Region-based outputs (see [`Region`]): one per network output channel. Empty: one softmax class
+    /// per channel, `labels[c]` for channel `c`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub regions: Vec<Region>,
+    #[serde(default, skip_serializing_if = "Preparation::is_surgforge")]
+    pub preparation: Preparation,
     /// How the model was made (training set, epochs, validation Dice): informative only.
     #[serde(default)]
     pub provenance: serde_json::Value,
@@ -88,11 +131,26 @@ impl ModelDescription {
             );
         }
         self.architecture.validate().map_err(|(f, p)| (format!("architecture.{f}"), p))?;
-        if self.labels.len() != self.architecture.num_classes {
-            return bad(
-                "labels",
-                format!("names {} classes, the network has {}", self.labels.len(), self.architecture.num_classes),
-            );
+        let channels = self.architecture.num_classes;
+        if self.regions.is_empty() && self.labels.len() != channels {
+            return bad("labels", format!("names {} classes, the network has {channels}", self.labels.len()));
+        }
+        if !self.regions.is_empty() {
+            if self.regions.len() != channels {
+                return bad(
+                    "regions",
+                    format!("names {} regions, the network has {channels} outputs", self.regions.len()),
+                );
+            }
+            if self.labels.len() != channels + 1 {
+                return bad(
+                    "labels",
+                    format!("names {} classes for {channels} regions and background", self.labels.len()),
+                );
+            }
+            if let Some(r) = self.regions.iter().find(|r| !self.labels.iter().any(|l| l.value == r.value)) {
+                return bad("regions", format!("region {:?} writes {}, which no label has", r.name, r.value));
+            }
         }
         if self.labels[0].value != 0 {
             return bad("labels", "the first class must be background, value 0".into());
@@ -136,6 +194,8 @@ impl ModelDescription {
 pub struct Model {
     pub description: ModelDescription,
     pub net: UNet,
+    /// The networks of `description.ensemble`, in its order.
+    pub ensemble: Vec<UNet>,
     pub device: Device,
 }
 
@@ -144,7 +204,8 @@ impl Model {
     pub fn new(description: ModelDescription, device: Device) -> Result<Self, SegmentError> {
         description.validate().map_err(|(f, p)| SegmentError::invalid(format!("model description {f}"), p))?;
         let net = UNet::new(&description.architecture, &device);
-        Ok(Model { description, net, device })
+        let ensemble = description.ensemble.iter().map(|_| UNet::new(&description.architecture, &device)).collect();
+        Ok(Model { description, net, ensemble, device })
     }
 
     /// Loads `path`, a model directory or its `model.json`, onto `device`.
@@ -159,22 +220,34 @@ impl Model {
         let description: ModelDescription = serde_json::from_str(&text)
             .map_err(|e| SegmentError::model(&json_path, format!("not a model description: {e}")))?;
         description.validate().map_err(|(f, p)| SegmentError::model(&json_path, format!("field {f} {p}")))?;
-        let weights_path = dir.join(&description.weights);
-        let bytes = std::fs::read(&weights_path).map_err(|e| {
-            let what =
-                if e.kind() == std::io::ErrorKind::NotFound { "does not exist".to_string() } else { e.to_string() };
-            SegmentError::model(&weights_path, what)
-        })?;
-        let net = UNet::new(&description.architecture, device);
-        let net = crate::weights::load_bytes(net, bytes).map_err(|p| SegmentError::model(&weights_path, p))?;
-        Ok(Model { description, net, device: device.clone() })
+        let load = |file: &String| {
+            let weights_path = dir.join(file);
+            let bytes = std::fs::read(&weights_path).map_err(|e| {
+                let what =
+                    if e.kind() == std::io::ErrorKind::NotFound { "does not exist".to_string() } else { e.to_string() };
+                SegmentError::model(&weights_path, what)
+            })?;
+            let net = UNet::new(&description.architecture, device);
+            crate::weights::load_bytes(net, bytes).map_err(|p| SegmentError::model(&weights_path, p))
+        };
+        let net = load(&description.weights)?;
+        let ensemble = description.ensemble.iter().map(load).collect::<Result<Vec<_>, _>>()?;
+        Ok(Model { description, net, ensemble, device: device.clone() })
+    }
+
+    /// Every network of the model: `net`, then the ensemble's.
+    pub fn nets(&self) -> impl Iterator<Item = &UNet> {
+        std::iter::once(&self.net).chain(&self.ensemble)
     }
 
     /// Writes `model.json` and the weights into `dir` (created if needed).
     pub fn save(&self, dir: &Path) -> Result<(), SegmentError> {
         std::fs::create_dir_all(dir).map_err(|e| SegmentError::io(dir, e))?;
-        let weights_path = dir.join(&self.description.weights);
-        crate::weights::save(&self.net, &weights_path).map_err(|p| SegmentError::io(&weights_path, p))?;
+        for (net, file) in self.nets().zip(std::iter::once(&self.description.weights).chain(&self.description.ensemble))
+        {
+            let weights_path = dir.join(file);
+            crate::weights::save(net, &weights_path).map_err(|p| SegmentError::io(&weights_path, p))?;
+        }
         let json = serde_json::to_string_pretty(&self.description).map_err(|e| SegmentError::io(dir, e))?;
         let json_path: PathBuf = dir.join(DESCRIPTION_FILE);
         std::fs::write(&json_path, json + "\n").map_err(|e| SegmentError::io(&json_path, e))

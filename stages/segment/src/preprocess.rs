@@ -75,6 +75,25 @@ pub fn body_box(ct: &Volume<i16>, threshold_hu: f32, margin: usize) -> Option<Vo
     Some(VoxelBox { lo, hi })
 }
 
+/// The bounding box of the nonzero voxels (nnU-Net's `crop_to_nonzero`: filling the mask's holes, as
+/// it does, leaves the box as it is); `None` if every voxel is 0.
+pub fn nonzero_box(ct: &Volume<i16>) -> Option<VoxelBox> {
+    let [nx, ny, nz] = ct.dims;
+    let mut lo = [usize::MAX; 3];
+    let mut hi = [0usize; 3];
+    for k in 0..nz {
+        for j in 0..ny {
+            let row = &ct.data[nx * (j + ny * k)..nx * (j + ny * k) + nx];
+            if let Some(f) = row.iter().position(|&v| v != 0) {
+                let last = row.iter().rposition(|&v| v != 0).unwrap_or(f);
+                lo = [lo[0].min(f), lo[1].min(j), lo[2].min(k)];
+                hi = [hi[0].max(last + 1), hi[1].max(j + 1), hi[2].max(k + 1)];
+            }
+        }
+    }
+    (lo[0] != usize::MAX).then_some(VoxelBox { lo, hi })
+}
+
 /// The voxels of `v` inside `b`, with the affine moved so world positions stay the same.
 pub fn crop<T: Copy>(v: &Volume<T>, b: VoxelBox) -> Volume<T> {
     let d = b.dims();

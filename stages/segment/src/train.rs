@@ -9,7 +9,9 @@ use crate::architecture::UNetConfig;
 use crate::augment::{Augmentation, Rng, TrainingCase, sample_patch};
 use crate::error::SegmentError;
 use crate::inference::{Kernels, WindowOptions, sliding_window};
-use crate::model::{LabelSpec, MODEL_FORMAT, MODEL_FORMAT_VERSION, Model, ModelDescription, Normalization};
+use crate::model::{
+    LabelSpec, MODEL_FORMAT, MODEL_FORMAT_VERSION, Model, ModelDescription, Normalization, Preparation,
+};
 use crate::network::UNet;
 use crate::preprocess::{self, BODY_THRESHOLD_HU, kji};
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
@@ -252,8 +254,14 @@ fn validate(
     let c = desc.architecture.num_classes;
     let mut inter = vec![0usize; c];
     let mut total = vec![0usize; c];
-    let opts =
-        WindowOptions { patch: desc.patch_size, overlap, mirror_axes: vec![], batch_size: 1, kernels: Kernels::Auto };
+    let opts = WindowOptions {
+        patch: desc.patch_size,
+        overlap,
+        mirror_axes: vec![],
+        batch_size: 1,
+        kernels: Kernels::Auto,
+        half_accumulation: false,
+    };
     for case in cases {
         let probs = sliding_window(net, &case.image, c, &opts, device);
         let n = case.classes.len();
@@ -345,6 +353,9 @@ pub fn train(
         labels: cfg.labels.clone(),
         mirror_axes: cfg.mirror_axes.clone(),
         weights: "weights.safetensors".into(),
+        ensemble: Vec::new(),
+        regions: Vec::new(),
+        preparation: Preparation::Surgforge,
         provenance: serde_json::Value::Null,
     };
     description.validate().map_err(|(f, p)| SegmentError::invalid(f, p))?;
@@ -487,7 +498,8 @@ pub fn train(
                 "validation_dice": record.validation_dice,
                 "config": cfg,
             });
-            Model { description: desc, net: valid_net, device: device.clone() }.save(&model_dir)?;
+            Model { description: desc, net: valid_net, ensemble: Vec::new(), device: device.clone() }
+                .save(&model_dir)?;
         }
         progress(TrainEvent::Epoch(record));
         state.rng = rng;

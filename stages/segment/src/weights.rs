@@ -7,7 +7,9 @@
 //! `decoder.encoder...`) are ignored.
 
 use crate::network::UNet;
-use burn::store::{BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
+use burn::store::{
+    ApplyResult, BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore,
+};
 use std::path::Path;
 
 /// Writes `net`'s weights to `path` under nnU-Net's names.
@@ -32,7 +34,29 @@ pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
         .with_key_remapping(r"\.norm\.beta$", ".norm.bias")
         .metadata("format", "pt")
         .overwrite(true);
-    net.save_into(&mut store).map_err(|e| e.to_string())
+    net.save_into(&mut store).map_err(|e| e.to_string())?;
+    canonical_header(path)
+}
+
+/// Rewrites the safetensors file at `path` with its JSON header's keys sorted (burn writes its
+/// metadata in hash order), so the same weights give the same bytes.
+fn canonical_header(path: &Path) -> Result<(), String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let n = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize).unwrap_or(0);
+    let header = bytes.get(8..8 + n).ok_or("a safetensors file shorter than its header")?;
+    let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    let mut text = serde_json::to_vec(&value).map_err(|e| e.to_string())?;
+    // Padded with spaces to 8 bytes, as the safetensors crate pads.
+    while !text.len().is_multiple_of(8) {
+        text.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[8 + n..]);
+    let tmp = path.with_extension("safetensors.tmp");
+    std::fs::write(&tmp, &out).map_err(|e| e.to_string())?;
+    std::fs::rename(&tmp, path).map_err(|e| e.to_string())
 }
 
 /// Loads weights saved by [`save`] or by PyTorch (`safetensors.torch.save_file(model.state_dict())`
@@ -47,13 +71,28 @@ pub fn load(net: UNet, path: &Path) -> Result<UNet, String> {
 pub fn load_bytes(mut net: UNet, bytes: Vec<u8>) -> Result<UNet, String> {
     let mut store = SafetensorsStore::from_bytes(Some(bytes))
         .with_from_adapter(PyTorchToBurnAdapter)
-        .with_key_remapping(r"^encoder\.stages\.(\d+)\.0\.convs\.", "encoder.stages.$1.convs.")
-        .with_key_remapping(r"\.skip\.1\.", ".skip.0.")
-        .with_key_remapping(r"\.norm\.weight$", ".norm.gamma")
-        .with_key_remapping(r"\.norm\.bias$", ".norm.beta")
+        .remap(from_pytorch_names())
         .allow_partial(false)
         .validate(true);
     let result = net.load_from(&mut store).map_err(|e| format!("not a readable safetensors file: {e}"))?;
+    check(&result)?;
+    Ok(net)
+}
+
+/// PyTorch's (nnU-Net's) tensor names → this network's: the encoder stages' extra `Sequential` level,
+/// a residual block's projection after its pooling, instance norms' `weight`/`bias`.
+pub(crate) fn from_pytorch_names() -> KeyRemapper {
+    KeyRemapper::from_patterns(vec![
+        (r"^encoder\.stages\.(\d+)\.0\.convs\.", "encoder.stages.$1.convs."),
+        (r"\.skip\.1\.", ".skip.0."),
+        (r"\.norm\.weight$", ".norm.gamma"),
+        (r"\.norm\.bias$", ".norm.beta"),
+    ])
+    .expect("valid patterns")
+}
+
+/// A load's result: every tensor the network has came, with its shape.
+pub(crate) fn check(result: &ApplyResult) -> Result<(), String> {
     if !result.errors.is_empty() {
         let first: Vec<String> = result.errors.iter().take(3).map(|e| e.to_string()).collect();
         return Err(format!("weights do not fit the architecture: {}", first.join("; ")));
@@ -66,7 +105,7 @@ pub fn load_bytes(mut net: UNet, bytes: Vec<u8>) -> Result<UNet, String> {
             first.join(", ")
         ));
     }
-    Ok(net)
+    Ok(())
 }
 
 #[cfg(test)]

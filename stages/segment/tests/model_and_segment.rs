@@ -24,6 +24,9 @@ fn small_description() -> ModelDescription {
         labels: kits_labels(),
         mirror_axes: vec![0, 1, 2],
         weights: "weights.safetensors".into(),
+        ensemble: Vec::new(),
+        regions: Vec::new(),
+        preparation: Preparation::Surgforge,
         provenance: serde_json::Value::Null,
     }
 }
