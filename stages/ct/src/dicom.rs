@@ -400,6 +400,18 @@ fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'stati
         } {
             check_element_lengths(&bytes[dataset..], explicit, big)?;
         }
+        // The data set where dicom-object will read it: its meta reader follows the group length
+        // (0002,0000), which may end elsewhere than the elements of group 0002 do (a fuzz finding).
+        let mut rest = &bytes[if magic(128) { 128 } else { 0 }..];
+        if let Ok(meta) = dicom_object::meta::FileMetaTable::from_reader(&mut rest)
+            && meta.transfer_syntax() != "1.2.840.10008.1.2.1.99" // deflated: not walked
+            && let Some(ts) = dicom_transfer_syntax_registry::TransferSyntaxIndex::get(
+                &dicom_transfer_syntax_registry::TransferSyntaxRegistry,
+                meta.transfer_syntax(),
+            )
+        {
+            check_lengths_as_parsed(rest, ts, header)?;
+        }
         let options = if header { OpenFileOptions::new().read_until(PIXEL_DATA) } else { OpenFileOptions::new() };
         return options.from_reader(&bytes[..]).map(|obj| (obj, None)).map_err(|e| format!("not DICOM: {e}"));
     }
@@ -412,6 +424,7 @@ fn open(path: &Path, header: bool) -> Result<(DefaultDicomObject, Option<&'stati
     } else {
         dicom_transfer_syntax_registry::entries::EXPLICIT_VR_LITTLE_ENDIAN.erased()
     };
+    check_lengths_as_parsed(&bytes, &syntax, false)?;
     let obj = InMemDicomObject::read_dataset_with_ts(&bytes[..], &syntax).map_err(|e| format!("not DICOM: {e}"))?;
     if obj.get(ROWS).is_none() && obj.get(SERIES_INSTANCE_UID).is_none() && obj.get(MODALITY).is_none() {
         return Err(not_dicom());
@@ -581,6 +594,46 @@ fn check_element_lengths(data: &[u8], explicit: bool, big: bool) -> Result<(), S
             at += len as usize;
         } else {
             ends.push(at + len as usize);
+        }
+    }
+    Ok(())
+}
+
+/// The backstop behind [`check_element_lengths`]: dicom-parser's own reader walks the data set
+/// token by token, and every length it is about to read a value of (it reserves that much first) is
+/// checked against the data set's size before the value is read. Reading with the same parser, this
+/// cannot disagree with it about where elements are (the walk above can, on malformed data: two fuzz
+/// findings got past it so, with reservations of 4 GiB and 805 MB). Errors of the parser itself are
+/// left for the real read to report; `header`: stop at the pixel data, as the header-only read does.
+fn check_lengths_as_parsed(
+    data: &[u8],
+    ts: &dicom_transfer_syntax_registry::TransferSyntax,
+    header: bool,
+) -> Result<(), String> {
+    use dicom_parser::dataset::DataToken;
+    use dicom_parser::dataset::read::DataSetReader;
+    let size = data.len() as u64;
+    let Ok(reader) = DataSetReader::new_with_ts(data, ts) else { return Ok(()) };
+    for token in reader {
+        let (what, len, pixels) = match token {
+            Ok(DataToken::ElementHeader(h)) => {
+                (format!("element ({:04X},{:04X})", h.tag.0, h.tag.1), h.len, h.tag == PIXEL_DATA)
+            }
+            Ok(DataToken::SequenceStart { tag, len }) => {
+                (format!("sequence ({:04X},{:04X})", tag.0, tag.1), len, false)
+            }
+            Ok(DataToken::ItemStart { len }) => ("an item".to_string(), len, false),
+            Ok(DataToken::PixelSequenceStart) if header => break,
+            Ok(_) => continue,
+            Err(_) => break,
+        };
+        if let Some(n) = len.get()
+            && n as u64 > size
+        {
+            return Err(format!("{what} claims {n} bytes, more than the data set's {size}"));
+        }
+        if pixels && header {
+            break;
         }
     }
     Ok(())
@@ -947,6 +1000,18 @@ mod tests {
         check_element_lengths(&item, false, false).expect("an honest item");
         item.truncate(item.len() - 2);
         assert!(check_element_lengths(&item, false, false).unwrap_err().contains("(0010,0010) claims 4 bytes, 2 left"));
+    }
+
+    #[test]
+    fn lengths_are_checked_where_dicom_object_reads_the_data_set() {
+        // A fuzz finding: the file meta group's length (0002,0000) says 206 bytes, its elements take
+        // 148; dicom-object follows the length, reads the data set from there and met a UL claiming
+        // 805 MB that the walk from the elements' end never saw. The parser's own tokens are checked.
+        let dir = tempfile::tempdir().unwrap();
+        let seed = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fuzz/seeds/dicom/found-oom-805mb-walk-and-parser-apart");
+        std::fs::copy(seed, dir.path().join("0.dcm")).unwrap();
+        let e = read_series(dir.path()).expect_err("a lying length").to_string();
+        assert!(e.contains("claims 805306368 bytes, more than the data set's"), "{e}");
     }
 
     #[test]

@@ -249,7 +249,9 @@ fn text(e: &Element, dims: &[usize], what: &str) -> Result<String, MatError> {
         t => return Err(MatError::Malformed(format!("{what}: char data of type {t}"))),
     };
     let rows = dims.first().copied().unwrap_or(1);
-    if rows <= 1 || !chars.len().is_multiple_of(rows) {
+    // No characters: the empty text, whatever the rows (a fuzz finding: 184 million rows of nothing
+    // were 184 million empty lines, 4.4 GB, from a file of a few hundred bytes).
+    if rows <= 1 || chars.is_empty() || !chars.len().is_multiple_of(rows) {
         return Ok(chars.into_iter().collect());
     }
     let cols = chars.len() / rows;
@@ -442,12 +444,13 @@ mod tests {
     fn char_arrays_round_trip_whatever_their_text_holds() {
         // A fuzz finding: a one-row text holding a newline was written as two rows. Rows joined by the
         // reader (equal length, one `\n` between) are interleaved again, anything else kept in order.
-        let cases: [(&str, Vec<usize>); 6] = [
+        let cases: [(&str, Vec<usize>); 7] = [
             ("\0\0\0\0\0\0\ntton", vec![1, 11]),
             ("ab\ncd", vec![2, 2]),
             ("a\nb\nc\n\nd\ne", vec![3, 3]),
             ("abc", vec![2, 2]),
             ("\n\n", vec![3, 0]),
+            ("", vec![184_549_376, 0]),
             ("x\ny\nz", vec![2, 3]),
         ];
         for (text, dims) in cases {
