@@ -284,3 +284,43 @@ fn segmenter_train_writes_a_loadable_model_and_resumes() {
     // Two tiny epochs may find no kidney yet; either way the answer is a labels file or a clear error.
     assert!(o.status.success() || text(&o).contains("holds no kidney"), "{}", text(&o));
 }
+
+/// `pipeline segmenter import-nnunet` on the nnU-Net fixture folder (stages/segment/fixtures/
+/// make_nnunet.py), then `pipeline segment` with it: nnUNetPredictor's labels, voxel for voxel; a
+/// folder without plans is refused naming the file.
+#[test]
+fn an_imported_nnunet_folder_segments_through_the_commands_as_nnunet_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixtures = repo().join("stages/segment/fixtures/nnunet");
+    let folder = fixtures.join("Dataset902_TinyResEnc/nnUNetTrainer__nnUNetResEncUNetMPlans__3d_fullres");
+    let model = dir.path().join("resenc");
+    let o =
+        pipeline(&["segmenter", "import-nnunet", folder.to_str().unwrap(), "--out", model.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let imported: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(imported["folds"], serde_json::json!(["0"]));
+    assert!(imported["network_class_name"].as_str().unwrap().ends_with("ResidualEncoderUNet"), "{imported}");
+    let out = dir.path().join("pred.nii.gz");
+    let o = pipeline(&[
+        "segment",
+        "--ct",
+        fixtures.join("ct.nii.gz").to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--mirroring",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let ours = surgforge_ct::stage::read_label_map(&out).unwrap();
+    let theirs = surgforge_ct::stage::read_label_map(&fixtures.join("Dataset902_TinyResEnc.seg.nii.gz")).unwrap();
+    assert_eq!(ours.dims, theirs.dims);
+    let differ = ours.data.iter().zip(&theirs.data).filter(|(a, b)| a != b).count();
+    assert_eq!(differ, 0, "{differ} voxels differ from nnUNetPredictor's labels");
+    let o = pipeline(&["segmenter", "import-nnunet", dir.path().to_str().unwrap(), "--out", model.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    let t = text(&o);
+    assert!(t.contains("plans.json") && t.contains("does not exist"), "{t}");
+    assert!(model.join("model.json").is_file(), "a failed import leaves the model that was there");
+}

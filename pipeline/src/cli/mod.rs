@@ -326,6 +326,27 @@ pub enum SegmenterCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Import an nnU-Net v2 result folder (plans.json, dataset.json, fold_*/checkpoint_final.pth)
+    /// as a model: PlainConvUNet or ResidualEncoderUNet, the folds as an ensemble, labels or regions,
+    /// inference as nnU-Net's predictor does it (stages/segment/README.md, "nnU-Net models").
+    ImportNnunet {
+        /// The result folder, e.g. nnUNet_results/Dataset220_KiTS2023/nnUNetTrainer__nnUNetPlans__3d_fullres.
+        dir: PathBuf,
+        /// The plans' configuration the folder was trained as.
+        #[arg(long, default_value = "3d_fullres")]
+        configuration: String,
+        /// Folds to ensemble, comma-separated (default: every fold_* folder with the checkpoint).
+        #[arg(long, value_delimiter = ',')]
+        folds: Option<Vec<String>>,
+        /// The checkpoint file in each fold folder.
+        #[arg(long, default_value = "checkpoint_final.pth")]
+        checkpoint: String,
+        /// The model directory to write (replaced whole when it exists).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// How the U-Net segments (`pipeline segment`, `pipeline segmenter eval`); the defaults are

@@ -200,9 +200,43 @@ pub fn evaluate(manifest: &Manifest, model_path: &Path, opts: &InferenceOptions)
     })
 }
 
-/// `pipeline segmenter train | eval`.
+/// `pipeline segmenter train | eval | import-nnunet`.
 pub fn command(command: super::SegmenterCommand) -> anyhow::Result<ExitCode> {
     match command {
+        super::SegmenterCommand::ImportNnunet { dir, configuration, folds, checkpoint, out, json } => {
+            let opts = surgforge_segment::nnunet::ImportOptions { configuration, folds, checkpoint };
+            match surgforge_segment::nnunet::import_nnunet(&dir, &opts, &out) {
+                Ok(imported) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&imported)?);
+                    } else {
+                        let labels: Vec<String> =
+                            imported.labels.iter().map(|l| format!("{} = {}", l.name, l.value)).collect();
+                        println!(
+                            "imported {} ({}, trainer {}, configuration {}, folds {}; {} parameters per fold) -> {}",
+                            dir.display(),
+                            imported.network_class_name.rsplit('.').next().unwrap_or(""),
+                            imported.trainer,
+                            imported.configuration,
+                            imported.folds.join(","),
+                            imported.parameters,
+                            imported.model.display()
+                        );
+                        let kind = if imported.regions.is_empty() { "labels" } else { "labels (from regions)" };
+                        println!("{kind}: {}", labels.join(", "));
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    if json {
+                        println!("{}", serde_json::json!({ "error": e.to_string() }));
+                    } else {
+                        eprintln!("error: {e}");
+                    }
+                    Ok(ExitCode::from(1))
+                }
+            }
+        }
         super::SegmenterCommand::Train {
             manifest,
             out,

@@ -446,7 +446,7 @@ fn avg_pool(x: &Activations, k: [usize; 3], buffers: &Buffers) -> Activations {
 #[derive(Debug, Clone)]
 enum Layer {
     Plain(Block),
-    Residual(Residual),
+    Residual(Box<Residual>),
 }
 
 impl Layer {
@@ -583,7 +583,7 @@ impl CpuUNet {
             .iter()
             .map(|s| {
                 let plain = s.convs.iter().map(|c| Block::from_burn(c).map(Layer::Plain));
-                let res = s.blocks.iter().map(|b| Residual::from_burn(b).map(Layer::Residual));
+                let res = s.blocks.iter().map(|b| Residual::from_burn(b).map(|r| Layer::Residual(Box::new(r))));
                 plain.chain(res).collect::<Result<Vec<_>, _>>()
             })
             .collect::<Result<Vec<_>, _>>()?;

@@ -20,6 +20,8 @@ pub struct InferenceOptions {
     pub postprocess: PostProcess,
     /// Fail with [`SegmentError::NothingFound`] when no voxel of the model's `kidney` label remains.
     pub require_kidney: bool,
+    /// Which operators run the network (our CPU kernels on the CPU by default).
+    pub kernels: Kernels,
 }
 
 impl Default for InferenceOptions {
@@ -30,6 +32,7 @@ impl Default for InferenceOptions {
             batch_size: 1,
             postprocess: PostProcess::default(),
             require_kidney: true,
+            kernels: Kernels::Auto,
         }
     }
 }
@@ -84,7 +87,7 @@ pub fn segment(ct: &Volume<i16>, model: &Model, opts: &InferenceOptions) -> Resu
         overlap: opts.overlap,
         mirror_axes: if opts.mirroring { desc.mirror_axes.clone() } else { Vec::new() },
         batch_size: opts.batch_size,
-        kernels: Kernels::Auto,
+        kernels: opts.kernels,
         half_accumulation: nnunet,
     };
     let c = desc.architecture.num_classes;

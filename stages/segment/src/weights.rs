@@ -22,8 +22,8 @@ pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
         for (b, block) in stage.blocks.iter().enumerate() {
             if block.pool != [1, 1, 1] && !block.skip.is_empty() {
                 store = store.with_key_remapping(
-                    &format!(r"^encoder\.stages\.{s}\.blocks\.{b}\.skip\.0\."),
-                    &format!("encoder.stages.{s}.blocks.{b}.skip.1."),
+                    format!(r"^encoder\.stages\.{s}\.blocks\.{b}\.skip\.0\."),
+                    format!("encoder.stages.{s}.blocks.{b}.skip.1."),
                 );
             }
         }

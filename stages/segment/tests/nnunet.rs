@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use surgforge_ct::nifti;
+use surgforge_segment::inference::Kernels;
 use surgforge_segment::nnunet::{ImportOptions, import_nnunet};
 use surgforge_segment::*;
 
@@ -32,14 +33,20 @@ fn segment_like_nnunet(folder: &str, seg: &str, folds: usize, class: &str) -> Mo
     assert_eq!(model.description.mirror_axes, vec![0, 1, 2]);
     assert_eq!(model.ensemble.len(), folds - 1);
     let ct = nifti::read_hu(&fixtures().join("ct.nii.gz")).unwrap();
-    let labels = segment(&ct, &model, &nnunet_options()).expect("segments");
     let want = surgforge_ct::stage::read_label_map(&fixtures().join(seg)).unwrap();
-    assert_eq!(labels.dims, want.dims);
-    let differ = labels.data.iter().zip(&want.data).filter(|(a, b)| a != b).count();
-    let mut counts = [0usize; 4];
-    labels.data.iter().for_each(|&v| counts[v.min(3) as usize] += 1);
-    eprintln!("{folder}: {differ} of {} voxels differ from nnU-Net's; ours per label {counts:?}", want.data.len());
-    assert_eq!(differ, 0, "labels differ from nnU-Net's at {differ} voxels");
+    // Through our CPU kernels and through burn's operators.
+    for kernels in [Kernels::Auto, Kernels::Burn] {
+        let labels = segment(&ct, &model, &InferenceOptions { kernels, ..nnunet_options() }).expect("segments");
+        assert_eq!(labels.dims, want.dims);
+        let differ = labels.data.iter().zip(&want.data).filter(|(a, b)| a != b).count();
+        let mut counts = [0usize; 4];
+        labels.data.iter().for_each(|&v| counts[v.min(3) as usize] += 1);
+        eprintln!(
+            "{folder}, {kernels:?}: {differ} of {} voxels differ from nnU-Net's; ours per label {counts:?}",
+            want.data.len()
+        );
+        assert_eq!(differ, 0, "{kernels:?}: labels differ from nnU-Net's at {differ} voxels");
+    }
     model
 }
 
