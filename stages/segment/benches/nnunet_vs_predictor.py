@@ -16,6 +16,7 @@ maps differ in; `--json` for the figures alone.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -92,6 +93,14 @@ def nnunet_round(folder, ct, out, mirroring):
     from nnunetv2.inference.predict_from_raw_data import nnUNetPredictor
 
     t = time.perf_counter()
+    # nnU-Net prints its progress on stdout, which --json keeps for the figures.
+    with contextlib.redirect_stdout(sys.stderr):
+        return _nnunet_round(folder, ct, out, mirroring, t)
+
+
+def _nnunet_round(folder, ct, out, mirroring, t):
+    from nnunetv2.inference.predict_from_raw_data import nnUNetPredictor
+
     p = nnUNetPredictor(tile_step_size=0.5, use_gaussian=True, use_mirroring=mirroring,
                         perform_everything_on_device=False, device=torch.device("cpu"), verbose=False,
                         allow_tqdm=False)
