@@ -562,10 +562,10 @@ fn concat(a: &Activations, b: &Activations, buffers: &Buffers) -> Activations {
 /// A [`UNet`]'s inference forward pass on the CPU (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct CpuUNet {
-    stem: Vec<Block>,
+    /// Per encoder stage; the residual encoder's stem leads stage 0 (its output is no skip).
     encoder: Vec<Vec<Layer>>,
     up: Vec<Up>,
-    decoder: Vec<Vec<Block>>,
+    decoder: Vec<Vec<Layer>>,
     head: Conv,
     buffers: Buffers,
 }
@@ -575,40 +575,34 @@ impl CpuUNet {
     /// nnU-Net's `PlainConvUNet` and `ResidualEncoderUNet` use: grouped or dilated convolutions, other
     /// transposed convolutions.
     pub fn new(net: &UNet) -> Result<CpuUNet, String> {
-        let blocks = |s: &[ConvNormAct]| s.iter().map(Block::from_burn).collect::<Result<Vec<_>, _>>();
-        let stem = net.encoder.stem.as_ref().map(|s| blocks(&s.convs)).transpose()?.unwrap_or_default();
+        let plain = |s: &[ConvNormAct]| s.iter().map(|c| Block::from_burn(c).map(Layer::Plain)).collect::<Vec<_>>();
+        let stem = net.encoder.stem.as_ref().map(|s| plain(&s.convs)).unwrap_or_default();
         let encoder = net
             .encoder
             .stages
             .iter()
-            .map(|s| {
-                let plain = s.convs.iter().map(|c| Block::from_burn(c).map(Layer::Plain));
+            .enumerate()
+            .map(|(i, s)| {
                 let res = s.blocks.iter().map(|b| Residual::from_burn(b).map(|r| Layer::Residual(Box::new(r))));
-                plain.chain(res).collect::<Result<Vec<_>, _>>()
+                let lead = if i == 0 { stem.clone() } else { Vec::new() };
+                lead.into_iter().chain(plain(&s.convs)).chain(res).collect::<Result<Vec<_>, _>>()
             })
             .collect::<Result<Vec<_>, _>>()?;
         if encoder.iter().any(|s| s.is_empty()) {
             return Err("an encoder stage without layers".into());
         }
-        let decoder = net.decoder.stages.iter().map(|s| blocks(&s.convs)).collect::<Result<Vec<_>, _>>()?;
+        let decoder =
+            net.decoder.stages.iter().map(|s| plain(&s.convs).into_iter().collect()).collect::<Result<Vec<_>, _>>()?;
         let up = net.decoder.transpconvs.iter().map(Up::from_burn).collect::<Result<Vec<_>, _>>()?;
         let head = net.decoder.seg_layers.last().ok_or("a network without a segmentation head")?;
-        Ok(CpuUNet { stem, encoder, up, decoder, head: Conv::from_burn(head)?, buffers: Buffers::default() })
+        Ok(CpuUNet { encoder, up, decoder, head: Conv::from_burn(head)?, buffers: Buffers::default() })
     }
 
     /// Logits `[batch, classes, D, H, W]` at full resolution, as [`UNet::forward`]. Intermediate
     /// buffers are kept for the next call (a sliding window runs the same shapes again and again).
     pub fn forward(&self, x: &Activations) -> Activations {
         let buffers = &self.buffers;
-        let run = |blocks: &[Block], x: &Activations| {
-            let mut y = blocks[0].forward(x, buffers);
-            for b in &blocks[1..] {
-                let next = b.forward(&y, buffers);
-                buffers.give(std::mem::replace(&mut y, next).data);
-            }
-            y
-        };
-        let run_layers = |layers: &[Layer], x: &Activations| {
+        let run = |layers: &[Layer], x: &Activations| {
             let mut y = layers[0].forward(x, buffers);
             for l in &layers[1..] {
                 let next = l.forward(&y, buffers);
@@ -616,15 +610,10 @@ impl CpuUNet {
             }
             y
         };
-        let stemmed = (!self.stem.is_empty()).then(|| run(&self.stem, x));
-        let x = stemmed.as_ref().unwrap_or(x);
         let mut skips = Vec::with_capacity(self.encoder.len());
-        let mut low = run_layers(&self.encoder[0], x);
-        if let Some(s) = stemmed {
-            buffers.give(s.data);
-        }
+        let mut low = run(&self.encoder[0], x);
         for stage in &self.encoder[1..] {
-            let next = run_layers(stage, &low);
+            let next = run(stage, &low);
             skips.push(std::mem::replace(&mut low, next));
         }
         for (up, stage) in self.up.iter().zip(&self.decoder) {

@@ -66,12 +66,14 @@ pub struct Imported {
     pub parameters: usize,
 }
 
-fn read_json(path: &Path) -> Result<Value, SegmentError> {
+/// A JSON file's text (kept for its hash and its order of keys) and value.
+fn read_json(path: &Path) -> Result<(String, Value), SegmentError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         let what = if e.kind() == std::io::ErrorKind::NotFound { "does not exist".to_string() } else { e.to_string() };
         SegmentError::model(path, what)
     })?;
-    serde_json::from_str(&text).map_err(|e| SegmentError::model(path, format!("not JSON: {e}")))
+    let value = serde_json::from_str(&text).map_err(|e| SegmentError::model(path, format!("not JSON: {e}")))?;
+    Ok((text, value))
 }
 
 /// A JSON object's entries in the file's order (nnU-Net's regions follow `dataset.json`'s order of
@@ -334,9 +336,8 @@ fn pickle_str(v: &PickleValue) -> Option<String> {
     }
 }
 
-fn sha256_hex(path: &Path) -> Result<String, SegmentError> {
-    let bytes = std::fs::read(path).map_err(|e| SegmentError::model(path, e.to_string()))?;
-    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Reads the nnU-Net v2 result folder `dir` and writes the model directory `out` (see the module
@@ -344,12 +345,8 @@ fn sha256_hex(path: &Path) -> Result<String, SegmentError> {
 pub fn import_nnunet(dir: &Path, opts: &ImportOptions, out: &Path) -> Result<Imported, SegmentError> {
     let plans_path = dir.join("plans.json");
     let dataset_path = dir.join("dataset.json");
-    let plans = read_json(&plans_path)?;
-    read_json(&dataset_path)?;
-    let dataset_text =
-        std::fs::read_to_string(&dataset_path).map_err(|e| SegmentError::model(&dataset_path, e.to_string()))?;
-    let dataset: Value =
-        serde_json::from_str(&dataset_text).map_err(|e| SegmentError::model(&dataset_path, e.to_string()))?;
+    let (plans_text, plans) = read_json(&plans_path)?;
+    let (dataset_text, dataset) = read_json(&dataset_path)?;
     let plans_err = |p: String| SegmentError::model(&plans_path, p);
     let config = configuration(&plans, &opts.configuration, &plans_path)?;
     if let Some(prev) = config.get("previous_stage").and_then(Value::as_str) {
@@ -436,17 +433,23 @@ pub fn import_nnunet(dir: &Path, opts: &ImportOptions, out: &Path) -> Result<Imp
             return Err(SegmentError::model(&ckpt, "does not exist (a fold named but not in the folder)"));
         }
         let bad = |p: String| SegmentError::model(&ckpt, p);
-        let pickle = |key: &str| PytorchReader::read_pickle_data(&ckpt, Some(key));
-        let name = pickle("trainer_name").map_err(|e| bad(format!("not a readable nnU-Net checkpoint: {e}")))?;
-        let name = pickle_str(&name).ok_or_else(|| bad("trainer_name is not text".into()))?;
-        if let Ok(PickleValue::Dict(init)) = pickle("init_args")
+        // The pickle once (its tensors stay in the file): the entries nnU-Net's predictor reads.
+        let root = match PytorchReader::read_pickle_data(&ckpt, None) {
+            Ok(PickleValue::Dict(root)) => root,
+            Ok(_) => return Err(bad("not a readable nnU-Net checkpoint: its pickle is no dict".into())),
+            Err(e) => return Err(bad(format!("not a readable nnU-Net checkpoint: {e}"))),
+        };
+        let name =
+            root.get("trainer_name").ok_or_else(|| bad("not a readable nnU-Net checkpoint: no trainer_name".into()))?;
+        let name = pickle_str(name).ok_or_else(|| bad("trainer_name is not text".into()))?;
+        if let Some(PickleValue::Dict(init)) = root.get("init_args")
             && let Some(c) = init.get("configuration").and_then(pickle_str)
             && c != opts.configuration
         {
             return Err(bad(format!("was trained as configuration {c:?}, not {:?}", opts.configuration)));
         }
-        let axes = match pickle("inference_allowed_mirroring_axes") {
-            Ok(PickleValue::List(a)) => a
+        let axes = match root.get("inference_allowed_mirroring_axes") {
+            Some(PickleValue::List(a)) => a
                 .iter()
                 .map(|v| match v {
                     PickleValue::Int(x) if (0..3).contains(x) => Ok(*x as usize),
@@ -483,7 +486,7 @@ pub fn import_nnunet(dir: &Path, opts: &ImportOptions, out: &Path) -> Result<Imp
         checkpoints.push(serde_json::json!({
             "fold": fold,
             "file": format!("fold_{fold}/{}", opts.checkpoint),
-            "sha256": sha256_hex(&ckpt)?,
+            "sha256": sha256_hex(&std::fs::read(&ckpt).map_err(|e| bad(e.to_string()))?),
         }));
     }
     let file_of = |f: &String| format!("fold_{f}.safetensors");
@@ -513,8 +516,8 @@ pub fn import_nnunet(dir: &Path, opts: &ImportOptions, out: &Path) -> Result<Imp
             "configuration": opts.configuration,
             "trainer": trainer,
             "network_class_name": class,
-            "plans_sha256": sha256_hex(&plans_path)?,
-            "dataset_sha256": sha256_hex(&dataset_path)?,
+            "plans_sha256": sha256_hex(plans_text.as_bytes()),
+            "dataset_sha256": sha256_hex(dataset_text.as_bytes()),
             "checkpoints": checkpoints,
         }),
     };

@@ -14,7 +14,7 @@ use std::path::Path;
 
 /// Writes `net`'s weights to `path` under nnU-Net's names.
 pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
-    let mut store = SafetensorsStore::from_file(path)
+    let mut store = SafetensorsStore::from_bytes(None)
         .with_to_adapter(BurnToPyTorchAdapter)
         .with_key_remapping(r"^encoder\.stages\.(\d+)\.convs\.", "encoder.stages.$1.0.convs.");
     // A residual block's projection follows its pooling in PyTorch's `skip` sequence.
@@ -32,16 +32,17 @@ pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
         // burn 0.22's adapters rename BatchNorm/LayerNorm/GroupNorm parameters, not InstanceNorm's.
         .with_key_remapping(r"\.norm\.gamma$", ".norm.weight")
         .with_key_remapping(r"\.norm\.beta$", ".norm.bias")
-        .metadata("format", "pt")
-        .overwrite(true);
+        .metadata("format", "pt");
     net.save_into(&mut store).map_err(|e| e.to_string())?;
-    canonical_header(path)
+    let bytes = canonical_header(store.get_bytes().map_err(|e| e.to_string())?)?;
+    let tmp = path.with_extension("safetensors.tmp");
+    std::fs::write(&tmp, &bytes).map_err(|e| e.to_string())?;
+    std::fs::rename(&tmp, path).map_err(|e| e.to_string())
 }
 
-/// Rewrites the safetensors file at `path` with its JSON header's keys sorted (burn writes its
-/// metadata in hash order), so the same weights give the same bytes.
-fn canonical_header(path: &Path) -> Result<(), String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+/// The safetensors file `bytes` with its JSON header's keys sorted (burn writes its metadata in hash
+/// order), so the same weights give the same bytes.
+fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>, String> {
     let n = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize).unwrap_or(0);
     let header = bytes.get(8..8 + n).ok_or("a safetensors file shorter than its header")?;
     let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
@@ -54,9 +55,7 @@ fn canonical_header(path: &Path) -> Result<(), String> {
     out.extend_from_slice(&(text.len() as u64).to_le_bytes());
     out.extend_from_slice(&text);
     out.extend_from_slice(&bytes[8 + n..]);
-    let tmp = path.with_extension("safetensors.tmp");
-    std::fs::write(&tmp, &out).map_err(|e| e.to_string())?;
-    std::fs::rename(&tmp, path).map_err(|e| e.to_string())
+    Ok(out)
 }
 
 /// Loads weights saved by [`save`] or by PyTorch (`safetensors.torch.save_file(model.state_dict())`
