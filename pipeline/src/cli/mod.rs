@@ -10,6 +10,7 @@ mod guidance_bag;
 pub mod init;
 pub mod inspect;
 pub mod mesh;
+pub mod policy;
 pub mod run;
 pub mod segmenter;
 pub mod sim;
@@ -285,6 +286,13 @@ pub enum Command {
         #[command(subcommand)]
         command: sim::SimCommand,
     },
+    /// The source study's ViT-LSTM policy on a dataset version: train it (resumable), or evaluate a
+    /// trained one offline on the held-out patients (position MAE per tool in cm, orientation and
+    /// jaw errors in degrees, cutting-flag accuracy).
+    Policy {
+        #[command(subcommand)]
+        command: policy::PolicyCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -399,6 +407,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
             single_file_report(report, json)
         }
         Command::Segmenter { command } => segmenter::command(command),
+        Command::Policy { command } => policy::command(command),
         Command::Mesh { labels, label, out, set, json } => mesh::mesh_one(&labels, label, &out, &set, json),
         Command::Init { kits, out, name, version, without_labels, model, episodes, seed, force, json } => {
             let opts = init::InitOptions { kits, out, name, version, without_labels, model, episodes, seed, force };

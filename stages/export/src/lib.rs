@@ -15,5 +15,5 @@ pub mod write;
 
 pub use error::{ExportError, Result};
 pub use params::{ImageStats, ImageStorage, LeRobotParams, VideoParams};
-pub use shard_read::{EpisodeRows, read_episodes};
+pub use shard_read::{EpisodeRows, read_episodes, read_episodes_with_images};
 pub use write::{ExportSummary, LeRobotRelease, export_lerobot, write_lerobot};

@@ -189,12 +189,25 @@ pub struct EpisodeRows {
     /// The camera's pose per frame (x, y, z mm, quaternion xyzw; scene frame) when the dataset has
     /// the `observation.camera_pose` column and every frame of this episode has one.
     pub camera_pose: Option<Vec<[f64; 7]>>,
+    /// The colour PNGs, frame by frame ([`read_episodes_with_images`]; empty from [`read_episodes`]).
+    pub color: Vec<Vec<u8>>,
+    /// The 16-bit depth PNGs (mm), `None` where a frame has none; empty unless images were read.
+    pub depth: Vec<Option<Vec<u8>>>,
 }
 
 /// The episodes of the version in `dataset_dir` whose keys (`<patient>/<episode>`) are in `keys`
 /// (every episode when `keys` is empty), in dataset.json's order; each shard is checked against
 /// dataset.json's sha256 as it is read. An unknown key is an error naming it.
 pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeRows>> {
+    read_episodes_columns(dataset_dir, keys, false)
+}
+
+/// [`read_episodes`] with each frame's colour and depth PNG bytes (not decoded).
+pub fn read_episodes_with_images(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeRows>> {
+    read_episodes_columns(dataset_dir, keys, true)
+}
+
+fn read_episodes_columns(dataset_dir: &Path, keys: &[String], images: bool) -> Result<Vec<EpisodeRows>> {
     let (dj, _, m) = read_dataset_json(dataset_dir)?;
     for k in keys {
         if !m.episodes.iter().any(|e| &e.key == k || format!("{}/{}", e.patient_id, e.episode_id) == *k) {
@@ -216,7 +229,7 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
                     reason: format!("episode file {} is not in its `files`", e.file),
                 }
             })?;
-            cache = Some((e.file.clone(), read_shard_columns(&dataset_dir.join(&e.file), &sha, false)?));
+            cache = Some((e.file.clone(), read_shard_columns(&dataset_dir.join(&e.file), &sha, images)?));
         }
         let rows = &cache.as_ref().expect("read above").1;
         let (a, b) = row_range(e.row_start, e.length, rows.state.len()).map_err(|reason| ExportError::Episode {
@@ -230,6 +243,8 @@ pub fn read_episodes(dataset_dir: &Path, keys: &[String]) -> Result<Vec<EpisodeR
             state: rows.state[a..b].to_vec(),
             action: rows.action[a..b].to_vec(),
             camera_pose: rows.camera_pose.get(a..b).and_then(|p| p.iter().copied().collect()),
+            color: rows.color.get(a..b).map(|c| c.to_vec()).unwrap_or_default(),
+            depth: rows.depth.get(a..b).map(|d| d.to_vec()).unwrap_or_default(),
         });
     }
     Ok(out)

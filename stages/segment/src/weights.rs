@@ -42,7 +42,7 @@ pub fn save(net: &UNet, path: &Path) -> Result<(), String> {
 
 /// The safetensors file `bytes` with its JSON header's keys sorted (burn writes its metadata in hash
 /// order), so the same weights give the same bytes.
-fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>, String> {
+pub fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>, String> {
     let n = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize).unwrap_or(0);
     let header = bytes.get(8..8 + n).ok_or("a safetensors file shorter than its header")?;
     let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
@@ -91,7 +91,7 @@ pub(crate) fn from_pytorch_names() -> KeyRemapper {
 }
 
 /// A load's result: every tensor the network has came, with its shape.
-pub(crate) fn check(result: &ApplyResult) -> Result<(), String> {
+pub fn check(result: &ApplyResult) -> Result<(), String> {
     if !result.errors.is_empty() {
         let first: Vec<String> = result.errors.iter().take(3).map(|e| e.to_string()).collect();
         return Err(format!("weights do not fit the architecture: {}", first.join("; ")));

@@ -21,6 +21,10 @@ pub(crate) const INPUT_BUFFER: usize = 1 << 20;
 /// Bytes kept before the read position when the input buffer slides, so that whole bytes already in
 /// the bit buffer can be given back (stored blocks).
 const KEEP_BEHIND: usize = 16;
+/// Input bytes the fast loop needs buffered ahead of its position (one 8-byte refill, with room).
+const FAST_INPUT_MARGIN: usize = 16;
+/// Output bytes the fast loop needs left: three literals, or the longest match and a copy's overshoot.
+const FAST_OUTPUT_MARGIN: usize = 258 + 16;
 
 /// Random access to the compressed bytes: a slice in memory, or a file read with `pread`.
 pub(crate) trait Source: Sync {
@@ -592,6 +596,14 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
         };
         let mut o = *op;
         let result = loop {
+            // Far from both buffers' ends, the fast loop decodes without their checks; it hands back
+            // (at a symbol boundary) near an end or at anything unusual, which this loop then decodes
+            // with every check, one symbol at a time.
+            if !MARKED {
+                if let Some(r) = self.fast_loop(lprimary, litlen, dprimary, dist, out, &mut o) {
+                    break r;
+                }
+            }
             self.refill();
             let mut e = lprimary[(self.bitbuf & LMASK) as usize];
             if e_kind(e) == KIND_SUBTABLE {
@@ -659,6 +671,105 @@ impl<'a, S: Source + ?Sized> Inflater<'a, S> {
             }
         };
         *op = o;
+        result
+    }
+
+    /// The symbols of a Huffman block while at least [`FAST_INPUT_MARGIN`] input bytes are buffered
+    /// ahead and [`FAST_OUTPUT_MARGIN`] bytes of `out` are left: the bit buffer in registers, refilled
+    /// once per symbol (56 bits cover a length, its distance and their extra bits, or three literals),
+    /// without the end-of-input and end-of-output checks, since neither end can be reached.
+    /// `Some` at the end-of-block code; `None`, with the decoder at the symbol it stopped before, near
+    /// either end or at a symbol the checked loop must decode (a long code's subtable entry that is
+    /// invalid, an invalid code or distance): that loop then names the error.
+    #[inline(always)]
+    fn fast_loop(
+        &mut self,
+        lprimary: &[u32; 1 << LITLEN_BITS],
+        litlen: &[u32],
+        dprimary: &[u32; 1 << DIST_BITS],
+        dist: &[u32],
+        out: &mut [u8],
+        op: &mut usize,
+    ) -> Option<Result<()>> {
+        const LMASK: u64 = (1 << LITLEN_BITS) - 1;
+        const DMASK: u64 = (1 << DIST_BITS) - 1;
+        let buf = &self.buf[..self.filled];
+        let in_limit = buf.len().checked_sub(FAST_INPUT_MARGIN)?;
+        let out_limit = out.len().checked_sub(FAST_OUTPUT_MARGIN)?;
+        let (mut pos, mut bitbuf, mut bitcount, mut o) = (self.pos, self.bitbuf, self.bitcount, *op);
+        let result = loop {
+            if pos > in_limit || o > out_limit {
+                break None;
+            }
+            let mut w = [0u8; 8];
+            w.copy_from_slice(&buf[pos..pos + 8]);
+            bitbuf |= u64::from_le_bytes(w) << bitcount;
+            pos += ((63 - bitcount) / 8) as usize;
+            bitcount |= 56;
+            // Where this symbol starts: handed back if the checked loop must decode it.
+            let at = (pos, bitbuf, bitcount);
+            let mut e = lprimary[(bitbuf & LMASK) as usize];
+            if e_kind(e) == KIND_SUBTABLE {
+                let i = e_value(e) as usize + ((bitbuf >> LITLEN_BITS) & ((1 << e_extra(e)) - 1)) as usize;
+                e = litlen.get(i).copied().unwrap_or(entry(KIND_INVALID, 1, 0, 0));
+            }
+            match e_kind(e) {
+                KIND_LITERAL => {
+                    bitbuf >>= e_len(e);
+                    bitcount -= e_len(e);
+                    out[o] = e_value(e) as u8;
+                    o += 1;
+                    // Two more literals from the same refill (≥ 56 - 15 bits left, 15 per code).
+                    let e2 = lprimary[(bitbuf & LMASK) as usize];
+                    if e_kind(e2) == KIND_LITERAL {
+                        bitbuf >>= e_len(e2);
+                        bitcount -= e_len(e2);
+                        out[o] = e_value(e2) as u8;
+                        o += 1;
+                        let e3 = lprimary[(bitbuf & LMASK) as usize];
+                        if e_kind(e3) == KIND_LITERAL {
+                            bitbuf >>= e_len(e3);
+                            bitcount -= e_len(e3);
+                            out[o] = e_value(e3) as u8;
+                            o += 1;
+                        }
+                    }
+                }
+                KIND_LENGTH => {
+                    bitbuf >>= e_len(e);
+                    bitcount -= e_len(e);
+                    let extra = e_extra(e);
+                    let len = e_value(e) as usize + (bitbuf & ((1 << extra) - 1)) as usize;
+                    bitbuf >>= extra;
+                    bitcount -= extra;
+                    let mut d = dprimary[(bitbuf & DMASK) as usize];
+                    if e_kind(d) == KIND_SUBTABLE {
+                        let i = e_value(d) as usize + ((bitbuf >> DIST_BITS) & ((1 << e_extra(d)) - 1)) as usize;
+                        d = dist.get(i).copied().unwrap_or(entry(KIND_INVALID, 1, 0, 0));
+                    }
+                    let dextra = e_extra(d);
+                    let distance = e_value(d) as usize + ((bitbuf >> e_len(d)) & ((1 << dextra) - 1)) as usize;
+                    if e_kind(d) != KIND_DISTANCE || distance > o {
+                        (pos, bitbuf, bitcount) = at;
+                        break None;
+                    }
+                    bitbuf >>= e_len(d) + dextra;
+                    bitcount -= e_len(d) + dextra;
+                    copy_match_unchecked_end(out, o, distance, len);
+                    o += len;
+                }
+                KIND_END => {
+                    bitbuf >>= e_len(e);
+                    bitcount -= e_len(e);
+                    break Some(Ok(()));
+                }
+                _ => {
+                    (pos, bitbuf, bitcount) = at;
+                    break None;
+                }
+            }
+        };
+        (self.pos, self.bitbuf, self.bitcount, *op) = (pos, bitbuf, bitcount, o);
         result
     }
 
@@ -817,21 +928,13 @@ impl Unknowns {
     }
 }
 
-/// Copies `len` bytes from `distance` back to `out[o..]` (`1 ≤ distance ≤ o`), overlapping allowed.
+/// [`copy_match`] where `o + len + 8 ≤ out.len()` is known: each step may write up to 7 bytes past
+/// `o + len`, which later output overwrites.
 #[inline(always)]
-fn copy_match(out: &mut [u8], o: usize, distance: usize, len: usize) -> Result<()> {
+fn copy_match_unchecked_end(out: &mut [u8], o: usize, distance: usize, len: usize) {
     let end = o + len;
-    if end + 8 > out.len() {
-        if end > out.len() {
-            return Err(InflateError::OutputFull);
-        }
-        for i in o..end {
-            out[i] = out[i - distance];
-        }
-        return Ok(());
-    }
     if distance >= 8 {
-        // Word steps; a step may write up to 7 bytes past `end`, which later output overwrites.
+        // Word steps.
         let mut i = o;
         while i < end {
             let mut w = [0u8; 8];
@@ -858,6 +961,22 @@ fn copy_match(out: &mut [u8], o: usize, distance: usize, len: usize) -> Result<(
             i += 8;
         }
     }
+}
+
+/// Copies `len` bytes from `distance` back to `out[o..]` (`1 ≤ distance ≤ o`), overlapping allowed.
+#[inline(always)]
+fn copy_match(out: &mut [u8], o: usize, distance: usize, len: usize) -> Result<()> {
+    let end = o + len;
+    if end + 8 > out.len() {
+        if end > out.len() {
+            return Err(InflateError::OutputFull);
+        }
+        for i in o..end {
+            out[i] = out[i - distance];
+        }
+        return Ok(());
+    }
+    copy_match_unchecked_end(out, o, distance, len);
     Ok(())
 }
 

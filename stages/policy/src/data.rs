@@ -1,0 +1,312 @@
+//! The training data: a dataset version's episodes, their frames decoded and resized once (in
+//! parallel), states and actions normalised with the dataset's statistics, and windows of `w`
+//! frames that never cross an episode.
+//!
+//! A window ending at frame t holds frames t − w + 1 … t (before an episode's first frame, its first
+//! frame again), the previous action of each (the action of the frame before; before the first frame,
+//! the first state, which is where the tools start), and as targets each frame's action (the dataset's
+//! action t is the state at frame t + 1).
+
+use std::path::Path;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::PolicyConfig;
+use crate::error::{PolicyError, Result};
+
+pub const STATE_LEN: usize = 16;
+
+/// Per-value z-scores from the dataset's `action` statistics (std below `1e-3` is taken as `1e-3`,
+/// so constant values stay finite).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    pub mean: [f32; STATE_LEN],
+    pub std: [f32; STATE_LEN],
+}
+
+impl Normalizer {
+    pub fn from_dataset(m: &surgforge_shard::DatasetManifest, path: &Path) -> Result<Self> {
+        let s = m.stats.get("action").ok_or_else(|| PolicyError::Dataset {
+            path: path.to_path_buf(),
+            reason: "dataset.json has no `action` statistics".into(),
+        })?;
+        if s.mean.len() != STATE_LEN || s.std.len() != STATE_LEN {
+            return Err(PolicyError::Dataset {
+                path: path.to_path_buf(),
+                reason: format!("`action` statistics have {} values, not {STATE_LEN}", s.mean.len()),
+            });
+        }
+        Ok(Normalizer {
+            mean: std::array::from_fn(|i| s.mean[i] as f32),
+            std: std::array::from_fn(|i| (s.std[i] as f32).max(1e-3)),
+        })
+    }
+
+    pub fn normalize(&self, v: &[f32; STATE_LEN]) -> [f32; STATE_LEN] {
+        std::array::from_fn(|i| (v[i] - self.mean[i]) / self.std[i])
+    }
+
+    pub fn denormalize(&self, v: &[f32]) -> [f32; STATE_LEN] {
+        std::array::from_fn(|i| v[i] * self.std[i] + self.mean[i])
+    }
+}
+
+/// One episode, ready for the network.
+#[derive(Debug, Clone)]
+pub struct EpisodeData {
+    /// `<patient>/<episode>`.
+    pub key: String,
+    pub patient_id: String,
+    pub scene_id: String,
+    pub split: String,
+    pub states: Vec<[f32; STATE_LEN]>,
+    pub actions: Vec<[f32; STATE_LEN]>,
+    /// Frames, each `channels × size × size` values already scaled for the network (f32 as half the
+    /// memory would cost a conversion per use: a frame is read once per window it is in).
+    pub frames: Vec<Vec<f32>>,
+}
+
+impl EpisodeData {
+    pub fn len(&self) -> usize {
+        self.states.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.states.is_empty()
+    }
+}
+
+/// A dataset version as the policy sees it.
+pub struct PolicyData {
+    pub episodes: Vec<EpisodeData>,
+    pub normalizer: Normalizer,
+    /// dataset.json's name and version, for the model's provenance.
+    pub dataset: String,
+}
+
+/// Decodes a colour PNG and its depth PNG into one `channels × size × size` frame: RGB / 255 − 0.5,
+/// depth mm / `depth_scale_mm`, resized with a triangle (bilinear) filter.
+pub fn decode_frame(color: &[u8], depth: Option<&[u8]>, cfg: &PolicyConfig) -> std::result::Result<Vec<f32>, String> {
+    use image::imageops::{FilterType, resize};
+    let s = cfg.network.image_size as u32;
+    let rgb = image::load_from_memory_with_format(color, image::ImageFormat::Png)
+        .map_err(|e| format!("colour image: {e}"))?
+        .to_rgb8();
+    let rgb = if rgb.dimensions() == (s, s) { rgb } else { resize(&rgb, s, s, FilterType::Triangle) };
+    let n = (s * s) as usize;
+    let mut out = vec![0f32; cfg.channels() * n];
+    for (i, p) in rgb.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * n + i] = p.0[c] as f32 / 255.0 - 0.5;
+        }
+    }
+    if cfg.network.use_depth {
+        if let Some(d) = depth {
+            let img = image::load_from_memory_with_format(d, image::ImageFormat::Png)
+                .map_err(|e| format!("depth image: {e}"))?;
+            let img = img.to_luma16();
+            let img = if img.dimensions() == (s, s) { img } else { resize(&img, s, s, FilterType::Triangle) };
+            let scale = cfg.network.depth_scale_mm as f32;
+            for (i, p) in img.pixels().enumerate() {
+                out[3 * n + i] = p.0[0] as f32 / scale;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Reads the episodes of `splits` (every split when empty) of the version in `dataset_dir`, each
+/// shard checked against dataset.json's sha256, and decodes their frames in parallel.
+pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<PolicyData> {
+    let dj = dataset_dir.join("dataset.json");
+    let bytes = std::fs::read(&dj).map_err(|e| PolicyError::io(&dj, e))?;
+    let m: surgforge_shard::DatasetManifest = serde_json::from_slice(&bytes)
+        .map_err(|e| PolicyError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
+    let normalizer = Normalizer::from_dataset(&m, &dj)?;
+    let keys: Vec<String> = m
+        .episodes
+        .iter()
+        .filter(|e| splits.is_empty() || splits.contains(&e.split.as_str()))
+        .map(|e| e.key.clone())
+        .collect();
+    if keys.is_empty() {
+        return Err(PolicyError::Dataset { path: dj, reason: format!("no episode in split(s) {}", splits.join(", ")) });
+    }
+    let frame_bytes = cfg.channels() * cfg.network.image_size * cfg.network.image_size * 4;
+    let rows = surgforge_export::read_episodes_with_images(dataset_dir, &keys)
+        .map_err(|e| PolicyError::Dataset { path: dataset_dir.to_path_buf(), reason: e.to_string() })?;
+    let total: usize = rows.iter().map(|r| r.state.len()).sum();
+    let limit = 8usize << 30;
+    if total.saturating_mul(frame_bytes) > limit {
+        return Err(PolicyError::config(
+            "network.image_size",
+            format!(
+                "{total} frames of {frame_bytes} bytes exceed the 8 GiB the decoded frames may take: use smaller frames or fewer episodes"
+            ),
+        ));
+    }
+    let episodes = rows
+        .into_iter()
+        .map(|r| {
+            let key = r.entry.key.clone();
+            let frames: Vec<Vec<f32>> = r
+                .color
+                .par_iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    let d = r.depth.get(i).and_then(|d| d.as_deref());
+                    decode_frame(c, d, cfg).map_err(|reason| PolicyError::Frame { key: key.clone(), frame: i, reason })
+                })
+                .collect::<Result<_>>()?;
+            if frames.len() != r.state.len() {
+                return Err(PolicyError::Frame {
+                    key,
+                    frame: frames.len(),
+                    reason: format!("{} frames for {} states", frames.len(), r.state.len()),
+                });
+            }
+            Ok(EpisodeData {
+                key: r.entry.key.clone(),
+                patient_id: r.entry.patient_id.clone(),
+                scene_id: r.entry.scene_id.clone(),
+                split: r.entry.split.clone(),
+                states: r.state,
+                actions: r.action,
+                frames,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(PolicyData { episodes, normalizer, dataset: format!("{} {}", m.name, m.version) })
+}
+
+/// A window: its episode and the frame it ends at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowRef {
+    pub episode: usize,
+    pub end: usize,
+}
+
+/// Every `stride`-th window of every episode (each episode's last frame always ends one).
+pub fn windows(episodes: &[EpisodeData], stride: usize) -> Vec<WindowRef> {
+    let mut out = Vec::new();
+    for (e, ep) in episodes.iter().enumerate() {
+        let n = ep.len();
+        let mut t = 0;
+        while t < n {
+            out.push(WindowRef { episode: e, end: t });
+            t += stride;
+        }
+        if n > 0 && (n - 1) % stride != 0 {
+            out.push(WindowRef { episode: e, end: n - 1 });
+        }
+    }
+    out
+}
+
+/// A batch's values, flat: images `[B·w, C, S, S]`, previous actions and targets `[B, w, 16]`
+/// (normalised).
+pub struct Batch {
+    pub size: usize,
+    pub images: Vec<f32>,
+    pub prev_actions: Vec<f32>,
+    pub targets: Vec<f32>,
+}
+
+/// The frame index of window step `k` (0 = oldest) of a window of `w` ending at `end`.
+pub fn step_frame(end: usize, w: usize, k: usize) -> Option<usize> {
+    (end + k + 1).checked_sub(w)
+}
+
+/// Assembles `refs` into a batch (frames copied in parallel).
+pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize) -> Batch {
+    let frame_len = data.episodes.first().and_then(|e| e.frames.first()).map(|f| f.len()).unwrap_or(0);
+    let mut images = vec![0f32; refs.len() * w * frame_len];
+    images.par_chunks_mut(frame_len.max(1)).enumerate().for_each(|(i, dst)| {
+        let (b, k) = (i / w, i % w);
+        let r = refs[b];
+        let ep = &data.episodes[r.episode];
+        let f = step_frame(r.end, w, k).unwrap_or(0);
+        dst.copy_from_slice(&ep.frames[f]);
+    });
+    let mut prev_actions = Vec::with_capacity(refs.len() * w * STATE_LEN);
+    let mut targets = Vec::with_capacity(refs.len() * w * STATE_LEN);
+    for r in refs {
+        let ep = &data.episodes[r.episode];
+        for k in 0..w {
+            let f = step_frame(r.end, w, k).unwrap_or(0);
+            let prev = if f == 0 { ep.states[0] } else { ep.actions[f - 1] };
+            prev_actions.extend_from_slice(&data.normalizer.normalize(&prev));
+            targets.extend_from_slice(&data.normalizer.normalize(&ep.actions[f]));
+        }
+    }
+    Batch { size: refs.len(), images, prev_actions, targets }
+}
+
+/// A deterministic generator (SplitMix64) for shuffling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
+    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+        for i in (1..v.len()).rev() {
+            let j = self.below(i + 1);
+            v.swap(i, j);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ep(n: usize) -> EpisodeData {
+        EpisodeData {
+            key: "p/e".into(),
+            patient_id: "p".into(),
+            scene_id: "p".into(),
+            split: "train".into(),
+            states: (0..n).map(|i| [i as f32; 16]).collect(),
+            actions: (0..n).map(|i| [i as f32 + 1.0; 16]).collect(),
+            frames: (0..n).map(|i| vec![i as f32; 2]).collect(),
+        }
+    }
+
+    #[test]
+    fn windows_stay_in_their_episode_and_pad_with_the_first_frame() {
+        let data = PolicyData {
+            episodes: vec![ep(5), ep(3)],
+            normalizer: Normalizer { mean: [0.0; 16], std: [1.0; 16] },
+            dataset: String::new(),
+        };
+        let w = windows(&data.episodes, 2);
+        assert_eq!(
+            w.iter().map(|r| (r.episode, r.end)).collect::<Vec<_>>(),
+            vec![(0, 0), (0, 2), (0, 4), (1, 0), (1, 2)]
+        );
+        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3);
+        // Frames 0, 0, 1 of episode 1; previous actions: the first state, the first state, action 0.
+        assert_eq!(b.images, vec![0.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
+        assert_eq!(b.prev_actions.iter().step_by(16).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);
+        assert_eq!(b.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![1.0, 1.0, 2.0]);
+    }
+
+    #[test]
+    fn shuffles_are_deterministic() {
+        let mut a: Vec<usize> = (0..50).collect();
+        let mut b = a.clone();
+        Rng(7).shuffle(&mut a);
+        Rng(7).shuffle(&mut b);
+        assert_eq!(a, b);
+        assert_ne!(a, (0..50).collect::<Vec<_>>());
+    }
+}

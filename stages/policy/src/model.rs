@@ -1,0 +1,109 @@
+//! The network, as the source study describes it: each RGB-D frame through a ViT (patch embedding,
+//! class token, learned positions, pre-norm transformer) and each previous action through an MLP;
+//! the two feature vectors of every frame of the window into an LSTM; causal multi-head attention
+//! over the LSTM's outputs; an MLP head on each step's output and attention context gives that
+//! step's next action (16 values, normalised; with `residual`, as the change from that step's
+//! previous action). Training weighs every step (the temporal loss); acting uses the last.
+
+use burn::module::Param;
+use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig, generate_autoregressive_mask};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::transformer::{TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig, Lstm, LstmConfig};
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use burn::tensor::activation::{gelu, relu};
+
+use crate::config::PolicyConfig;
+use crate::data::STATE_LEN;
+
+/// A vision transformer over `channels × size × size` frames; its class token's final features.
+#[derive(Module, Debug)]
+pub struct Vit {
+    pub patch_embed: Conv2d,
+    pub cls_token: Param<Tensor<3>>,
+    pub pos_embed: Param<Tensor<3>>,
+    pub encoder: TransformerEncoder,
+    pub norm: LayerNorm,
+}
+
+impl Vit {
+    pub fn new(cfg: &PolicyConfig, device: &Device) -> Self {
+        let n = &cfg.network;
+        let d = n.vit_dim;
+        let grid = n.image_size / n.patch_size;
+        let normal = Distribution::Normal(0.0, 0.02);
+        Vit {
+            patch_embed: Conv2dConfig::new([cfg.channels(), d], [n.patch_size, n.patch_size])
+                .with_stride([n.patch_size, n.patch_size])
+                .init(device),
+            cls_token: Param::from_tensor(Tensor::random([1, 1, d], normal, device)),
+            pos_embed: Param::from_tensor(Tensor::random([1, grid * grid + 1, d], normal, device)),
+            encoder: TransformerEncoderConfig::new(d, d * n.vit_mlp_ratio, n.vit_heads, n.vit_depth)
+                .with_norm_first(true)
+                .with_dropout(0.0)
+                .init(device),
+            norm: LayerNormConfig::new(d).init(device),
+        }
+    }
+
+    /// `[N, C, S, S]` → `[N, vit_dim]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let x = self.patch_embed.forward(x);
+        let [b, d, g1, g2] = x.dims();
+        let x = x.reshape([b, d, g1 * g2]).swap_dims(1, 2);
+        let cls = self.cls_token.val().repeat_dim(0, b);
+        let x = Tensor::cat(vec![cls, x], 1) + self.pos_embed.val();
+        let x = self.norm.forward(self.encoder.forward(TransformerEncoderInput::new(x)));
+        x.slice([0..b, 0..1, 0..d]).reshape([b, d])
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Policy {
+    pub vit: Vit,
+    pub action_in: Linear,
+    pub action_out: Linear,
+    pub lstm: Lstm,
+    pub attention: MultiHeadAttention,
+    pub head_hidden: Linear,
+    pub head_out: Linear,
+    pub residual: bool,
+}
+
+impl Policy {
+    pub fn new(cfg: &PolicyConfig, device: &Device) -> Self {
+        let n = &cfg.network;
+        Policy {
+            vit: Vit::new(cfg, device),
+            action_in: LinearConfig::new(STATE_LEN, n.action_hidden).init(device),
+            action_out: LinearConfig::new(n.action_hidden, n.action_dim).init(device),
+            lstm: LstmConfig::new(n.vit_dim + n.action_dim, n.lstm_hidden, true).init(device),
+            attention: MultiHeadAttentionConfig::new(n.lstm_hidden, n.attention_heads).with_dropout(0.0).init(device),
+            head_hidden: LinearConfig::new(2 * n.lstm_hidden, n.lstm_hidden).init(device),
+            head_out: LinearConfig::new(n.lstm_hidden, STATE_LEN).init(device),
+            residual: n.residual,
+        }
+    }
+
+    /// Frames `[B·w, C, S, S]` (window steps of one sample together, oldest first) and previous
+    /// actions `[B, w, 16]` → the next action of every step, `[B, w, 16]`.
+    pub fn forward(&self, frames: Tensor<4>, prev_actions: Tensor<3>) -> Tensor<3> {
+        let [b, w, _] = prev_actions.dims();
+        let device = prev_actions.device();
+        let f = self.vit.forward(frames);
+        let [_, d] = f.dims();
+        let f = f.reshape([b, w, d]);
+        let a = self.action_out.forward(gelu(self.action_in.forward(prev_actions.clone())));
+        let (h, _) = self.lstm.forward(Tensor::cat(vec![f, a], 2), None);
+        let mask = generate_autoregressive_mask(b, w, &device);
+        let c = self.attention.forward(MhaInput::self_attn(h.clone()).mask_attn(mask)).context;
+        let out = self.head_out.forward(relu(self.head_hidden.forward(Tensor::cat(vec![h, c], 2))));
+        if self.residual { out + prev_actions } else { out }
+    }
+
+    /// How many parameters the network has.
+    pub fn parameter_count(&self) -> usize {
+        self.num_params()
+    }
+}
