@@ -37,7 +37,9 @@ pub enum PolicyCommand {
         json: bool,
     },
     /// Evaluate a trained policy offline on a split of a dataset version: every frame ends a window
-    /// and the predicted next state is compared with the recorded one.
+    /// and the predicted next state is compared with the recorded one. Beside it, in the same
+    /// report: the mean-trajectory baseline (the train split's actions averaged frame by frame) and
+    /// any --baseline models (e.g. the same network trained with window = 1).
     Eval {
         /// A policy directory (OUT/model of `pipeline policy train`).
         #[arg(long, value_name = "DIR")]
@@ -47,7 +49,38 @@ pub enum PolicyCommand {
         /// The split to evaluate (train, validation or test).
         #[arg(long, default_value = "test")]
         split: String,
+        /// More trained policies to report beside it.
+        #[arg(long, value_name = "DIR")]
+        baseline: Vec<PathBuf>,
         /// Print the metrics as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run a trained policy in closed loop in the environment of each held-out scene (the scenes a
+    /// dataset version holds for its split's episodes), each prediction fed back as the next step's
+    /// previous action, until the episode succeeds or fails; prints the success rate and each
+    /// failure's reason, per environment, with the mean-trajectory baseline beside it.
+    Rollout {
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        #[arg(long, value_name = "DIR")]
+        dataset: PathBuf,
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// At most this many environments (all of the split's by default).
+        #[arg(long)]
+        environments: Option<usize>,
+        /// The environment's parameters (TOML, surgforge-sim's SimParams); the rendered size is the
+        /// recorded frames' unless the file sets it. Give the camera's fov_y_deg here when the
+        /// demonstrations were recorded with another than the scene camera's.
+        #[arg(long, value_name = "FILE")]
+        params: Option<PathBuf>,
+        /// Seed of the environment's randomisation (off unless the parameters turn it on).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Leave out the mean-trajectory baseline.
+        #[arg(long)]
+        no_baseline: bool,
         #[arg(long)]
         json: bool,
     },
@@ -137,18 +170,122 @@ fn train(
     Ok(serde_json::json!({ "event": "finished", "model": out.join("model"), "summary": summary }))
 }
 
-fn eval(model: &Path, dataset: &Path, split: &str) -> anyhow::Result<serde_json::Value> {
+fn metrics_row(name: &str, m: &surgforge_policy::OfflineMetrics) -> serde_json::Value {
+    serde_json::json!({ "name": name, "position_mae_cm": m.position_mae_cm(), "metrics": m })
+}
+
+fn eval(model: &Path, dataset: &Path, split: &str, baselines: &[PathBuf]) -> anyhow::Result<serde_json::Value> {
     let device = surgforge_segment::cpu_device();
     let policy = SavedPolicy::load(model, &device)?;
-    let data = surgforge_policy::load(dataset, &[split], &policy.description.config)?;
-    let m = surgforge_policy::evaluate(&policy, &data, policy.description.config.train.batch_size);
+    let cfg = &policy.description.config;
+    let data = surgforge_policy::load(dataset, &[split], cfg)?;
+    let m = surgforge_policy::evaluate(&policy, &data, cfg.train.batch_size);
+    let mut rows = vec![metrics_row(&format!("policy (w = {})", cfg.network.window), &m)];
+    for b in baselines {
+        let other = SavedPolicy::load(b, &device)?;
+        let d = surgforge_policy::load(dataset, &[split], &other.description.config)?;
+        let bm = surgforge_policy::evaluate(&other, &d, other.description.config.train.batch_size);
+        rows.push(metrics_row(&format!("{} (w = {})", b.display(), other.description.config.network.window), &bm));
+    }
+    let train = surgforge_policy::load(dataset, &["train"], cfg)?;
+    let mean = surgforge_policy::MeanTrajectory::fit(&train.episodes);
+    rows.push(metrics_row("mean trajectory", &surgforge_policy::evaluate_mean_trajectory(&mean, &data)));
     Ok(serde_json::json!({
         "model": model,
         "dataset": data.dataset,
         "split": split,
         "position_mae_cm": m.position_mae_cm(),
         "metrics": m,
+        "rows": rows,
     }))
+}
+
+struct RolloutArgs<'a> {
+    model: &'a Path,
+    dataset: &'a Path,
+    split: &'a str,
+    environments: Option<usize>,
+    params: Option<&'a Path>,
+    seed: u64,
+    baseline: bool,
+    json: bool,
+}
+
+fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
+    use surgforge_policy::{Controller, MeanTrajectory, PolicyController};
+    let device = surgforge_segment::cpu_device();
+    let policy = SavedPolicy::load(a.model, &device)?;
+    let cfg = &policy.description.config;
+    let data = surgforge_policy::load(a.dataset, &[a.split], cfg)?;
+    let mut envs = surgforge_policy::environments(a.dataset, &data);
+    envs.truncate(a.environments.unwrap_or(usize::MAX));
+    let file_params = super::sim::read_params(a.params).map_err(|e| anyhow::anyhow!(e))?;
+    // Which of width and height the file sets (the recorded frames' size otherwise).
+    let set: std::collections::BTreeSet<String> = match a.params {
+        Some(p) => std::fs::read_to_string(p)
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .map(|t| t.keys().cloned().collect())
+            .unwrap_or_default(),
+        None => Default::default(),
+    };
+    let mean = if a.baseline {
+        Some(MeanTrajectory::fit(&surgforge_policy::load(a.dataset, &["train"], cfg)?.episodes))
+    } else {
+        None
+    };
+    let mut results = Vec::new();
+    for (name, dir, start, (w, h)) in &envs {
+        let mut params = file_params.clone();
+        if !set.contains("width") {
+            params.width = *w;
+        }
+        if !set.contains("height") {
+            params.height = *h;
+        }
+        let mut env = surgforge_sim::Env::load(dir, params).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        let mut controllers: Vec<Box<dyn Controller + '_>> = vec![Box::new(PolicyController::new(&policy))];
+        if let Some(m) = &mean {
+            controllers.push(Box::new(m.clone()));
+        }
+        for c in controllers.iter_mut() {
+            let r = surgforge_policy::rollout(&mut env, c.as_mut(), name, start, a.seed)?;
+            if !a.json {
+                eprintln!(
+                    "{:<40} {:<22} {:<20} coverage {:>5.1} %  {:>5.1} s",
+                    r.environment,
+                    r.controller,
+                    r.failure.clone().unwrap_or_else(|| "success".into()),
+                    100.0 * r.metrics.path_coverage,
+                    r.metrics.duration_s
+                );
+            }
+            results.push(r);
+        }
+    }
+    let mut summary = std::collections::BTreeMap::new();
+    for r in &results {
+        let e = summary.entry(r.controller.clone()).or_insert((
+            0usize,
+            0usize,
+            std::collections::BTreeMap::<String, usize>::new(),
+        ));
+        e.0 += 1;
+        if r.success {
+            e.1 += 1;
+        } else {
+            *e.2.entry(r.failure.clone().unwrap_or_default()).or_default() += 1;
+        }
+    }
+    let summary: Vec<serde_json::Value> = summary
+        .into_iter()
+        .map(|(c, (n, ok, fails))| {
+            serde_json::json!({ "controller": c, "environments": n, "successes": ok, "success_rate": ok as f64 / n.max(1) as f64, "failures": fails })
+        })
+        .collect();
+    Ok(
+        serde_json::json!({ "model": a.model, "dataset": data.dataset, "split": a.split, "summary": summary, "rollouts": results }),
+    )
 }
 
 pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
@@ -179,47 +316,81 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        PolicyCommand::Eval { model, dataset, split, json } => match eval(&model, &dataset, &split) {
-            Ok(v) => {
-                if json {
-                    println!("{}", serde_json::to_string_pretty(&v)?);
-                } else {
-                    let m = &v["metrics"];
-                    println!(
-                        "{} on {} ({} split, {} frames of {} episodes)",
-                        model.display(),
-                        v["dataset"],
-                        split,
-                        m["frames"],
-                        m["episodes"]
-                    );
-                    println!(
-                        "  position MAE   cauter {:.3} cm   grasper {:.3} cm",
-                        m["cauter_position_mae_cm"].as_f64().unwrap_or(f64::NAN),
-                        m["grasper_position_mae_cm"].as_f64().unwrap_or(f64::NAN)
-                    );
-                    println!(
-                        "  position error cauter {:.3} cm   grasper {:.3} cm",
-                        m["cauter_position_error_cm"].as_f64().unwrap_or(f64::NAN),
-                        m["grasper_position_error_cm"].as_f64().unwrap_or(f64::NAN)
-                    );
-                    println!(
-                        "  orientation    cauter {:.2} deg  grasper {:.2} deg",
-                        m["cauter_orientation_error_deg"].as_f64().unwrap_or(f64::NAN),
-                        m["grasper_orientation_error_deg"].as_f64().unwrap_or(f64::NAN)
-                    );
-                    println!(
-                        "  jaw {:.2} deg   cutting flag accuracy {:.1} %",
-                        m["grasper_jaw_error_deg"].as_f64().unwrap_or(f64::NAN),
-                        100.0 * m["cutting_accuracy"].as_f64().unwrap_or(f64::NAN)
-                    );
+        PolicyCommand::Eval { model, dataset, split, baseline, json } => {
+            match eval(&model, &dataset, &split, &baseline) {
+                Ok(v) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&v)?);
+                    } else {
+                        let m = &v["metrics"];
+                        println!(
+                            "{} on {} ({} split, {} frames of {} episodes)",
+                            model.display(),
+                            v["dataset"],
+                            split,
+                            m["frames"],
+                            m["episodes"]
+                        );
+                        println!(
+                            "{:<36} {:>10} {:>10} {:>10} {:>10} {:>8} {:>8}",
+                            "MAE / error", "cauter cm", "grasper cm", "cauter deg", "grasp deg", "jaw deg", "cutting"
+                        );
+                        let f = |r: &serde_json::Value, k: &str| r["metrics"][k].as_f64().unwrap_or(f64::NAN);
+                        for r in v["rows"].as_array().into_iter().flatten() {
+                            println!(
+                                "{:<36} {:>10.3} {:>10.3} {:>10.2} {:>10.2} {:>8.2} {:>7.1}%",
+                                r["name"].as_str().unwrap_or(""),
+                                f(r, "cauter_position_mae_cm"),
+                                f(r, "grasper_position_mae_cm"),
+                                f(r, "cauter_orientation_error_deg"),
+                                f(r, "grasper_orientation_error_deg"),
+                                f(r, "grasper_jaw_error_deg"),
+                                100.0 * f(r, "cutting_accuracy")
+                            );
+                        }
+                    }
+                    Ok(ExitCode::SUCCESS)
                 }
-                Ok(ExitCode::SUCCESS)
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    Ok(ExitCode::from(1))
+                }
             }
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                Ok(ExitCode::from(1))
+        }
+        PolicyCommand::Rollout { model, dataset, split, environments, params, seed, no_baseline, json } => {
+            let args = RolloutArgs {
+                model: &model,
+                dataset: &dataset,
+                split: &split,
+                environments,
+                params: params.as_deref(),
+                seed,
+                baseline: !no_baseline,
+                json,
+            };
+            match rollouts(&args) {
+                Ok(v) => {
+                    if json {
+                        println!("{}", serde_json::to_string_pretty(&v)?);
+                    } else {
+                        for s in v["summary"].as_array().into_iter().flatten() {
+                            println!(
+                                "{:<24} {} of {} environments succeeded ({:.0} %); failures: {}",
+                                s["controller"].as_str().unwrap_or(""),
+                                s["successes"],
+                                s["environments"],
+                                100.0 * s["success_rate"].as_f64().unwrap_or(0.0),
+                                s["failures"]
+                            );
+                        }
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    Ok(ExitCode::from(1))
+                }
             }
-        },
+        }
     }
 }

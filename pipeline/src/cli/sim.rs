@@ -79,21 +79,12 @@ fn parse_offset(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-fn read_params(path: Option<&Path>) -> Result<SimParams, String> {
+pub(crate) fn read_params(path: Option<&Path>) -> Result<SimParams, String> {
     let Some(path) = path else { return Ok(SimParams::default()) };
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let p: SimParams = toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.to_string().trim()))?;
     p.validate().map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(p)
-}
-
-/// The scene directory of an episode in a dataset version.
-fn scene_dir(dataset: &Path, patient: &str, scene_id: &str) -> PathBuf {
-    let base = dataset.join("scenes").join(patient);
-    match scene_id.strip_prefix(&format!("{patient}_")) {
-        Some("base") | None => base,
-        Some(variant) => base.join("variants").join(variant),
-    }
 }
 
 /// Replays `states[0]` then `actions` (stepping to each next stamp), then holds the last action.
@@ -169,7 +160,7 @@ pub fn command(cmd: SimCommand) -> anyhow::Result<ExitCode> {
             let mut envs: std::collections::BTreeMap<PathBuf, Env> = Default::default();
             for ep in &episodes {
                 let e = &ep.entry;
-                let dir = scene_dir(&dataset, &e.patient_id, &e.scene_id);
+                let dir = surgforge_shard::scene_dir(&dataset, &e.patient_id, &e.scene_id);
                 if !envs.contains_key(&dir) {
                     match Env::load(&dir, p.clone()) {
                         Ok(env) => {

@@ -65,6 +65,8 @@ pub struct EpisodeData {
     /// Frames, each `channels × size × size` values already scaled for the network (f32 as half the
     /// memory would cost a conversion per use: a frame is read once per window it is in).
     pub frames: Vec<Vec<f32>>,
+    /// The recorded frames' width and height, px.
+    pub frame_size: (u32, u32),
 }
 
 impl EpisodeData {
@@ -84,14 +86,62 @@ pub struct PolicyData {
     pub dataset: String,
 }
 
-/// Decodes a colour PNG and its depth PNG into one `channels × size × size` frame: RGB / 255 − 0.5,
-/// depth mm / `depth_scale_mm`, resized with a triangle (bilinear) filter.
-pub fn decode_frame(color: &[u8], depth: Option<&[u8]>, cfg: &PolicyConfig) -> std::result::Result<Vec<f32>, String> {
-    use image::imageops::{FilterType, resize};
-    let s = cfg.network.image_size as u32;
+/// Decodes a colour PNG and its depth PNG into one network frame ([`frame_from_pixels`]); also
+/// returns the recorded size.
+pub fn decode_frame(
+    color: &[u8],
+    depth: Option<&[u8]>,
+    cfg: &PolicyConfig,
+) -> std::result::Result<(Vec<f32>, (u32, u32)), String> {
     let rgb = image::load_from_memory_with_format(color, image::ImageFormat::Png)
         .map_err(|e| format!("colour image: {e}"))?
         .to_rgb8();
+    let depth = match (cfg.network.use_depth, depth) {
+        (true, Some(d)) => Some(
+            image::load_from_memory_with_format(d, image::ImageFormat::Png)
+                .map_err(|e| format!("depth image: {e}"))?
+                .to_luma16(),
+        ),
+        _ => None,
+    };
+    if let Some(d) = &depth
+        && d.dimensions() != rgb.dimensions()
+    {
+        return Err(format!("depth image is {:?}, colour image {:?}", d.dimensions(), rgb.dimensions()));
+    }
+    let size = rgb.dimensions();
+    Ok((frame_from_images(rgb, depth, cfg), size))
+}
+
+/// One `channels × size × size` network frame from raw pixels (`rgb`: RGB8 rows, `depth_mm`: one
+/// u16 per pixel), as the environment renders them: RGB / 255 − 0.5, depth mm / `depth_scale_mm`
+/// (0 where there is none), resized with a triangle (bilinear) filter.
+pub fn frame_from_pixels(
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+    depth_mm: Option<&[u16]>,
+    cfg: &PolicyConfig,
+) -> std::result::Result<Vec<f32>, String> {
+    let rgb = image::RgbImage::from_raw(width, height, rgb.to_vec())
+        .ok_or_else(|| format!("{} colour bytes for {width} × {height}", rgb.len()))?;
+    let depth = match (cfg.network.use_depth, depth_mm) {
+        (true, Some(d)) => Some(
+            image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, d.to_vec())
+                .ok_or_else(|| format!("{} depth values for {width} × {height}", d.len()))?,
+        ),
+        _ => None,
+    };
+    Ok(frame_from_images(rgb, depth, cfg))
+}
+
+fn frame_from_images(
+    rgb: image::RgbImage,
+    depth: Option<image::ImageBuffer<image::Luma<u16>, Vec<u16>>>,
+    cfg: &PolicyConfig,
+) -> Vec<f32> {
+    use image::imageops::{FilterType, resize};
+    let s = cfg.network.image_size as u32;
     let rgb = if rgb.dimensions() == (s, s) { rgb } else { resize(&rgb, s, s, FilterType::Triangle) };
     let n = (s * s) as usize;
     let mut out = vec![0f32; cfg.channels() * n];
@@ -100,19 +150,14 @@ pub fn decode_frame(color: &[u8], depth: Option<&[u8]>, cfg: &PolicyConfig) -> s
             out[c * n + i] = p.0[c] as f32 / 255.0 - 0.5;
         }
     }
-    if cfg.network.use_depth {
-        if let Some(d) = depth {
-            let img = image::load_from_memory_with_format(d, image::ImageFormat::Png)
-                .map_err(|e| format!("depth image: {e}"))?;
-            let img = img.to_luma16();
-            let img = if img.dimensions() == (s, s) { img } else { resize(&img, s, s, FilterType::Triangle) };
-            let scale = cfg.network.depth_scale_mm as f32;
-            for (i, p) in img.pixels().enumerate() {
-                out[3 * n + i] = p.0[0] as f32 / scale;
-            }
+    if let Some(img) = depth {
+        let img = if img.dimensions() == (s, s) { img } else { resize(&img, s, s, FilterType::Triangle) };
+        let scale = cfg.network.depth_scale_mm as f32;
+        for (i, p) in img.pixels().enumerate() {
+            out[3 * n + i] = p.0[0] as f32 / scale;
         }
     }
-    Ok(out)
+    out
 }
 
 /// Reads the episodes of `splits` (every split when empty) of the version in `dataset_dir`, each
@@ -149,7 +194,7 @@ pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<P
         .into_iter()
         .map(|r| {
             let key = r.entry.key.clone();
-            let frames: Vec<Vec<f32>> = r
+            let decoded: Vec<(Vec<f32>, (u32, u32))> = r
                 .color
                 .par_iter()
                 .enumerate()
@@ -158,6 +203,8 @@ pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<P
                     decode_frame(c, d, cfg).map_err(|reason| PolicyError::Frame { key: key.clone(), frame: i, reason })
                 })
                 .collect::<Result<_>>()?;
+            let frame_size = decoded.first().map(|d| d.1).unwrap_or((0, 0));
+            let frames: Vec<Vec<f32>> = decoded.into_iter().map(|d| d.0).collect();
             if frames.len() != r.state.len() {
                 return Err(PolicyError::Frame {
                     key,
@@ -173,6 +220,7 @@ pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<P
                 states: r.state,
                 actions: r.action,
                 frames,
+                frame_size,
             })
         })
         .collect::<Result<Vec<_>>>()?;
@@ -278,6 +326,7 @@ mod tests {
             states: (0..n).map(|i| [i as f32; 16]).collect(),
             actions: (0..n).map(|i| [i as f32 + 1.0; 16]).collect(),
             frames: (0..n).map(|i| vec![i as f32; 2]).collect(),
+            frame_size: (1, 1),
         }
     }
 

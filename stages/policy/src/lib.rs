@@ -6,6 +6,7 @@ pub mod data;
 pub mod error;
 pub mod eval;
 pub mod model;
+pub mod rollout;
 pub mod saved;
 pub mod train;
 
@@ -14,6 +15,7 @@ pub use data::{PolicyData, load};
 pub use error::{PolicyError, Result};
 pub use eval::OfflineMetrics;
 pub use model::Policy;
+pub use rollout::{Controller, MeanTrajectory, PolicyController, Rollout, rollout};
 pub use saved::{PolicyDescription, SavedPolicy};
 pub use train::{EpochRecord, TrainEvent, TrainSummary, train};
 
@@ -32,4 +34,34 @@ pub fn evaluate(policy: &SavedPolicy, data: &PolicyData, batch_size: usize) -> O
     );
     let truth: Vec<[f32; 16]> = refs.iter().map(|r| data.episodes[r.episode].actions[r.end]).collect();
     eval::metrics(&pred, &truth, data.episodes.len())
+}
+
+/// Offline metrics of the mean-trajectory baseline on `data` (frame t predicted as its action t).
+pub fn evaluate_mean_trajectory(traj: &MeanTrajectory, data: &PolicyData) -> OfflineMetrics {
+    let refs = data::windows(&data.episodes, 1);
+    let pred: Vec<[f32; 16]> = refs.iter().map(|r| traj.at(r.end)).collect();
+    let truth: Vec<[f32; 16]> = refs.iter().map(|r| data.episodes[r.episode].actions[r.end]).collect();
+    eval::metrics(&pred, &truth, data.episodes.len())
+}
+
+/// The environments of `data`'s episodes, one per scene, in the episodes' order: a name
+/// (`<patient>/<scene id>`), the scene's directory in `version_dir`, the first recorded state of the
+/// first episode that shows it, and its recorded frame size.
+pub fn environments(
+    version_dir: &std::path::Path,
+    data: &PolicyData,
+) -> Vec<(String, std::path::PathBuf, [f32; 16], (u32, u32))> {
+    let mut seen = std::collections::BTreeSet::new();
+    data.episodes
+        .iter()
+        .filter(|e| !e.is_empty() && seen.insert((e.patient_id.clone(), e.scene_id.clone())))
+        .map(|e| {
+            (
+                format!("{}/{}", e.patient_id, e.scene_id),
+                surgforge_shard::scene_dir(version_dir, &e.patient_id, &e.scene_id),
+                e.states[0],
+                e.frame_size,
+            )
+        })
+        .collect()
 }

@@ -90,12 +90,23 @@ impl Policy {
     /// actions `[B, w, 16]` → the next action of every step, `[B, w, 16]`.
     pub fn forward(&self, frames: Tensor<4>, prev_actions: Tensor<3>) -> Tensor<3> {
         let [b, w, _] = prev_actions.dims();
-        let device = prev_actions.device();
-        let f = self.vit.forward(frames);
+        let f = self.encode(frames);
         let [_, d] = f.dims();
-        let f = f.reshape([b, w, d]);
+        self.decode(f.reshape([b, w, d]), prev_actions)
+    }
+
+    /// The ViT's features of each frame, `[N, C, S, S]` → `[N, vit_dim]` (frames are encoded
+    /// independently, so a rollout encodes each new frame once).
+    pub fn encode(&self, frames: Tensor<4>) -> Tensor<2> {
+        self.vit.forward(frames)
+    }
+
+    /// Frame features `[B, w, vit_dim]` and previous actions `[B, w, 16]` → next actions `[B, w, 16]`.
+    pub fn decode(&self, features: Tensor<3>, prev_actions: Tensor<3>) -> Tensor<3> {
+        let [b, w, _] = prev_actions.dims();
+        let device = prev_actions.device();
         let a = self.action_out.forward(gelu(self.action_in.forward(prev_actions.clone())));
-        let (h, _) = self.lstm.forward(Tensor::cat(vec![f, a], 2), None);
+        let (h, _) = self.lstm.forward(Tensor::cat(vec![features, a], 2), None);
         let mask = generate_autoregressive_mask(b, w, &device);
         let c = self.attention.forward(MhaInput::self_attn(h.clone()).mask_attn(mask)).context;
         let out = self.head_out.forward(relu(self.head_hidden.forward(Tensor::cat(vec![h, c], 2))));

@@ -59,3 +59,14 @@ pub use stage::{NAME, ShardInputs, ShardStage, VERSION};
 pub(crate) fn manifest_value<T: serde::Serialize>(v: &T) -> serde_json::Value {
     serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
 }
+
+/// The scene directory, inside a dataset version, of an episode of `patient` showing `scene_id`:
+/// `scenes/<patient>/` for the base scene (`<patient>_base`, or an id without the patient's prefix),
+/// `scenes/<patient>/variants/<variant>/` for a variant (`<patient>_<variant>`).
+pub fn scene_dir(version_dir: &std::path::Path, patient: &str, scene_id: &str) -> std::path::PathBuf {
+    let base = version_dir.join("scenes").join(patient);
+    match scene_id.strip_prefix(&format!("{patient}_")) {
+        Some("base") | None => base,
+        Some(variant) => base.join("variants").join(variant),
+    }
+}

@@ -1,0 +1,183 @@
+//! Closed loop: a controller acts in the environment (`surgforge-sim`) from what the camera shows,
+//! each action stepped for one control period and fed back as the next step's previous action, as
+//! the study evaluates its policy; the episode runs until the environment says it is done (success
+//! or a failure with its reason, the time limit included).
+//!
+//! Controllers: the trained policy (each new frame encoded once, its features kept for the window),
+//! and the mean-trajectory baseline (the training episodes' actions averaged frame by frame, replayed
+//! open loop in the scene frame — what the data give without looking).
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+use surgforge_contract::ToolState;
+use surgforge_sim::{Env, EpisodeMetrics};
+
+use crate::data::{self, EpisodeData, STATE_LEN};
+use crate::error::{PolicyError, Result};
+use crate::saved::SavedPolicy;
+
+/// What chooses the next action.
+pub trait Controller {
+    fn name(&self) -> String;
+    /// Forget the previous episode; `start` is the tools' state at the first frame.
+    fn reset(&mut self, start: &[f32; STATE_LEN]);
+    /// The action for frame `t` (what the camera shows now).
+    fn act(&mut self, t: usize, frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]>;
+}
+
+/// The policy in closed loop: the last `w` frames' features and previous actions.
+pub struct PolicyController<'a> {
+    policy: &'a SavedPolicy,
+    features: VecDeque<Tensor<2>>,
+    prev: VecDeque<[f32; STATE_LEN]>,
+    next_prev: [f32; STATE_LEN],
+}
+
+impl<'a> PolicyController<'a> {
+    pub fn new(policy: &'a SavedPolicy) -> Self {
+        PolicyController { policy, features: VecDeque::new(), prev: VecDeque::new(), next_prev: [0.0; STATE_LEN] }
+    }
+}
+
+/// Unit quaternions (a zero one is left for the environment to refuse) and a 0/1 cutting flag.
+fn tidy(mut a: [f32; STATE_LEN]) -> [f32; STATE_LEN] {
+    for q in [3, 10] {
+        let n = a[q..q + 4].iter().map(|v| v * v).sum::<f32>().sqrt();
+        if n > 1e-6 {
+            a[q..q + 4].iter_mut().for_each(|v| *v /= n);
+        }
+    }
+    a[14] = if a[14] > 0.5 { 1.0 } else { 0.0 };
+    a
+}
+
+impl Controller for PolicyController<'_> {
+    fn name(&self) -> String {
+        format!("policy (w = {})", self.policy.description.config.network.window)
+    }
+
+    fn reset(&mut self, start: &[f32; STATE_LEN]) {
+        self.features.clear();
+        self.prev.clear();
+        self.next_prev = *start;
+    }
+
+    fn act(&mut self, _t: usize, frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
+        let cfg = &self.policy.description.config;
+        let w = cfg.network.window;
+        let device = &self.policy.device;
+        let x = data::frame_from_pixels(frame.width, frame.height, &frame.rgb, Some(&frame.depth_mm), cfg)
+            .map_err(|e| PolicyError::config("(rollout)", e))?;
+        let s = cfg.network.image_size;
+        let f = self.policy.net.encode(Tensor::<4>::from_data(TensorData::new(x, [1, cfg.channels(), s, s]), device));
+        let norm = &self.policy.description.normalizer;
+        let prev = norm.normalize(&self.next_prev);
+        // Before the first frame, the window repeats it (as training pads).
+        if self.features.is_empty() {
+            for _ in 1..w {
+                self.features.push_back(f.clone());
+                self.prev.push_back(prev);
+            }
+        }
+        self.features.push_back(f);
+        self.prev.push_back(prev);
+        while self.features.len() > w {
+            self.features.pop_front();
+            self.prev.pop_front();
+        }
+        let feats = Tensor::cat(self.features.iter().cloned().collect(), 0).unsqueeze_dim::<3>(0);
+        let p: Vec<f32> = self.prev.iter().flatten().copied().collect();
+        let prev_t = Tensor::<3>::from_data(TensorData::new(p, [1, w, STATE_LEN]), device);
+        let out: Vec<f32> = self.policy.net.decode(feats, prev_t).into_data().try_to_vec::<f32>().unwrap_or_default();
+        let a = tidy(norm.denormalize(&out[(w - 1) * STATE_LEN..w * STATE_LEN]));
+        self.next_prev = a;
+        Ok(a)
+    }
+}
+
+/// The mean-trajectory baseline: frame t's action averaged over the training episodes that are
+/// that long (quaternions averaged then normalised, the flag by majority); past the longest, its
+/// last action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeanTrajectory {
+    pub actions: Vec<[f32; STATE_LEN]>,
+}
+
+impl MeanTrajectory {
+    pub fn fit(episodes: &[EpisodeData]) -> Self {
+        let longest = episodes.iter().map(|e| e.len()).max().unwrap_or(0);
+        let actions = (0..longest)
+            .map(|t| {
+                let mut sum = [0f64; STATE_LEN];
+                let mut n = 0usize;
+                for e in episodes.iter().filter(|e| e.len() > t) {
+                    for (s, v) in sum.iter_mut().zip(&e.actions[t]) {
+                        *s += *v as f64;
+                    }
+                    n += 1;
+                }
+                tidy(std::array::from_fn(|i| (sum[i] / n.max(1) as f64) as f32))
+            })
+            .collect();
+        MeanTrajectory { actions }
+    }
+
+    pub fn at(&self, t: usize) -> [f32; STATE_LEN] {
+        self.actions.get(t).or(self.actions.last()).copied().unwrap_or([0.0; STATE_LEN])
+    }
+}
+
+impl Controller for MeanTrajectory {
+    fn name(&self) -> String {
+        "mean trajectory".into()
+    }
+    fn reset(&mut self, _start: &[f32; STATE_LEN]) {}
+    fn act(&mut self, t: usize, _frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
+        Ok(self.at(t))
+    }
+}
+
+/// One closed-loop episode's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct Rollout {
+    pub controller: String,
+    pub environment: String,
+    pub success: bool,
+    /// The failure's reason (`penetration`, `healthy_tissue_cut`, `tumour_dropped`,
+    /// `left_workspace`, `timeout`), absent on success.
+    pub failure: Option<String>,
+    pub metrics: EpisodeMetrics,
+    pub seconds: f64,
+}
+
+/// Runs `controller` in `env` from `start` until the episode is done.
+pub fn rollout(
+    env: &mut Env,
+    controller: &mut dyn Controller,
+    environment: &str,
+    start: &[f32; STATE_LEN],
+    seed: u64,
+) -> Result<Rollout> {
+    let started = Instant::now();
+    env.reset_to(seed, &ToolState(*start));
+    controller.reset(start);
+    let mut t = 0;
+    env.render();
+    while !env.done() {
+        let action = controller.act(t, env.frame())?;
+        env.step(&ToolState(action));
+        t += 1;
+    }
+    let metrics = env.metrics();
+    Ok(Rollout {
+        controller: controller.name(),
+        environment: environment.into(),
+        success: metrics.success,
+        failure: metrics.failure.map(|f| f.as_str().to_string()),
+        metrics,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,104 @@
+"""The policy (`surgforge-policy`) from the command line on the sample dataset: `pipeline policy train`
+(a tiny network, two epochs, progress as JSON events with validation figures), `pipeline policy eval`
+(the policy beside the mean-trajectory baseline, on the test split's frames) and `pipeline policy
+rollout` (closed loop in a held-out scene's environment until it ends, for both controllers), and
+errors that name the missing file."""
+
+import json
+import struct
+import subprocess
+
+DATASET = "build/sample/dataset/0.1.0"
+
+TINY = """[network]
+image_size = 32
+patch_size = 8
+vit_dim = 16
+vit_depth = 1
+vit_heads = 2
+action_hidden = 16
+action_dim = 8
+lstm_hidden = 16
+attention_heads = 2
+window = 4
+[train]
+epochs = 2
+batch_size = 16
+learning_rate = 1e-3
+stride = 8
+"""
+
+
+def run(pipeline_bin, *args):
+    return subprocess.run([pipeline_bin, *map(str, args)], capture_output=True, text=True)
+
+
+def test_policy_trains_evaluates_and_rolls_out_on_the_sample(built, pipeline_bin, tmp_path):
+    ds = built / DATASET
+    dj = json.loads((ds / "dataset.json").read_text())
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    out = tmp_path / "run"
+    r = run(pipeline_bin, "policy", "train", "--dataset", ds, "--config", cfg, "--out", out, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    events = [json.loads(line) for line in r.stdout.splitlines() if line.strip()]
+    epochs = [e["record"] for e in events if e["event"] == "epoch"]
+    assert [e["epoch"] for e in epochs] == [0, 1]
+    val_frames = sum(e["length"] for e in dj["episodes"] if e["split"] == "validation")
+    for e in epochs:
+        assert e["train_loss"] > 0 and e["samples_per_s"] > 0
+        # The sample's four patients split into train and test only: no validation figures then.
+        if val_frames:
+            assert e["validation"]["frames"] == val_frames
+        else:
+            assert e["validation"] is None and e["validation_loss"] is None
+    assert events[-1]["event"] == "finished"
+    # The weights are a safetensors file: an 8-byte header length, a JSON header of f32 tensors.
+    blob = (out / "model/weights.safetensors").read_bytes()
+    (n,) = struct.unpack("<Q", blob[:8])
+    header = json.loads(blob[8 : 8 + n])
+    tensors = {k: v for k, v in header.items() if k != "__metadata__"}
+    assert tensors and all(v["dtype"] == "F32" for v in tensors.values())
+    assert max(v["data_offsets"][1] for v in tensors.values()) == len(blob) - 8 - n
+    desc = json.loads((out / "model/policy.json").read_text())
+    assert desc["format"] == "surgforge-policy" and desc["config"]["network"]["window"] == 4
+
+    r = run(pipeline_bin, "policy", "eval", "--model", out / "model", "--dataset", ds, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep = json.loads(r.stdout)
+    assert [row["name"] for row in rep["rows"]] == ["policy (w = 4)", "mean trajectory"]
+    test_frames = sum(e["length"] for e in dj["episodes"] if e["split"] == "test")
+    for row in rep["rows"]:
+        m = row["metrics"]
+        assert m["frames"] == test_frames
+        assert row["position_mae_cm"] >= 0 and 0 <= m["cutting_accuracy"] <= 1
+    text = run(pipeline_bin, "policy", "eval", "--model", out / "model", "--dataset", ds)
+    assert text.returncode == 0 and "mean trajectory" in text.stdout and "cauter cm" in text.stdout
+
+    # The sample's expert records with a 40-degree camera (manifests/sample.toml).
+    params = tmp_path / "sim.toml"
+    params.write_text("fov_y_deg = 40.0\n")
+    r = run(pipeline_bin, "policy", "rollout", "--model", out / "model", "--dataset", ds, "--environments", "1",
+            "--params", params, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep = json.loads(r.stdout)
+    assert [ro["controller"] for ro in rep["rollouts"]] == ["policy (w = 4)", "mean trajectory"]
+    for ro in rep["rollouts"]:
+        m = ro["metrics"]
+        assert m["done"] and m["steps"] > 0
+        assert ro["success"] == (ro["failure"] is None)
+        assert ro["failure"] in (None, "penetration", "healthy_tissue_cut", "tumour_dropped", "left_workspace", "timeout")
+    for s in rep["summary"]:
+        assert s["environments"] == 1 and s["successes"] + sum(s["failures"].values()) == 1
+
+
+def test_policy_errors_name_the_file(built, pipeline_bin, tmp_path):
+    ds = built / DATASET
+    r = run(pipeline_bin, "policy", "eval", "--model", tmp_path / "nothing", "--dataset", ds)
+    assert r.returncode == 1 and "policy.json" in r.stderr, r.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[network]\nimage_size = 30\n")
+    r = run(pipeline_bin, "policy", "train", "--dataset", ds, "--config", bad, "--out", tmp_path / "o")
+    assert r.returncode == 1 and "network.image_size" in r.stderr and "bad.toml" in r.stderr, r.stderr
+    r = run(pipeline_bin, "policy", "train", "--dataset", tmp_path, "--out", tmp_path / "o")
+    assert r.returncode == 1 and "dataset.json" in r.stderr, r.stderr
