@@ -66,7 +66,7 @@ def test_policy_trains_evaluates_and_rolls_out_on_the_sample(built, pipeline_bin
     r = run(pipeline_bin, "policy", "eval", "--model", out / "model", "--dataset", ds, "--json")
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads(r.stdout)
-    assert [row["name"] for row in rep["rows"]] == ["policy (w = 4)", "mean trajectory"]
+    assert [row["name"] for row in rep["rows"]] == ["policy (w = 4)", "mean trajectory", "hold the last action"]
     test_frames = sum(e["length"] for e in dj["episodes"] if e["split"] == "test")
     for row in rep["rows"]:
         m = row["metrics"]
@@ -90,6 +90,36 @@ def test_policy_trains_evaluates_and_rolls_out_on_the_sample(built, pipeline_bin
         assert ro["failure"] in (None, "penetration", "healthy_tissue_cut", "tumour_dropped", "left_workspace", "timeout")
     for s in rep["summary"]:
         assert s["environments"] == 1 and s["successes"] + sum(s["failures"].values()) == 1
+
+
+def test_training_starts_from_a_pretrained_vit(built, pipeline_bin, repo, tmp_path):
+    """`--vit-weights`: a timm checkpoint (the parity fixture of stages/policy/tests/vit_import.rs)
+    starts the encoder, widened to RGB-D, and the model says where its ViT came from; resuming with
+    another file is refused."""
+    ds = built / DATASET
+    fixtures = repo / "stages/policy/tests/fixtures"
+    cfg = tmp_path / "vit.toml"
+    cfg.write_text(
+        "[network]\nimage_size = 32\npatch_size = 8\nvit_dim = 32\nvit_depth = 2\nvit_heads = 4\n"
+        "vit_mlp_ratio = 2\naction_hidden = 16\naction_dim = 8\nlstm_hidden = 16\nattention_heads = 2\n"
+        "window = 2\n[train]\nepochs = 1\nstride = 16\nlearning_rate = 1e-3\n"
+    )
+    out = tmp_path / "run"
+    r = run(pipeline_bin, "policy", "train", "--dataset", ds, "--config", cfg, "--out", out,
+            "--vit-weights", fixtures / "vit_timm.safetensors", "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    events = [json.loads(line) for line in r.stdout.splitlines() if line.strip()]
+    imported = [e["import"] for e in events if e["event"] == "vit_imported"]
+    assert len(imported) == 1 and imported[0]["naming"] == "timm" and imported[0]["tensors"] == 30
+    assert any("RGB-D" in a for a in imported[0]["adapted"])
+    desc = json.loads((out / "model/policy.json").read_text())
+    assert desc["provenance"]["vit_init"]["sha256"] == imported[0]["sha256"]
+    r = run(pipeline_bin, "policy", "train", "--dataset", ds, "--config", cfg, "--out", out, "--resume",
+            "--epochs", "2", "--vit-weights", fixtures / "vit_transformers.safetensors")
+    assert r.returncode == 1 and "was not started from the ViT checkpoint" in r.stderr, r.stderr
+    r = run(pipeline_bin, "policy", "train", "--dataset", ds, "--config", cfg, "--out", tmp_path / "o2",
+            "--vit-weights", tmp_path / "missing.safetensors")
+    assert r.returncode == 1 and "missing.safetensors" in r.stderr, r.stderr
 
 
 def test_policy_errors_name_the_file(built, pipeline_bin, tmp_path):

@@ -32,14 +32,20 @@ pub enum PolicyCommand {
         /// Continue from OUT/checkpoint (its config must be this one but for epochs and the time limit).
         #[arg(long)]
         resume: bool,
+        /// Start the ViT from a pretrained checkpoint (safetensors, timm or Hugging Face transformers
+        /// names; an RGB one is widened to RGB-D, other position grids resampled) instead of random
+        /// weights. Its width, depth, patch and MLP sizes and heads must be the config's.
+        #[arg(long, value_name = "FILE")]
+        vit_weights: Option<PathBuf>,
         /// Print progress events and the summary as JSON lines.
         #[arg(long)]
         json: bool,
     },
     /// Evaluate a trained policy offline on a split of a dataset version: every frame ends a window
     /// and the predicted next state is compared with the recorded one. Beside it, in the same
-    /// report: the mean-trajectory baseline (the train split's actions averaged frame by frame) and
-    /// any --baseline models (e.g. the same network trained with window = 1).
+    /// report: the mean-trajectory baseline (the train split's actions averaged frame by frame),
+    /// holding the last action (what copying the input scores at 30 Hz) and any --baseline models
+    /// (e.g. the same network trained with window = 1).
     Eval {
         /// A policy directory (OUT/model of `pipeline policy train`).
         #[arg(long, value_name = "DIR")]
@@ -101,6 +107,7 @@ fn train(
     cfg: &PolicyConfig,
     out: &Path,
     resume: bool,
+    vit_weights: Option<&Path>,
     json: bool,
 ) -> anyhow::Result<serde_json::Value> {
     let train = surgforge_policy::load(dataset, &["train"], cfg)?;
@@ -124,7 +131,7 @@ fn train(
         );
         b
     });
-    let summary = surgforge_policy::train(&train, &validation, cfg, out, resume, |event| {
+    let summary = surgforge_policy::train_with(&train, &validation, cfg, out, resume, vit_weights, |event| {
         if json {
             println!("{}", serde_json::to_string(&event).unwrap_or_default());
             return;
@@ -190,6 +197,7 @@ fn eval(model: &Path, dataset: &Path, split: &str, baselines: &[PathBuf]) -> any
     let train = surgforge_policy::load(dataset, &["train"], cfg)?;
     let mean = surgforge_policy::MeanTrajectory::fit(&train.episodes);
     rows.push(metrics_row("mean trajectory", &surgforge_policy::evaluate_mean_trajectory(&mean, &data)));
+    rows.push(metrics_row("hold the last action", &surgforge_policy::evaluate_hold(&data)));
     Ok(serde_json::json!({
         "model": model,
         "dataset": data.dataset,
@@ -290,7 +298,7 @@ fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
 
 pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        PolicyCommand::Train { dataset, config, out, epochs, resume, json } => {
+        PolicyCommand::Train { dataset, config, out, epochs, resume, vit_weights, json } => {
             let mut cfg = match read_config(config.as_deref()) {
                 Ok(c) => c,
                 Err(e) => {
@@ -301,7 +309,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
             if let Some(e) = epochs {
                 cfg.train.epochs = e;
             }
-            match train(&dataset, &cfg, &out, resume, json) {
+            match train(&dataset, &cfg, &out, resume, vit_weights.as_deref(), json) {
                 Ok(v) => {
                     if json {
                         println!("{v}");

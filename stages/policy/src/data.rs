@@ -265,8 +265,9 @@ pub fn step_frame(end: usize, w: usize, k: usize) -> Option<usize> {
     (end + k + 1).checked_sub(w)
 }
 
-/// Assembles `refs` into a batch (frames copied in parallel).
-pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize) -> Batch {
+/// Assembles `refs` into a batch (frames copied in parallel), states and actions normalised with
+/// `norm` (the model's: a trained policy keeps the statistics of the data it was trained on).
+pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize, norm: &Normalizer) -> Batch {
     let frame_len = data.episodes.first().and_then(|e| e.frames.first()).map(|f| f.len()).unwrap_or(0);
     let mut images = vec![0f32; refs.len() * w * frame_len];
     images.par_chunks_mut(frame_len.max(1)).enumerate().for_each(|(i, dst)| {
@@ -283,8 +284,8 @@ pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize) -> Batch {
         for k in 0..w {
             let f = step_frame(r.end, w, k).unwrap_or(0);
             let prev = if f == 0 { ep.states[0] } else { ep.actions[f - 1] };
-            prev_actions.extend_from_slice(&data.normalizer.normalize(&prev));
-            targets.extend_from_slice(&data.normalizer.normalize(&ep.actions[f]));
+            prev_actions.extend_from_slice(&norm.normalize(&prev));
+            targets.extend_from_slice(&norm.normalize(&ep.actions[f]));
         }
     }
     Batch { size: refs.len(), images, prev_actions, targets }
@@ -342,7 +343,7 @@ mod tests {
             w.iter().map(|r| (r.episode, r.end)).collect::<Vec<_>>(),
             vec![(0, 0), (0, 2), (0, 4), (1, 0), (1, 2)]
         );
-        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3);
+        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer);
         // Frames 0, 0, 1 of episode 1; previous actions: the first state, the first state, action 0.
         assert_eq!(b.images, vec![0.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
         assert_eq!(b.prev_actions.iter().step_by(16).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);

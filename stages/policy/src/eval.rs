@@ -4,7 +4,7 @@
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{self, PolicyData, STATE_LEN, WindowRef};
+use crate::data::{self, Normalizer, PolicyData, STATE_LEN, WindowRef};
 use crate::model::Policy;
 
 /// Errors of predicted against recorded actions, averaged over frames.
@@ -90,9 +90,12 @@ impl OfflineMetrics {
     }
 }
 
-/// The last-step predictions (denormalised) of `refs`, batch by batch; also the summed temporal loss.
+/// The last-step predictions (denormalised) of `refs`, batch by batch, with the model's `norm`;
+/// also the summed temporal loss.
+#[allow(clippy::too_many_arguments)]
 pub fn predict(
     net: &Policy,
+    norm: &Normalizer,
     data: &PolicyData,
     refs: &[WindowRef],
     window: usize,
@@ -103,13 +106,13 @@ pub fn predict(
     let mut out = Vec::with_capacity(refs.len());
     let mut loss_sum = 0.0;
     for chunk in refs.chunks(batch_size.max(1)) {
-        let b = data::batch(data, chunk, window);
+        let b = data::batch(data, chunk, window, norm);
         let (pred, loss) = forward_batch(net, &b, window, weights, device);
         loss_sum += loss.into_scalar::<f32>() as f64 * chunk.len() as f64;
         let v: Vec<f32> = pred.into_data().try_to_vec::<f32>().unwrap_or_default();
         for s in 0..chunk.len() {
             let o = (s * window + window - 1) * STATE_LEN;
-            out.push(data.normalizer.denormalize(&v[o..o + STATE_LEN]));
+            out.push(norm.denormalize(&v[o..o + STATE_LEN]));
         }
     }
     (out, loss_sum)

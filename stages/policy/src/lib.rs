@@ -9,6 +9,7 @@ pub mod model;
 pub mod rollout;
 pub mod saved;
 pub mod train;
+pub mod vit_import;
 
 pub use config::{NetworkConfig, PolicyConfig, TrainConfig};
 pub use data::{PolicyData, load};
@@ -17,14 +18,17 @@ pub use eval::OfflineMetrics;
 pub use model::Policy;
 pub use rollout::{Controller, MeanTrajectory, PolicyController, Rollout, rollout};
 pub use saved::{PolicyDescription, SavedPolicy};
-pub use train::{EpochRecord, TrainEvent, TrainSummary, train};
+pub use train::{EpochRecord, TrainEvent, TrainSummary, train, train_with};
+pub use vit_import::{VitImport, import_vit};
 
-/// Offline metrics of a saved policy on `data` (every frame of every episode ends a window).
+/// Offline metrics of a saved policy on `data` (every frame of every episode ends a window), its
+/// inputs normalised with the policy's own statistics (not `data`'s).
 pub fn evaluate(policy: &SavedPolicy, data: &PolicyData, batch_size: usize) -> OfflineMetrics {
     let cfg = &policy.description.config;
     let refs = data::windows(&data.episodes, 1);
     let (pred, _) = eval::predict(
         &policy.net,
+        &policy.description.normalizer,
         data,
         &refs,
         cfg.network.window,
@@ -40,6 +44,21 @@ pub fn evaluate(policy: &SavedPolicy, data: &PolicyData, batch_size: usize) -> O
 pub fn evaluate_mean_trajectory(traj: &MeanTrajectory, data: &PolicyData) -> OfflineMetrics {
     let refs = data::windows(&data.episodes, 1);
     let pred: Vec<[f32; 16]> = refs.iter().map(|r| traj.at(r.end)).collect();
+    let truth: Vec<[f32; 16]> = refs.iter().map(|r| data.episodes[r.episode].actions[r.end]).collect();
+    eval::metrics(&pred, &truth, data.episodes.len())
+}
+
+/// Offline metrics of holding still: frame t's action predicted as the previous one (the state at
+/// frame t) — what a network that only copies its last input would score at 30 Hz.
+pub fn evaluate_hold(data: &PolicyData) -> OfflineMetrics {
+    let refs = data::windows(&data.episodes, 1);
+    let pred: Vec<[f32; 16]> = refs
+        .iter()
+        .map(|r| {
+            let e = &data.episodes[r.episode];
+            if r.end == 0 { e.states[0] } else { e.actions[r.end - 1] }
+        })
+        .collect();
     let truth: Vec<[f32; 16]> = refs.iter().map(|r| data.episodes[r.episode].actions[r.end]).collect();
     eval::metrics(&pred, &truth, data.episodes.len())
 }

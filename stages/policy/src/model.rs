@@ -17,6 +17,9 @@ use burn::tensor::activation::{gelu, relu};
 use crate::config::PolicyConfig;
 use crate::data::STATE_LEN;
 
+/// The ViT's layer-norm epsilon: timm's (so an imported timm checkpoint computes what it did there).
+pub const VIT_LAYER_NORM_EPS: f64 = 1e-6;
+
 /// A vision transformer over `channels × size × size` frames; its class token's final features.
 #[derive(Module, Debug)]
 pub struct Vit {
@@ -42,16 +45,33 @@ impl Vit {
             encoder: TransformerEncoderConfig::new(d, d * n.vit_mlp_ratio, n.vit_heads, n.vit_depth)
                 .with_norm_first(true)
                 .with_dropout(0.0)
+                .with_layer_norm_eps(VIT_LAYER_NORM_EPS)
                 .init(device),
-            norm: LayerNormConfig::new(d).init(device),
+            norm: LayerNormConfig::new(d).with_epsilon(VIT_LAYER_NORM_EPS).init(device),
         }
+    }
+
+    /// The patch embedding: the conv's weights (`[d, C, p, p]`, as PyTorch's ViTs store them) applied
+    /// as one matrix product to the frames cut into patches — the same values as the strided
+    /// convolution, which burn's CPU backend runs through its generic 3D convolution at several
+    /// times the cost. `[N, C, S, S]` → `[N, patches, d]`, patches in row-major order.
+    pub fn embed_patches(&self, x: Tensor<4>) -> Tensor<3> {
+        let [n, c, h, w] = x.dims();
+        let [d, _, p, _] = self.patch_embed.weight.dims();
+        let (gh, gw) = (h / p, w / p);
+        let patches = x.reshape([n, c, gh, p, gw, p]).permute([0, 2, 4, 1, 3, 5]).reshape([n * gh * gw, c * p * p]);
+        let weight = self.patch_embed.weight.val().reshape([d, c * p * p]).transpose();
+        let mut y = patches.matmul(weight);
+        if let Some(bias) = &self.patch_embed.bias {
+            y = y + bias.val().unsqueeze_dim::<2>(0);
+        }
+        y.reshape([n, gh * gw, d])
     }
 
     /// `[N, C, S, S]` → `[N, vit_dim]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let x = self.patch_embed.forward(x);
-        let [b, d, g1, g2] = x.dims();
-        let x = x.reshape([b, d, g1 * g2]).swap_dims(1, 2);
+        let x = self.embed_patches(x);
+        let [b, _, d] = x.dims();
         let cls = self.cls_token.val().repeat_dim(0, b);
         let x = Tensor::cat(vec![cls, x], 1) + self.pos_embed.val();
         let x = self.norm.forward(self.encoder.forward(TransformerEncoderInput::new(x)));
@@ -116,5 +136,30 @@ impl Policy {
     /// How many parameters the network has.
     pub fn parameter_count(&self) -> usize {
         self.num_params()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn patch_embedding_equals_the_strided_convolution() {
+        let cfg = PolicyConfig::from_toml(
+            "[network]\nimage_size = 16\npatch_size = 4\nvit_dim = 8\nvit_depth = 1\nvit_heads = 2\n\
+             lstm_hidden = 8\nattention_heads = 2\n",
+        )
+        .unwrap();
+        let device = Device::flex();
+        device.seed(3);
+        let vit = Vit::new(&cfg, &device);
+        let x = Tensor::<4>::random([2, 4, 16, 16], Distribution::Normal(0.0, 1.0), &device);
+        let conv = vit.patch_embed.forward(x.clone());
+        let [n, d, g1, g2] = conv.dims();
+        let conv: Vec<f32> = conv.reshape([n, d, g1 * g2]).swap_dims(1, 2).into_data().try_to_vec().unwrap();
+        let ours: Vec<f32> = vit.embed_patches(x).into_data().try_to_vec().unwrap();
+        assert_eq!(conv.len(), ours.len());
+        let err = conv.iter().zip(&ours).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(err < 1e-4, "largest difference {err}");
     }
 }

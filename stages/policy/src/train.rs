@@ -18,6 +18,8 @@ use crate::error::{PolicyError, Result};
 use crate::eval::{self, OfflineMetrics};
 use crate::model::Policy;
 use crate::saved::{FORMAT, FORMAT_VERSION, PolicyDescription, SavedPolicy};
+use crate::vit_import::{VitImport, import_vit};
+use sha2::{Digest, Sha256};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpochRecord {
@@ -42,16 +44,36 @@ struct TrainState {
     best_epoch: usize,
     epochs_without_better: usize,
     history: Vec<EpochRecord>,
+    /// The pretrained ViT the run started from (`--vit-weights`), if any.
+    #[serde(default)]
+    vit_init: Option<VitImport>,
 }
 
 /// Progress, in the order it happens.
 #[derive(Debug, Clone, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum TrainEvent {
-    Prepared { train_windows: usize, validation_windows: usize, parameters: usize },
-    Resumed { epoch: usize },
-    Step { epoch: usize, step: usize, steps: usize, loss: f64 },
-    Epoch { record: EpochRecord },
+    Prepared {
+        train_windows: usize,
+        validation_windows: usize,
+        parameters: usize,
+    },
+    Resumed {
+        epoch: usize,
+    },
+    /// The ViT's weights came from a pretrained checkpoint.
+    VitImported {
+        import: VitImport,
+    },
+    Step {
+        epoch: usize,
+        step: usize,
+        steps: usize,
+        loss: f64,
+    },
+    Epoch {
+        record: EpochRecord,
+    },
     Checkpoint,
 }
 
@@ -79,6 +101,21 @@ pub fn train(
     cfg: &PolicyConfig,
     out: &Path,
     resume: bool,
+    progress: impl FnMut(TrainEvent),
+) -> Result<TrainSummary> {
+    train_with(train, validation, cfg, out, resume, None, progress)
+}
+
+/// [`train`], the ViT starting from the pretrained checkpoint `vit_weights` (see
+/// [`crate::vit_import`]) instead of a random initialisation. A resumed run keeps the weights of its
+/// checkpoint; `vit_weights` must then be the file it started from (or absent).
+pub fn train_with(
+    train: &PolicyData,
+    validation: &PolicyData,
+    cfg: &PolicyConfig,
+    out: &Path,
+    resume: bool,
+    vit_weights: Option<&Path>,
     mut progress: impl FnMut(TrainEvent),
 ) -> Result<TrainSummary> {
     cfg.validate()?;
@@ -118,11 +155,30 @@ pub fn train(
             let opt_path = checkpoint.join("optim.bpk");
             let optim =
                 optim_config.init().load(&opt_path).map_err(|e| PolicyError::io(&opt_path, format!("{e:?}")))?;
+            if let Some(v) = vit_weights {
+                let bytes = std::fs::read(v).map_err(|e| PolicyError::io(v, e))?;
+                let sha: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+                if s.vit_init.as_ref().map(|i| i.sha256.as_str()) != Some(sha.as_str()) {
+                    return Err(PolicyError::config(
+                        "(resume)",
+                        format!("{} was not started from the ViT checkpoint {}", state_path.display(), v.display()),
+                    ));
+                }
+            }
             progress(TrainEvent::Resumed { epoch: s.epoch });
             (net, optim, s)
         }
         None => {
             ad.seed(t.seed);
+            let mut net = Policy::new(cfg, &ad);
+            let vit_init = match vit_weights {
+                Some(v) => {
+                    let import = import_vit(&mut net.vit, v, cfg, &ad)?;
+                    progress(TrainEvent::VitImported { import: import.clone() });
+                    Some(import)
+                }
+                None => None,
+            };
             let s = TrainState {
                 config: cfg.clone(),
                 epoch: 0,
@@ -132,8 +188,9 @@ pub fn train(
                 best_epoch: 0,
                 epochs_without_better: 0,
                 history: Vec::new(),
+                vit_init,
             };
-            (Policy::new(cfg, &ad), optim_config.init(), s)
+            (net, optim_config.init(), s)
         }
     };
     let all_train = data::windows(&train.episodes, t.stride);
@@ -161,7 +218,7 @@ pub fn train(
         let steps = refs.len().div_ceil(t.batch_size);
         let mut loss_sum = 0.0;
         for (step, chunk) in refs.chunks(t.batch_size).enumerate() {
-            let b = data::batch(train, chunk, w);
+            let b = data::batch(train, chunk, w, &train.normalizer);
             let (_, loss) = eval::forward_batch(&net, &b, w, &weights, &ad);
             let value = loss.clone().into_scalar::<f32>() as f64;
             let grads = GradientsParams::from_grads(loss.backward(), &net);
@@ -175,7 +232,8 @@ pub fn train(
         let (validation_loss, val_metrics) = if val_refs.is_empty() {
             (None, None)
         } else {
-            let (pred, loss) = eval::predict(&valid_net, validation, &val_refs, w, t.batch_size, &weights, &device);
+            let (pred, loss) =
+                eval::predict(&valid_net, &train.normalizer, validation, &val_refs, w, t.batch_size, &weights, &device);
             let truth: Vec<[f32; 16]> =
                 val_refs.iter().map(|r| validation.episodes[r.episode].actions[r.end]).collect();
             (Some(loss / val_refs.len() as f64), Some(eval::metrics(&pred, &truth, validation.episodes.len())))
@@ -210,6 +268,7 @@ pub fn train(
                     "validation_episodes": validation.episodes.len(),
                     "validation": record.validation,
                     "validation_loss": record.validation_loss,
+                    "vit_init": state.vit_init,
                 }),
             };
             SavedPolicy { description, net: valid_net, device: device.clone() }.save(&model_dir)?;
