@@ -32,6 +32,10 @@ pub enum PolicyCommand {
         /// Continue from OUT/checkpoint (its config must be this one but for epochs and the time limit).
         #[arg(long)]
         resume: bool,
+        /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
+        /// `wgpu` / `cuda` feature).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         /// Start the ViT from a pretrained checkpoint (safetensors, timm or Hugging Face transformers
         /// names; an RGB one is widened to RGB-D, other position grids resampled) instead of random
         /// weights. Its width, depth, patch and MLP sizes and heads must be the config's.
@@ -58,6 +62,10 @@ pub enum PolicyCommand {
         /// More trained policies to report beside it.
         #[arg(long, value_name = "DIR")]
         baseline: Vec<PathBuf>,
+        /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
+        /// `wgpu` / `cuda` feature).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         /// Print the metrics as JSON.
         #[arg(long)]
         json: bool,
@@ -87,6 +95,10 @@ pub enum PolicyCommand {
         /// Leave out the mean-trajectory baseline.
         #[arg(long)]
         no_baseline: bool,
+        /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
+        /// `wgpu` / `cuda` feature).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         #[arg(long)]
         json: bool,
     },
@@ -106,8 +118,7 @@ fn train(
     dataset: &Path,
     cfg: &PolicyConfig,
     out: &Path,
-    resume: bool,
-    vit_weights: Option<&Path>,
+    opts: &surgforge_policy::TrainOptions,
     json: bool,
 ) -> anyhow::Result<serde_json::Value> {
     let train = surgforge_policy::load(dataset, &["train"], cfg)?;
@@ -131,7 +142,7 @@ fn train(
         );
         b
     });
-    let summary = surgforge_policy::train_with(&train, &validation, cfg, out, resume, vit_weights, |event| {
+    let summary = surgforge_policy::train_with(&train, &validation, cfg, out, opts, |event| {
         if json {
             println!("{}", serde_json::to_string(&event).unwrap_or_default());
             return;
@@ -181,8 +192,14 @@ fn metrics_row(name: &str, m: &surgforge_policy::OfflineMetrics) -> serde_json::
     serde_json::json!({ "name": name, "position_mae_cm": m.position_mae_cm(), "metrics": m })
 }
 
-fn eval(model: &Path, dataset: &Path, split: &str, baselines: &[PathBuf]) -> anyhow::Result<serde_json::Value> {
-    let device = surgforge_segment::cpu_device();
+fn eval(
+    model: &Path,
+    dataset: &Path,
+    split: &str,
+    baselines: &[PathBuf],
+    device: &str,
+) -> anyhow::Result<serde_json::Value> {
+    let device = surgforge_policy::device(device)?;
     let policy = SavedPolicy::load(model, &device)?;
     let cfg = &policy.description.config;
     let data = surgforge_policy::load(dataset, &[split], cfg)?;
@@ -216,12 +233,13 @@ struct RolloutArgs<'a> {
     params: Option<&'a Path>,
     seed: u64,
     baseline: bool,
+    device: &'a str,
     json: bool,
 }
 
 fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
     use surgforge_policy::{Controller, MeanTrajectory, PolicyController};
-    let device = surgforge_segment::cpu_device();
+    let device = surgforge_policy::device(a.device)?;
     let policy = SavedPolicy::load(a.model, &device)?;
     let cfg = &policy.description.config;
     let data = surgforge_policy::load(a.dataset, &[a.split], cfg)?;
@@ -298,7 +316,7 @@ fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
 
 pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        PolicyCommand::Train { dataset, config, out, epochs, resume, vit_weights, json } => {
+        PolicyCommand::Train { dataset, config, out, epochs, resume, device, vit_weights, json } => {
             let mut cfg = match read_config(config.as_deref()) {
                 Ok(c) => c,
                 Err(e) => {
@@ -309,7 +327,14 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
             if let Some(e) = epochs {
                 cfg.train.epochs = e;
             }
-            match train(&dataset, &cfg, &out, resume, vit_weights.as_deref(), json) {
+            let opts = match surgforge_policy::device(&device) {
+                Ok(device) => surgforge_policy::TrainOptions { resume, vit_weights: vit_weights.as_deref(), device },
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    return Ok(ExitCode::from(1));
+                }
+            };
+            match train(&dataset, &cfg, &out, &opts, json) {
                 Ok(v) => {
                     if json {
                         println!("{v}");
@@ -324,8 +349,8 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        PolicyCommand::Eval { model, dataset, split, baseline, json } => {
-            match eval(&model, &dataset, &split, &baseline) {
+        PolicyCommand::Eval { model, dataset, split, baseline, device, json } => {
+            match eval(&model, &dataset, &split, &baseline, &device) {
                 Ok(v) => {
                     if json {
                         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -365,7 +390,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        PolicyCommand::Rollout { model, dataset, split, environments, params, seed, no_baseline, json } => {
+        PolicyCommand::Rollout { model, dataset, split, environments, params, seed, no_baseline, device, json } => {
             let args = RolloutArgs {
                 model: &model,
                 dataset: &dataset,
@@ -374,6 +399,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 params: params.as_deref(),
                 seed,
                 baseline: !no_baseline,
+                device: &device,
                 json,
             };
             match rollouts(&args) {

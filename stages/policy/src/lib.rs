@@ -18,8 +18,48 @@ pub use eval::OfflineMetrics;
 pub use model::Policy;
 pub use rollout::{Controller, MeanTrajectory, PolicyController, Rollout, rollout};
 pub use saved::{PolicyDescription, SavedPolicy};
-pub use train::{EpochRecord, TrainEvent, TrainSummary, train, train_with};
+pub use train::{EpochRecord, TrainEvent, TrainOptions, TrainSummary, train, train_with};
 pub use vit_import::{VitImport, import_vit};
+
+/// The compute device `spec` names: `cpu` (burn's flex backend, in every build), `wgpu` (the
+/// adapter wgpu prefers; `wgpu:N` the N-th discrete GPU) with the `wgpu` feature, `cuda` or
+/// `cuda:N` with the `cuda` feature. GPU runs are not bit-reproducible as CPU runs are.
+pub fn device(spec: &str) -> Result<burn::prelude::Device> {
+    use burn::prelude::Device;
+    let bad = |problem: String| PolicyError::config("--device", problem);
+    let (kind, index) = match spec.split_once(':') {
+        Some((k, i)) => {
+            (k, Some(i.parse::<usize>().map_err(|_| bad(format!("`{spec}`: `{i}` is not a device index")))?))
+        }
+        None => (spec, None),
+    };
+    let missing = |k: &str| bad(format!("`{k}`: this build has no {k} backend (build with `--features {k}`)"));
+    match kind {
+        "cpu" if index.is_none() => Ok(Device::flex()),
+        "wgpu" => {
+            #[cfg(feature = "wgpu")]
+            {
+                Ok(Device::wgpu(index.map(burn::tensor::DeviceKind::DiscreteGpu).unwrap_or_default()))
+            }
+            #[cfg(not(feature = "wgpu"))]
+            {
+                let _ = index;
+                Err(missing(kind))
+            }
+        }
+        "cuda" => {
+            #[cfg(feature = "cuda")]
+            {
+                Ok(Device::cuda(index.unwrap_or(0)))
+            }
+            #[cfg(not(feature = "cuda"))]
+            {
+                Err(missing(kind))
+            }
+        }
+        _ => Err(bad(format!("`{spec}`: not cpu, wgpu[:N] or cuda[:N]"))),
+    }
+}
 
 /// Offline metrics of a saved policy on `data` (every frame of every episode ends a window), its
 /// inputs normalised with the policy's own statistics (not `data`'s).
@@ -83,4 +123,26 @@ pub fn environments(
             )
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn devices_by_name() {
+        assert!(super::device("cpu").is_ok());
+        let e = super::device("cuda:x").unwrap_err().to_string();
+        assert!(e.contains("--device") && e.contains("`x` is not a device index"), "{e}");
+        let e = super::device("tpu").unwrap_err().to_string();
+        assert!(e.contains("not cpu, wgpu[:N] or cuda[:N]"), "{e}");
+        #[cfg(not(feature = "wgpu"))]
+        {
+            let e = super::device("wgpu:1").unwrap_err().to_string();
+            assert!(e.contains("--features wgpu"), "{e}");
+        }
+        #[cfg(not(feature = "cuda"))]
+        {
+            let e = super::device("cuda").unwrap_err().to_string();
+            assert!(e.contains("--features cuda"), "{e}");
+        }
+    }
 }

@@ -103,28 +103,45 @@ pub fn train(
     resume: bool,
     progress: impl FnMut(TrainEvent),
 ) -> Result<TrainSummary> {
-    train_with(train, validation, cfg, out, resume, None, progress)
+    train_with(train, validation, cfg, out, &TrainOptions { resume, ..TrainOptions::default() }, progress)
 }
 
-/// [`train`], the ViT starting from the pretrained checkpoint `vit_weights` (see
-/// [`crate::vit_import`]) instead of a random initialisation. A resumed run keeps the weights of its
-/// checkpoint; `vit_weights` must then be the file it started from (or absent).
+/// How [`train_with`] runs.
+#[derive(Debug, Clone)]
+pub struct TrainOptions<'a> {
+    /// Continue from `out/checkpoint`.
+    pub resume: bool,
+    /// Start the ViT from this pretrained checkpoint (see [`crate::vit_import`]) instead of a
+    /// random initialisation. A resumed run keeps the weights of its checkpoint; this must then be
+    /// the file it started from (or absent).
+    pub vit_weights: Option<&'a Path>,
+    /// Where the network computes ([`crate::device`]); batches are assembled on the CPU.
+    pub device: Device,
+}
+
+impl Default for TrainOptions<'_> {
+    fn default() -> Self {
+        TrainOptions { resume: false, vit_weights: None, device: Device::flex() }
+    }
+}
+
+/// [`train`] with [`TrainOptions`].
 pub fn train_with(
     train: &PolicyData,
     validation: &PolicyData,
     cfg: &PolicyConfig,
     out: &Path,
-    resume: bool,
-    vit_weights: Option<&Path>,
+    opts: &TrainOptions,
     mut progress: impl FnMut(TrainEvent),
 ) -> Result<TrainSummary> {
+    let (resume, vit_weights) = (opts.resume, opts.vit_weights);
     cfg.validate()?;
     let started = Instant::now();
     let w = cfg.network.window;
     let t = &cfg.train;
     let checkpoint = out.join("checkpoint");
     let state_path = checkpoint.join("state.json");
-    let device = Device::flex();
+    let device = opts.device.clone();
     let ad = device.clone().autodiff();
     let optim_config = AdamConfig::new();
     let resumed: Option<TrainState> = if resume && state_path.exists() {
