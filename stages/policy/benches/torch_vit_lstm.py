@@ -8,8 +8,9 @@ run this (not in CI):
 
 Layers as in src/model.rs: ViT (conv patch embedding, class token, learned positions, pre-norm
 transformer encoder with GELU feed-forward as burn's, final layer norm), previous-action MLP (GELU),
-LSTM, causal multi-head attention over its outputs, ReLU MLP head on [output; context], the previous
-action added back (residual).
+LSTM, causal multi-head attention over its outputs, ReLU MLP head on [output; context]. Each step's
+action input is 32 values (the previous action and its last change); a residual network's outputs
+are changes, put back on the previous action outside the network (in data.rs), as here.
 """
 import argparse
 import json
@@ -36,7 +37,9 @@ class Vit(nn.Module):
         layer = nn.TransformerEncoderLayer(d, n["vit_heads"], d * n["vit_mlp_ratio"], dropout=0.0,
                                            activation="gelu", batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(layer, n["vit_depth"], enable_nested_tensor=False)
-        self.norm = nn.LayerNorm(d)
+        for l in self.encoder.layers:
+            l.norm1.eps = l.norm2.eps = 1e-6
+        self.norm = nn.LayerNorm(d, eps=1e-6)
 
     def forward(self, x):
         x = self.patch_embed(x).flatten(2).transpose(1, 2)
@@ -49,7 +52,7 @@ class Policy(nn.Module):
         super().__init__()
         self.n = n
         self.vit = Vit(n, channels)
-        self.action_in = nn.Linear(16, n["action_hidden"])
+        self.action_in = nn.Linear(32, n["action_hidden"])
         self.action_out = nn.Linear(n["action_hidden"], n["action_dim"])
         self.lstm = nn.LSTM(n["vit_dim"] + n["action_dim"], n["lstm_hidden"], batch_first=True)
         self.attention = nn.MultiheadAttention(n["lstm_hidden"], n["attention_heads"], batch_first=True)
@@ -63,8 +66,7 @@ class Policy(nn.Module):
         h, _ = self.lstm(torch.cat([f, a], 2))
         mask = torch.triu(torch.ones(w, w, dtype=torch.bool), 1)
         c, _ = self.attention(h, h, h, attn_mask=mask, need_weights=False)
-        out = self.head_out(torch.relu(self.head_hidden(torch.cat([h, c], 2))))
-        return out + prev if self.n["residual"] else out
+        return self.head_out(torch.relu(self.head_hidden(torch.cat([h, c], 2))))
 
 
 def main():
@@ -88,7 +90,7 @@ def main():
     times = []
     for step in range(args.warmup + args.steps):
         frames = torch.rand(b * w, channels, s, s) - 0.5
-        prev = torch.rand(b, w, 16) - 0.5
+        prev = torch.rand(b, w, 32) - 0.5
         target = torch.rand(b, w, 16) - 0.5
         t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)

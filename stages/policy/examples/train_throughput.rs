@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use surgforge_policy::data::{Batch, STATE_LEN};
+use surgforge_policy::data::{Batch, INPUT_LEN, STATE_LEN};
 use surgforge_policy::{Policy, PolicyConfig, data::Rng};
 
 fn main() {
@@ -41,8 +41,9 @@ fn main() {
         let batch = Batch {
             size: b,
             images: uniform(b * w * c * s * s),
-            prev_actions: uniform(b * w * STATE_LEN),
+            prev_actions: uniform(b * w * INPUT_LEN),
             targets: uniform(b * w * STATE_LEN),
+            last_prev: vec![[0.0; STATE_LEN]; b],
         };
         let t = Instant::now();
         let (_, loss) = surgforge_policy::eval::forward_batch(&net, &batch, w, &weights, &device);

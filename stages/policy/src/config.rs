@@ -27,9 +27,10 @@ pub struct NetworkConfig {
     pub attention_heads: usize,
     /// Frames per window (the current one and the w − 1 before it).
     pub window: usize,
-    /// The head predicts the change from each step's previous action (added back), not the action
-    /// itself: at 30 Hz the next state is close to the last, so an untrained network starts by
-    /// holding still instead of jumping to the dataset's mean.
+    /// The head predicts the change from each step's previous action, in units of the training
+    /// data's per-frame change (so every value's motion weighs alike in the loss), not the action
+    /// z-scored: at 30 Hz the next state is close to the last, so an untrained network starts by
+    /// holding still instead of jumping to the dataset's mean, and learning is about the motion.
     pub residual: bool,
 }
 

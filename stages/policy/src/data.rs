@@ -18,12 +18,21 @@ use crate::error::{PolicyError, Result};
 pub const STATE_LEN: usize = 16;
 
 /// Per-value z-scores from the dataset's `action` statistics (std below `1e-3` is taken as `1e-3`,
-/// so constant values stay finite).
+/// so constant values stay finite), and the spread of one frame's change of each value (`step_std`,
+/// measured on the loaded episodes): a residual network predicts the change in those units, and
+/// sees the last change in them too.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Normalizer {
     pub mean: [f32; STATE_LEN],
     pub std: [f32; STATE_LEN],
+    /// Standard deviation of `action[t] − previous action` per value (floored at `1e-3 · std`).
+    pub step_std: [f32; STATE_LEN],
 }
+
+/// The values the network sees for one window step: the previous action z-scored, and its change
+/// from the step before in `step_std` units.
+pub const INPUT_LEN: usize = 2 * STATE_LEN;
 
 impl Normalizer {
     pub fn from_dataset(m: &surgforge_shard::DatasetManifest, path: &Path) -> Result<Self> {
@@ -37,10 +46,33 @@ impl Normalizer {
                 reason: format!("`action` statistics have {} values, not {STATE_LEN}", s.mean.len()),
             });
         }
-        Ok(Normalizer {
-            mean: std::array::from_fn(|i| s.mean[i] as f32),
-            std: std::array::from_fn(|i| (s.std[i] as f32).max(1e-3)),
-        })
+        let std: [f32; STATE_LEN] = std::array::from_fn(|i| (s.std[i] as f32).max(1e-3));
+        Ok(Normalizer { mean: std::array::from_fn(|i| s.mean[i] as f32), std, step_std: std })
+    }
+
+    /// `self` with `step_std` measured on `episodes` (every frame's change from its previous action).
+    pub fn with_steps(mut self, episodes: &[EpisodeData]) -> Self {
+        let mut sum = [0f64; STATE_LEN];
+        let mut sq = [0f64; STATE_LEN];
+        let mut n = 0usize;
+        for e in episodes {
+            for t in 0..e.len() {
+                let d = step_change(e, t);
+                for i in 0..STATE_LEN {
+                    sum[i] += d[i] as f64;
+                    sq[i] += (d[i] as f64).powi(2);
+                }
+                n += 1;
+            }
+        }
+        if n > 0 {
+            self.step_std = std::array::from_fn(|i| {
+                let mean = sum[i] / n as f64;
+                let var = (sq[i] / n as f64 - mean * mean).max(0.0);
+                (var.sqrt() as f32).max(1e-3 * self.std[i])
+            });
+        }
+        self
     }
 
     pub fn normalize(&self, v: &[f32; STATE_LEN]) -> [f32; STATE_LEN] {
@@ -50,6 +82,45 @@ impl Normalizer {
     pub fn denormalize(&self, v: &[f32]) -> [f32; STATE_LEN] {
         std::array::from_fn(|i| v[i] * self.std[i] + self.mean[i])
     }
+
+    /// The network's input for a step whose previous action is `prev` and whose step before had
+    /// `prev_before`.
+    pub fn input(&self, prev: &[f32; STATE_LEN], prev_before: &[f32; STATE_LEN]) -> [f32; INPUT_LEN] {
+        let z = self.normalize(prev);
+        std::array::from_fn(|i| {
+            if i < STATE_LEN {
+                z[i]
+            } else {
+                (prev[i - STATE_LEN] - prev_before[i - STATE_LEN]) / self.step_std[i - STATE_LEN]
+            }
+        })
+    }
+
+    /// The training target for `action` after `prev`: its change in `step_std` units (`residual`)
+    /// or the action z-scored.
+    pub fn target(&self, action: &[f32; STATE_LEN], prev: &[f32; STATE_LEN], residual: bool) -> [f32; STATE_LEN] {
+        if residual {
+            std::array::from_fn(|i| (action[i] - prev[i]) / self.step_std[i])
+        } else {
+            self.normalize(action)
+        }
+    }
+
+    /// The action a network output `out` means after `prev` (the inverse of [`Self::target`]).
+    pub fn action(&self, out: &[f32], prev: &[f32; STATE_LEN], residual: bool) -> [f32; STATE_LEN] {
+        if residual { std::array::from_fn(|i| prev[i] + out[i] * self.step_std[i]) } else { self.denormalize(out) }
+    }
+}
+
+/// The previous action of frame `f` of `e` (before the first frame: the first state).
+pub fn previous(e: &EpisodeData, f: usize) -> [f32; STATE_LEN] {
+    if f == 0 { e.states[0] } else { e.actions[f - 1] }
+}
+
+/// Frame `t`'s change: its action minus its previous action.
+fn step_change(e: &EpisodeData, t: usize) -> [f32; STATE_LEN] {
+    let (a, p) = (e.actions[t], previous(e, t));
+    std::array::from_fn(|i| a[i] - p[i])
 }
 
 /// One episode, ready for the network.
@@ -224,6 +295,7 @@ pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<P
             })
         })
         .collect::<Result<Vec<_>>>()?;
+    let normalizer = normalizer.with_steps(&episodes);
     Ok(PolicyData { episodes, normalizer, dataset: format!("{} {}", m.name, m.version) })
 }
 
@@ -251,13 +323,14 @@ pub fn windows(episodes: &[EpisodeData], stride: usize) -> Vec<WindowRef> {
     out
 }
 
-/// A batch's values, flat: images `[B·w, C, S, S]`, previous actions and targets `[B, w, 16]`
-/// (normalised).
+/// A batch's values, flat: images `[B·w, C, S, S]`, inputs `[B, w, 32]` ([`Normalizer::input`])
+/// and targets `[B, w, 16]` ([`Normalizer::target`]); also each sample's last previous action.
 pub struct Batch {
     pub size: usize,
     pub images: Vec<f32>,
     pub prev_actions: Vec<f32>,
     pub targets: Vec<f32>,
+    pub last_prev: Vec<[f32; STATE_LEN]>,
 }
 
 /// The frame index of window step `k` (0 = oldest) of a window of `w` ending at `end`.
@@ -265,9 +338,10 @@ pub fn step_frame(end: usize, w: usize, k: usize) -> Option<usize> {
     (end + k + 1).checked_sub(w)
 }
 
-/// Assembles `refs` into a batch (frames copied in parallel), states and actions normalised with
-/// `norm` (the model's: a trained policy keeps the statistics of the data it was trained on).
-pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize, norm: &Normalizer) -> Batch {
+/// Assembles `refs` into a batch (frames copied in parallel), inputs and targets made with `norm`
+/// (the model's: a trained policy keeps the statistics of the data it was trained on). Window steps
+/// before an episode's first frame repeat the first frame's input and target.
+pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize, norm: &Normalizer, residual: bool) -> Batch {
     let frame_len = data.episodes.first().and_then(|e| e.frames.first()).map(|f| f.len()).unwrap_or(0);
     let mut images = vec![0f32; refs.len() * w * frame_len];
     images.par_chunks_mut(frame_len.max(1)).enumerate().for_each(|(i, dst)| {
@@ -277,18 +351,21 @@ pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize, norm: &Normalizer)
         let f = step_frame(r.end, w, k).unwrap_or(0);
         dst.copy_from_slice(&ep.frames[f]);
     });
-    let mut prev_actions = Vec::with_capacity(refs.len() * w * STATE_LEN);
+    let mut prev_actions = Vec::with_capacity(refs.len() * w * INPUT_LEN);
     let mut targets = Vec::with_capacity(refs.len() * w * STATE_LEN);
+    let mut last_prev = Vec::with_capacity(refs.len());
     for r in refs {
         let ep = &data.episodes[r.episode];
         for k in 0..w {
             let f = step_frame(r.end, w, k).unwrap_or(0);
-            let prev = if f == 0 { ep.states[0] } else { ep.actions[f - 1] };
-            prev_actions.extend_from_slice(&norm.normalize(&prev));
-            targets.extend_from_slice(&norm.normalize(&ep.actions[f]));
+            let prev = previous(ep, f);
+            let before = if f == 0 { prev } else { previous(ep, f - 1) };
+            prev_actions.extend_from_slice(&norm.input(&prev, &before));
+            targets.extend_from_slice(&norm.target(&ep.actions[f], &prev, residual));
         }
+        last_prev.push(previous(ep, r.end));
     }
-    Batch { size: refs.len(), images, prev_actions, targets }
+    Batch { size: refs.len(), images, prev_actions, targets, last_prev }
 }
 
 /// A deterministic generator (SplitMix64) for shuffling.
@@ -335,7 +412,7 @@ mod tests {
     fn windows_stay_in_their_episode_and_pad_with_the_first_frame() {
         let data = PolicyData {
             episodes: vec![ep(5), ep(3)],
-            normalizer: Normalizer { mean: [0.0; 16], std: [1.0; 16] },
+            normalizer: Normalizer { mean: [0.0; 16], std: [1.0; 16], step_std: [0.5; 16] },
             dataset: String::new(),
         };
         let w = windows(&data.episodes, 2);
@@ -343,11 +420,27 @@ mod tests {
             w.iter().map(|r| (r.episode, r.end)).collect::<Vec<_>>(),
             vec![(0, 0), (0, 2), (0, 4), (1, 0), (1, 2)]
         );
-        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer);
-        // Frames 0, 0, 1 of episode 1; previous actions: the first state, the first state, action 0.
+        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, false);
+        // Frames 0, 0, 1 of episode 1; previous actions: the first state, the first state, action 0;
+        // their changes (in step_std units of 0.5): none, none, 1 / 0.5.
         assert_eq!(b.images, vec![0.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
-        assert_eq!(b.prev_actions.iter().step_by(16).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);
+        assert_eq!(b.prev_actions.iter().step_by(32).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);
+        assert_eq!(b.prev_actions.iter().skip(16).step_by(32).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 2.0]);
         assert_eq!(b.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![1.0, 1.0, 2.0]);
+        assert_eq!(b.last_prev, vec![[1.0; 16]]);
+        // Residual: each target is the change from the previous action, in step_std units.
+        let r = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, true);
+        assert_eq!(r.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![2.0, 2.0, 2.0]);
+        let n = &data.normalizer;
+        let a = n.action(&n.target(&[3.0; 16], &[1.0; 16], true), &[1.0; 16], true);
+        assert_eq!(a, [3.0; 16]);
+    }
+
+    #[test]
+    fn step_spread_is_measured_on_the_episodes() {
+        // Every change is +1 except at each episode's first frame (action 0 − state 0 = 1 too).
+        let n = Normalizer { mean: [0.0; 16], std: [1.0; 16], step_std: [1.0; 16] }.with_steps(&[ep(5)]);
+        assert!(n.step_std.iter().all(|s| (*s - 1e-3).abs() < 1e-9), "{:?}", n.step_std);
     }
 
     #[test]

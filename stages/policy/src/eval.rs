@@ -4,7 +4,7 @@
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{self, Normalizer, PolicyData, STATE_LEN, WindowRef};
+use crate::data::{self, INPUT_LEN, Normalizer, PolicyData, STATE_LEN, WindowRef};
 use crate::model::Policy;
 
 /// Errors of predicted against recorded actions, averaged over frames.
@@ -99,6 +99,7 @@ pub fn predict(
     data: &PolicyData,
     refs: &[WindowRef],
     window: usize,
+    residual: bool,
     batch_size: usize,
     weights: &[f32],
     device: &Device,
@@ -106,19 +107,19 @@ pub fn predict(
     let mut out = Vec::with_capacity(refs.len());
     let mut loss_sum = 0.0;
     for chunk in refs.chunks(batch_size.max(1)) {
-        let b = data::batch(data, chunk, window, norm);
+        let b = data::batch(data, chunk, window, norm, residual);
         let (pred, loss) = forward_batch(net, &b, window, weights, device);
         loss_sum += loss.into_scalar::<f32>() as f64 * chunk.len() as f64;
         let v: Vec<f32> = pred.into_data().try_to_vec::<f32>().unwrap_or_default();
         for s in 0..chunk.len() {
             let o = (s * window + window - 1) * STATE_LEN;
-            out.push(norm.denormalize(&v[o..o + STATE_LEN]));
+            out.push(norm.action(&v[o..o + STATE_LEN], &b.last_prev[s], residual));
         }
     }
     (out, loss_sum)
 }
 
-/// The network on a batch: predictions `[B, w, 16]` and the temporal loss (mean over the batch).
+/// The network on a batch: outputs `[B, w, 16]` and the temporal loss (mean over the batch).
 pub fn forward_batch(
     net: &Policy,
     b: &data::Batch,
@@ -132,7 +133,7 @@ pub fn forward_batch(
         TensorData::new(b.images.clone(), [b.size * window, channels_of(net), side, side]),
         device,
     );
-    let prev = Tensor::<3>::from_data(TensorData::new(b.prev_actions.clone(), [b.size, window, STATE_LEN]), device);
+    let prev = Tensor::<3>::from_data(TensorData::new(b.prev_actions.clone(), [b.size, window, INPUT_LEN]), device);
     let target = Tensor::<3>::from_data(TensorData::new(b.targets.clone(), [b.size, window, STATE_LEN]), device);
     let pred = net.forward(images, prev);
     let w = Tensor::<3>::from_data(TensorData::new(weights.to_vec(), [1, window, 1]), device);

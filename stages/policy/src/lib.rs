@@ -72,6 +72,7 @@ pub fn evaluate(policy: &SavedPolicy, data: &PolicyData, batch_size: usize) -> O
         data,
         &refs,
         cfg.network.window,
+        cfg.network.residual,
         batch_size,
         &cfg.temporal_weights(),
         &policy.device,

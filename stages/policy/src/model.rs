@@ -2,8 +2,10 @@
 //! class token, learned positions, pre-norm transformer) and each previous action through an MLP;
 //! the two feature vectors of every frame of the window into an LSTM; causal multi-head attention
 //! over the LSTM's outputs; an MLP head on each step's output and attention context gives that
-//! step's next action (16 values, normalised; with `residual`, as the change from that step's
-//! previous action). Training weighs every step (the temporal loss); acting uses the last.
+//! step's next action (16 values, normalised; with `residual`, the change from that step's previous
+//! action in units of the data's per-frame change, see [`crate::data::Normalizer`]). Each step's
+//! action input is the previous action z-scored and its last change. Training weighs every step
+//! (the temporal loss); acting uses the last.
 
 use burn::module::Param;
 use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig, generate_autoregressive_mask};
@@ -15,7 +17,7 @@ use burn::tensor::Distribution;
 use burn::tensor::activation::{gelu, relu};
 
 use crate::config::PolicyConfig;
-use crate::data::STATE_LEN;
+use crate::data::{INPUT_LEN, STATE_LEN};
 
 /// The ViT's layer-norm epsilon: timm's (so an imported timm checkpoint computes what it did there).
 pub const VIT_LAYER_NORM_EPS: f64 = 1e-6;
@@ -88,7 +90,6 @@ pub struct Policy {
     pub attention: MultiHeadAttention,
     pub head_hidden: Linear,
     pub head_out: Linear,
-    pub residual: bool,
 }
 
 impl Policy {
@@ -96,18 +97,17 @@ impl Policy {
         let n = &cfg.network;
         Policy {
             vit: Vit::new(cfg, device),
-            action_in: LinearConfig::new(STATE_LEN, n.action_hidden).init(device),
+            action_in: LinearConfig::new(INPUT_LEN, n.action_hidden).init(device),
             action_out: LinearConfig::new(n.action_hidden, n.action_dim).init(device),
             lstm: LstmConfig::new(n.vit_dim + n.action_dim, n.lstm_hidden, true).init(device),
             attention: MultiHeadAttentionConfig::new(n.lstm_hidden, n.attention_heads).with_dropout(0.0).init(device),
             head_hidden: LinearConfig::new(2 * n.lstm_hidden, n.lstm_hidden).init(device),
             head_out: LinearConfig::new(n.lstm_hidden, STATE_LEN).init(device),
-            residual: n.residual,
         }
     }
 
-    /// Frames `[B·w, C, S, S]` (window steps of one sample together, oldest first) and previous
-    /// actions `[B, w, 16]` → the next action of every step, `[B, w, 16]`.
+    /// Frames `[B·w, C, S, S]` (window steps of one sample together, oldest first) and action
+    /// inputs `[B, w, 32]` ([`crate::data::Normalizer::input`]) → every step's output, `[B, w, 16]`.
     pub fn forward(&self, frames: Tensor<4>, prev_actions: Tensor<3>) -> Tensor<3> {
         let [b, w, _] = prev_actions.dims();
         let f = self.encode(frames);
@@ -121,7 +121,7 @@ impl Policy {
         self.vit.forward(frames)
     }
 
-    /// Frame features `[B, w, vit_dim]` and previous actions `[B, w, 16]` → next actions `[B, w, 16]`.
+    /// Frame features `[B, w, vit_dim]` and action inputs `[B, w, 32]` → outputs `[B, w, 16]`.
     pub fn decode(&self, features: Tensor<3>, prev_actions: Tensor<3>) -> Tensor<3> {
         let [b, w, _] = prev_actions.dims();
         let device = prev_actions.device();
@@ -129,8 +129,7 @@ impl Policy {
         let (h, _) = self.lstm.forward(Tensor::cat(vec![features, a], 2), None);
         let mask = generate_autoregressive_mask(b, w, &device);
         let c = self.attention.forward(MhaInput::self_attn(h.clone()).mask_attn(mask)).context;
-        let out = self.head_out.forward(relu(self.head_hidden.forward(Tensor::cat(vec![h, c], 2))));
-        if self.residual { out + prev_actions } else { out }
+        self.head_out.forward(relu(self.head_hidden.forward(Tensor::cat(vec![h, c], 2))))
     }
 
     /// How many parameters the network has.

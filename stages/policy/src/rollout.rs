@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use surgforge_contract::ToolState;
 use surgforge_sim::{Env, EpisodeMetrics};
 
-use crate::data::{self, EpisodeData, STATE_LEN};
+use crate::data::{self, EpisodeData, INPUT_LEN, STATE_LEN};
 use crate::error::{PolicyError, Result};
 use crate::saved::SavedPolicy;
 
@@ -32,13 +32,21 @@ pub trait Controller {
 pub struct PolicyController<'a> {
     policy: &'a SavedPolicy,
     features: VecDeque<Tensor<2>>,
-    prev: VecDeque<[f32; STATE_LEN]>,
+    inputs: VecDeque<[f32; INPUT_LEN]>,
+    /// The previous action (what the next step's input is made of) and the one before it.
     next_prev: [f32; STATE_LEN],
+    before: [f32; STATE_LEN],
 }
 
 impl<'a> PolicyController<'a> {
     pub fn new(policy: &'a SavedPolicy) -> Self {
-        PolicyController { policy, features: VecDeque::new(), prev: VecDeque::new(), next_prev: [0.0; STATE_LEN] }
+        PolicyController {
+            policy,
+            features: VecDeque::new(),
+            inputs: VecDeque::new(),
+            next_prev: [0.0; STATE_LEN],
+            before: [0.0; STATE_LEN],
+        }
     }
 }
 
@@ -61,8 +69,9 @@ impl Controller for PolicyController<'_> {
 
     fn reset(&mut self, start: &[f32; STATE_LEN]) {
         self.features.clear();
-        self.prev.clear();
+        self.inputs.clear();
         self.next_prev = *start;
+        self.before = *start;
     }
 
     fn act(&mut self, _t: usize, frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
@@ -74,33 +83,35 @@ impl Controller for PolicyController<'_> {
         let s = cfg.network.image_size;
         let f = self.policy.net.encode(Tensor::<4>::from_data(TensorData::new(x, [1, cfg.channels(), s, s]), device));
         let norm = &self.policy.description.normalizer;
-        let prev = norm.normalize(&self.next_prev);
+        let input = norm.input(&self.next_prev, &self.before);
         // Before the first frame, the window repeats it (as training pads).
         if self.features.is_empty() {
             for _ in 1..w {
                 self.features.push_back(f.clone());
-                self.prev.push_back(prev);
+                self.inputs.push_back(input);
             }
         }
         self.features.push_back(f);
-        self.prev.push_back(prev);
+        self.inputs.push_back(input);
         while self.features.len() > w {
             self.features.pop_front();
-            self.prev.pop_front();
+            self.inputs.pop_front();
         }
         let feats = Tensor::cat(self.features.iter().cloned().collect(), 0).unsqueeze_dim::<3>(0);
-        let p: Vec<f32> = self.prev.iter().flatten().copied().collect();
-        let prev_t = Tensor::<3>::from_data(TensorData::new(p, [1, w, STATE_LEN]), device);
+        let p: Vec<f32> = self.inputs.iter().flatten().copied().collect();
+        let prev_t = Tensor::<3>::from_data(TensorData::new(p, [1, w, INPUT_LEN]), device);
         let out: Vec<f32> = self.policy.net.decode(feats, prev_t).into_data().try_to_vec::<f32>().unwrap_or_default();
-        let a = tidy(norm.denormalize(&out[(w - 1) * STATE_LEN..w * STATE_LEN]));
+        let out = &out[(w - 1) * STATE_LEN..w * STATE_LEN];
+        let a = tidy(norm.action(out, &self.next_prev, cfg.network.residual));
+        self.before = self.next_prev;
         self.next_prev = a;
         Ok(a)
     }
 }
 
 /// The mean-trajectory baseline: frame t's action averaged over the training episodes that are
-/// that long (quaternions averaged then normalised, the flag by majority); past the longest, its
-/// last action.
+/// that long (quaternions brought into one hemisphere, averaged and normalised; the flag by
+/// majority); past the longest, its last action.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MeanTrajectory {
     pub actions: Vec<[f32; STATE_LEN]>,
@@ -113,8 +124,17 @@ impl MeanTrajectory {
             .map(|t| {
                 let mut sum = [0f64; STATE_LEN];
                 let mut n = 0usize;
+                let mut reference: Option<[f32; STATE_LEN]> = None;
                 for e in episodes.iter().filter(|e| e.len() > t) {
-                    for (s, v) in sum.iter_mut().zip(&e.actions[t]) {
+                    let mut a = e.actions[t];
+                    // q and −q are one rotation: each quaternion joins the first one's hemisphere.
+                    let r = *reference.get_or_insert(a);
+                    for q in [3, 10] {
+                        if (q..q + 4).map(|i| a[i] * r[i]).sum::<f32>() < 0.0 {
+                            a[q..q + 4].iter_mut().for_each(|v| *v = -*v);
+                        }
+                    }
+                    for (s, v) in sum.iter_mut().zip(&a) {
                         *s += *v as f64;
                     }
                     n += 1;
@@ -180,4 +200,43 @@ pub fn rollout(
         metrics,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(q: [f32; 4], cutting: f32) -> EpisodeData {
+        let mut a = [0f32; STATE_LEN];
+        a[3..7].copy_from_slice(&q);
+        a[10..14].copy_from_slice(&q);
+        a[14] = cutting;
+        EpisodeData {
+            key: "p/e".into(),
+            patient_id: "p".into(),
+            scene_id: "p".into(),
+            split: "train".into(),
+            states: vec![a],
+            actions: vec![a],
+            frames: vec![vec![0.0]],
+            frame_size: (1, 1),
+        }
+    }
+
+    #[test]
+    fn mean_trajectory_averages_rotations_not_signs() {
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        // The same rotation twice, once as −q: the mean is that rotation (a sign-blind mean is 0).
+        let m = MeanTrajectory::fit(&[
+            episode([h, 0.0, 0.0, h], 1.0),
+            episode([-h, 0.0, 0.0, -h], 1.0),
+            episode([h, 0.0, 0.0, h], 0.0),
+        ]);
+        let a = m.at(0);
+        for q in [3, 10] {
+            assert!((a[q] - h).abs() < 1e-6 && (a[q + 3] - h).abs() < 1e-6, "{:?}", &a[q..q + 4]);
+        }
+        assert_eq!(a[14], 1.0);
+        assert_eq!(m.at(5), a);
+    }
 }

@@ -14,7 +14,8 @@ use crate::error::{PolicyError, Result};
 use crate::model::Policy;
 
 pub const FORMAT: &str = "surgforge-policy";
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: action inputs of 32 values and residual outputs in per-frame-change units.
+pub const FORMAT_VERSION: u32 = 2;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

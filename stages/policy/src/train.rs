@@ -235,7 +235,7 @@ pub fn train_with(
         let steps = refs.len().div_ceil(t.batch_size);
         let mut loss_sum = 0.0;
         for (step, chunk) in refs.chunks(t.batch_size).enumerate() {
-            let b = data::batch(train, chunk, w, &train.normalizer);
+            let b = data::batch(train, chunk, w, &train.normalizer, cfg.network.residual);
             let (_, loss) = eval::forward_batch(&net, &b, w, &weights, &ad);
             let value = loss.clone().into_scalar::<f32>() as f64;
             let grads = GradientsParams::from_grads(loss.backward(), &net);
@@ -249,8 +249,17 @@ pub fn train_with(
         let (validation_loss, val_metrics) = if val_refs.is_empty() {
             (None, None)
         } else {
-            let (pred, loss) =
-                eval::predict(&valid_net, &train.normalizer, validation, &val_refs, w, t.batch_size, &weights, &device);
+            let (pred, loss) = eval::predict(
+                &valid_net,
+                &train.normalizer,
+                validation,
+                &val_refs,
+                w,
+                cfg.network.residual,
+                t.batch_size,
+                &weights,
+                &device,
+            );
             let truth: Vec<[f32; 16]> =
                 val_refs.iter().map(|r| validation.episodes[r.episode].actions[r.end]).collect();
             (Some(loss / val_refs.len() as f64), Some(eval::metrics(&pred, &truth, validation.episodes.len())))

@@ -53,7 +53,7 @@ fn controllers_run_closed_loop_until_the_environment_is_done() {
     )
     .unwrap();
     let device = surgforge_segment::cpu_device();
-    let normalizer = surgforge_policy::data::Normalizer { mean: [0.0; 16], std: [1.0; 16] };
+    let normalizer = surgforge_policy::data::Normalizer { mean: [0.0; 16], std: [1.0; 16], step_std: [1.0; 16] };
     let policy = SavedPolicy {
         description: surgforge_policy::PolicyDescription {
             format: surgforge_policy::saved::FORMAT.into(),
