@@ -82,7 +82,7 @@ def test_policy_trains_evaluates_and_rolls_out_on_the_sample(built, pipeline_bin
             "--params", params, "--json")
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads(r.stdout)
-    assert [ro["controller"] for ro in rep["rollouts"]] == ["policy (w = 4)", "mean trajectory"]
+    assert [ro["controller"] for ro in rep["rollouts"]] == ["policy (w = 4)", "mean trajectory", "recorded demonstration"]
     for ro in rep["rollouts"]:
         m = ro["metrics"]
         assert m["done"] and m["steps"] > 0

@@ -92,7 +92,8 @@ pub enum PolicyCommand {
         /// Seed of the environment's randomisation (off unless the parameters turn it on).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Leave out the mean-trajectory baseline.
+        /// Leave out the baselines (the mean trajectory, and the scene's recorded demonstration
+        /// replayed).
         #[arg(long)]
         no_baseline: bool,
         /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
@@ -238,7 +239,7 @@ struct RolloutArgs<'a> {
 }
 
 fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
-    use surgforge_policy::{Controller, MeanTrajectory, PolicyController};
+    use surgforge_policy::{Controller, MeanTrajectory, PolicyController, Replay};
     let device = surgforge_policy::device(a.device)?;
     let policy = SavedPolicy::load(a.model, &device)?;
     let cfg = &policy.description.config;
@@ -261,21 +262,23 @@ fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
         None
     };
     let mut results = Vec::new();
-    for (name, dir, start, (w, h)) in &envs {
+    for e in &envs {
         let mut params = file_params.clone();
         if !set.contains("width") {
-            params.width = *w;
+            params.width = e.frame_size.0;
         }
         if !set.contains("height") {
-            params.height = *h;
+            params.height = e.frame_size.1;
         }
-        let mut env = surgforge_sim::Env::load(dir, params).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        let mut env =
+            surgforge_sim::Env::load(&e.dir, params).map_err(|err| anyhow::anyhow!("{}: {err}", e.dir.display()))?;
         let mut controllers: Vec<Box<dyn Controller + '_>> = vec![Box::new(PolicyController::new(&policy))];
         if let Some(m) = &mean {
             controllers.push(Box::new(m.clone()));
+            controllers.push(Box::new(Replay { actions: data.episodes[e.episode].actions.clone() }));
         }
         for c in controllers.iter_mut() {
-            let r = surgforge_policy::rollout(&mut env, c.as_mut(), name, start, a.seed)?;
+            let r = surgforge_policy::rollout(&mut env, c.as_mut(), &e.name, &e.start, a.seed)?;
             if !a.json {
                 eprintln!(
                     "{:<40} {:<22} {:<20} coverage {:>5.1} %  {:>5.1} s",

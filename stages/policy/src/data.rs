@@ -16,6 +16,8 @@ use crate::config::PolicyConfig;
 use crate::error::{PolicyError, Result};
 
 pub const STATE_LEN: usize = 16;
+/// The cutting flag's place in the 16 values (0 or 1: never a change, always predicted as is).
+pub const CUTTING: usize = 14;
 
 /// Per-value z-scores from the dataset's `action` statistics (std below `1e-3` is taken as `1e-3`,
 /// so constant values stay finite), and the spread of one frame's change of each value (`step_std`,
@@ -96,19 +98,26 @@ impl Normalizer {
         })
     }
 
-    /// The training target for `action` after `prev`: its change in `step_std` units (`residual`)
-    /// or the action z-scored.
+    /// The training target for `action` after `prev`: its change in `step_std` units
+    /// (`residual`) or the action z-scored. The cutting flag is always z-scored: it switches in
+    /// one frame, and a change could only be learnt as a rare spike that rounding would miss.
     pub fn target(&self, action: &[f32; STATE_LEN], prev: &[f32; STATE_LEN], residual: bool) -> [f32; STATE_LEN] {
+        let z = self.normalize(action);
         if residual {
-            std::array::from_fn(|i| (action[i] - prev[i]) / self.step_std[i])
+            std::array::from_fn(|i| if i == CUTTING { z[i] } else { (action[i] - prev[i]) / self.step_std[i] })
         } else {
-            self.normalize(action)
+            z
         }
     }
 
     /// The action a network output `out` means after `prev` (the inverse of [`Self::target`]).
     pub fn action(&self, out: &[f32], prev: &[f32; STATE_LEN], residual: bool) -> [f32; STATE_LEN] {
-        if residual { std::array::from_fn(|i| prev[i] + out[i] * self.step_std[i]) } else { self.denormalize(out) }
+        let abs = self.denormalize(out);
+        if residual {
+            std::array::from_fn(|i| if i == CUTTING { abs[i] } else { prev[i] + out[i] * self.step_std[i] })
+        } else {
+            abs
+        }
     }
 }
 
@@ -428,9 +437,11 @@ mod tests {
         assert_eq!(b.prev_actions.iter().skip(16).step_by(32).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 2.0]);
         assert_eq!(b.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![1.0, 1.0, 2.0]);
         assert_eq!(b.last_prev, vec![[1.0; 16]]);
-        // Residual: each target is the change from the previous action, in step_std units.
+        // Residual: each target is the change from the previous action, in step_std units, but for
+        // the cutting flag's, which is the flag z-scored.
         let r = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, true);
         assert_eq!(r.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![2.0, 2.0, 2.0]);
+        assert_eq!(r.targets.iter().skip(CUTTING).step_by(16).copied().collect::<Vec<_>>(), vec![1.0, 1.0, 2.0]);
         let n = &data.normalizer;
         let a = n.action(&n.target(&[3.0; 16], &[1.0; 16], true), &[1.0; 16], true);
         assert_eq!(a, [3.0; 16]);

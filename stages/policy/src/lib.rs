@@ -16,7 +16,7 @@ pub use data::{PolicyData, load};
 pub use error::{PolicyError, Result};
 pub use eval::OfflineMetrics;
 pub use model::Policy;
-pub use rollout::{Controller, MeanTrajectory, PolicyController, Rollout, rollout};
+pub use rollout::{Controller, MeanTrajectory, PolicyController, Replay, Rollout, rollout};
 pub use saved::{PolicyDescription, SavedPolicy};
 pub use train::{EpochRecord, TrainEvent, TrainOptions, TrainSummary, train, train_with};
 pub use vit_import::{VitImport, import_vit};
@@ -104,24 +104,34 @@ pub fn evaluate_hold(data: &PolicyData) -> OfflineMetrics {
     eval::metrics(&pred, &truth, data.episodes.len())
 }
 
-/// The environments of `data`'s episodes, one per scene, in the episodes' order: a name
-/// (`<patient>/<scene id>`), the scene's directory in `version_dir`, the first recorded state of the
-/// first episode that shows it, and its recorded frame size.
-pub fn environments(
-    version_dir: &std::path::Path,
-    data: &PolicyData,
-) -> Vec<(String, std::path::PathBuf, [f32; 16], (u32, u32))> {
+/// One environment of a split: a scene, and the first recorded episode that shows it.
+#[derive(Debug, Clone)]
+pub struct Environment {
+    /// `<patient>/<scene id>`.
+    pub name: String,
+    /// The scene's directory in the dataset version.
+    pub dir: std::path::PathBuf,
+    /// The episode's first state (where the tools start).
+    pub start: [f32; 16],
+    /// The recorded frames' width and height.
+    pub frame_size: (u32, u32),
+    /// The episode's index in the data's episodes.
+    pub episode: usize,
+}
+
+/// The environments of `data`'s episodes, one per scene, in the episodes' order.
+pub fn environments(version_dir: &std::path::Path, data: &PolicyData) -> Vec<Environment> {
     let mut seen = std::collections::BTreeSet::new();
     data.episodes
         .iter()
-        .filter(|e| !e.is_empty() && seen.insert((e.patient_id.clone(), e.scene_id.clone())))
-        .map(|e| {
-            (
-                format!("{}/{}", e.patient_id, e.scene_id),
-                surgforge_shard::scene_dir(version_dir, &e.patient_id, &e.scene_id),
-                e.states[0],
-                e.frame_size,
-            )
+        .enumerate()
+        .filter(|(_, e)| !e.is_empty() && seen.insert((e.patient_id.clone(), e.scene_id.clone())))
+        .map(|(i, e)| Environment {
+            name: format!("{}/{}", e.patient_id, e.scene_id),
+            dir: surgforge_shard::scene_dir(version_dir, &e.patient_id, &e.scene_id),
+            start: e.states[0],
+            frame_size: e.frame_size,
+            episode: i,
         })
         .collect()
 }

@@ -4,8 +4,9 @@
 //! or a failure with its reason, the time limit included).
 //!
 //! Controllers: the trained policy (each new frame encoded once, its features kept for the window),
-//! and the mean-trajectory baseline (the training episodes' actions averaged frame by frame, replayed
-//! open loop in the scene frame — what the data give without looking).
+//! the mean-trajectory baseline (the training episodes' actions averaged frame by frame, replayed
+//! open loop in the scene frame — what the data give without looking), and the scene's recorded
+//! demonstration replayed (what the data's own expert scores there).
 
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -58,7 +59,7 @@ fn tidy(mut a: [f32; STATE_LEN]) -> [f32; STATE_LEN] {
             a[q..q + 4].iter_mut().for_each(|v| *v /= n);
         }
     }
-    a[14] = if a[14] > 0.5 { 1.0 } else { 0.0 };
+    a[data::CUTTING] = if a[data::CUTTING] > 0.5 { 1.0 } else { 0.0 };
     a
 }
 
@@ -157,6 +158,24 @@ impl Controller for MeanTrajectory {
     fn reset(&mut self, _start: &[f32; STATE_LEN]) {}
     fn act(&mut self, t: usize, _frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
         Ok(self.at(t))
+    }
+}
+
+/// A recorded demonstration replayed open loop, action by action (past its end, its last action):
+/// what the data's own expert scores in the environment — the bar for imitation, and a check that
+/// recorder and environment agree.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Replay {
+    pub actions: Vec<[f32; STATE_LEN]>,
+}
+
+impl Controller for Replay {
+    fn name(&self) -> String {
+        "recorded demonstration".into()
+    }
+    fn reset(&mut self, _start: &[f32; STATE_LEN]) {}
+    fn act(&mut self, t: usize, _frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
+        Ok(self.actions.get(t).or(self.actions.last()).copied().unwrap_or([0.0; STATE_LEN]))
     }
 }
 

@@ -14,8 +14,9 @@ use crate::error::{PolicyError, Result};
 use crate::model::Policy;
 
 pub const FORMAT: &str = "surgforge-policy";
-/// 2: action inputs of 32 values and residual outputs in per-frame-change units.
-pub const FORMAT_VERSION: u32 = 2;
+/// 2: action inputs of 32 values and residual outputs in per-frame-change units; 3: the cutting
+/// flag predicted as is, not as a change.
+pub const FORMAT_VERSION: u32 = 3;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

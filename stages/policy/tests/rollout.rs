@@ -1,10 +1,10 @@
 //! Closed loop in the environment on a phantom scene: the expert's own trajectory replayed through
-//! the mean-trajectory controller succeeds, the same trajectory 8 mm too high fails with its reason,
+//! the mean-trajectory controller and as a recorded demonstration succeeds, the same trajectory 8 mm too high fails with its reason,
 //! and the policy (untrained) runs until the environment ends the episode, the same way twice.
 
 use surgforge_expert::{ExpertParams, ExpertScene, Script};
 use surgforge_policy::data::EpisodeData;
-use surgforge_policy::{MeanTrajectory, PolicyConfig, PolicyController, SavedPolicy, rollout};
+use surgforge_policy::{MeanTrajectory, PolicyConfig, PolicyController, Replay, SavedPolicy, rollout};
 use surgforge_sim::Env;
 
 fn expert_episode(scene: &ExpertScene, params: &ExpertParams, seed: u64) -> EpisodeData {
@@ -37,6 +37,14 @@ fn controllers_run_closed_loop_until_the_environment_is_done() {
     let r = rollout(&mut env, &mut mean, "phantom", &ep.states[0], 0).unwrap();
     assert!(r.success && r.failure.is_none(), "{r:#?}");
     assert!(r.metrics.path_coverage >= 0.95, "{r:#?}");
+    // The recorded demonstration replayed: the same actions (but for the mean's renormalised
+    // quaternions), the same outcome.
+    let mut replay = Replay { actions: ep.actions.clone() };
+    let again = rollout(&mut env, &mut replay, "phantom", &ep.states[0], 0).unwrap();
+    assert_eq!(again.controller, "recorded demonstration");
+    assert!(again.success && again.metrics.steps == r.metrics.steps, "{again:#?}");
+    assert_eq!(again.metrics.path_coverage, r.metrics.path_coverage);
+    assert!((again.metrics.tumour_clearance_mm - r.metrics.tumour_clearance_mm).abs() < 1e-6);
 
     let mut high = mean.clone();
     for a in &mut high.actions {
