@@ -6,6 +6,7 @@ pub mod data;
 pub mod error;
 pub mod eval;
 pub mod model;
+pub mod plot;
 pub mod rollout;
 pub mod saved;
 pub mod train;

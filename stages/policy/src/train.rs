@@ -215,6 +215,7 @@ pub fn train_with(
         return Err(PolicyError::config("(data)", "the training split has no frames"));
     }
     let val_refs = data::windows(&validation.episodes, 1);
+    let hold = (!val_refs.is_empty()).then(|| crate::evaluate_hold(validation));
     let weights = cfg.temporal_weights();
     progress(TrainEvent::Prepared {
         train_windows: all_train.len(),
@@ -313,6 +314,11 @@ pub fn train_with(
         optim.save(&opt_path).map_err(|e| PolicyError::io(&opt_path, format!("{e:?}")))?;
         write_json(&state_path, &state)?;
         write_json(&out.join("history.json"), &state.history)?;
+        let svg = out.join("curves.svg");
+        let tmp = out.join("curves.svg.tmp");
+        std::fs::write(&tmp, crate::plot::curves_svg(&state.history, hold.as_ref()))
+            .and_then(|_| std::fs::rename(&tmp, &svg))
+            .map_err(|e| PolicyError::io(&svg, e))?;
         progress(TrainEvent::Checkpoint);
         if t.time_limit_s.is_some_and(|l| started.elapsed().as_secs_f64() >= l) {
             break;
