@@ -78,10 +78,20 @@ def test_policy_trains_evaluates_and_rolls_out_on_the_sample(built, pipeline_bin
     # The sample's expert records with a 40-degree camera (manifests/sample.toml).
     params = tmp_path / "sim.toml"
     params.write_text("fov_y_deg = 40.0\n")
+    traj = tmp_path / "trajectories"
     r = run(pipeline_bin, "policy", "rollout", "--model", out / "model", "--dataset", ds, "--environments", "1",
-            "--params", params, "--json")
+            "--params", params, "--trajectories", traj, "--json")
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads(r.stdout)
+    # One trajectory file per rollout: every action stepped, as many as the episode's steps.
+    files = sorted(traj.glob("*.json"))
+    assert len(files) == len(rep["rollouts"]) == 3
+    for ro in rep["rollouts"]:
+        env = ro["environment"].replace("/", "__")
+        name = f"{env}__{ro['controller']}.json".replace(" ", "_").replace("(", "_").replace(")", "_").replace("=", "_")
+        t = json.loads((traj / name).read_text())
+        assert t["controller"] == ro["controller"] and t["success"] == ro["success"] and t["control_hz"] == 30
+        assert len(t["actions"]) == ro["metrics"]["steps"] and all(len(a) == 16 for a in t["actions"])
     assert [ro["controller"] for ro in rep["rollouts"]] == ["policy (w = 4)", "mean trajectory", "recorded demonstration"]
     for ro in rep["rollouts"]:
         m = ro["metrics"]

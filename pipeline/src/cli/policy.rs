@@ -92,6 +92,10 @@ pub enum PolicyCommand {
         /// Seed of the environment's randomisation (off unless the parameters turn it on).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Write every rollout's actions here, one JSON file per environment and controller
+        /// (`<patient>__<scene>__<controller>.json`: the 16-value action of every step).
+        #[arg(long, value_name = "DIR")]
+        trajectories: Option<PathBuf>,
         /// Leave out the baselines (the mean trajectory, and the scene's recorded demonstration
         /// replayed).
         #[arg(long)]
@@ -234,8 +238,30 @@ struct RolloutArgs<'a> {
     params: Option<&'a Path>,
     seed: u64,
     baseline: bool,
+    trajectories: Option<&'a Path>,
     device: &'a str,
     json: bool,
+}
+
+/// `dir/<patient>__<scene>__<controller>.json`: the rollout's outcome and every action stepped.
+fn write_trajectory(dir: &Path, r: &surgforge_policy::Rollout, control_hz: f64) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let tidy = |s: &str| {
+        s.chars().map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect::<String>()
+    };
+    let name = format!("{}__{}.json", r.environment.replace('/', "__"), r.controller);
+    let path = dir.join(tidy(&name));
+    let v = serde_json::json!({
+        "environment": r.environment,
+        "controller": r.controller,
+        "success": r.success,
+        "failure": r.failure,
+        "control_hz": control_hz,
+        "actions": r.actions,
+    });
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_string(&v)? + "\n").map_err(|e| anyhow::anyhow!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
 fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
@@ -270,6 +296,7 @@ fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
         if !set.contains("height") {
             params.height = e.frame_size.1;
         }
+        let hz = params.control_hz;
         let mut env =
             surgforge_sim::Env::load(&e.dir, params).map_err(|err| anyhow::anyhow!("{}: {err}", e.dir.display()))?;
         let mut controllers: Vec<Box<dyn Controller + '_>> = vec![Box::new(PolicyController::new(&policy))];
@@ -279,6 +306,9 @@ fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
         }
         for c in controllers.iter_mut() {
             let r = surgforge_policy::rollout(&mut env, c.as_mut(), &e.name, &e.start, a.seed)?;
+            if let Some(dir) = a.trajectories {
+                write_trajectory(dir, &r, hz)?;
+            }
             if !a.json {
                 eprintln!(
                     "{:<40} {:<22} {:<20} coverage {:>5.1} %  {:>5.1} s",
@@ -393,7 +423,18 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        PolicyCommand::Rollout { model, dataset, split, environments, params, seed, no_baseline, device, json } => {
+        PolicyCommand::Rollout {
+            model,
+            dataset,
+            split,
+            environments,
+            params,
+            seed,
+            trajectories,
+            no_baseline,
+            device,
+            json,
+        } => {
             let args = RolloutArgs {
                 model: &model,
                 dataset: &dataset,
@@ -402,6 +443,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 params: params.as_deref(),
                 seed,
                 baseline: !no_baseline,
+                trajectories: trajectories.as_deref(),
                 device: &device,
                 json,
             };

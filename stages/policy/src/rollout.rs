@@ -190,6 +190,10 @@ pub struct Rollout {
     pub failure: Option<String>,
     pub metrics: EpisodeMetrics,
     pub seconds: f64,
+    /// Every action stepped, in order (not in the report; `pipeline policy rollout --trajectories`
+    /// writes them).
+    #[serde(skip)]
+    pub actions: Vec<[f32; STATE_LEN]>,
 }
 
 /// Runs `controller` in `env` from `start` until the episode is done.
@@ -204,10 +208,12 @@ pub fn rollout(
     env.reset_to(seed, &ToolState(*start));
     controller.reset(start);
     let mut t = 0;
+    let mut actions = Vec::new();
     env.render();
     while !env.done() {
         let action = controller.act(t, env.frame())?;
         env.step(&ToolState(action));
+        actions.push(action);
         t += 1;
     }
     let metrics = env.metrics();
@@ -218,6 +224,7 @@ pub fn rollout(
         failure: metrics.failure.map(|f| f.as_str().to_string()),
         metrics,
         seconds: started.elapsed().as_secs_f64(),
+        actions,
     })
 }
 
