@@ -76,6 +76,12 @@ pub struct TrainConfig {
     /// Use every `stride`-th window of an episode (1: every frame ends one).
     pub stride: usize,
     pub seed: u64,
+    /// Gaussian noise added, in training batches only, to the previous actions the network sees,
+    /// in units of each value's per-frame change (`step_std`; the targets stay the recorded
+    /// actions): without it a network that sees its own last change learns to continue whatever
+    /// motion it has, and in closed loop its small errors grow into drift (the copycat problem of
+    /// imitation with history). 0 turns it off.
+    pub history_noise: f64,
     /// Stop after the epoch during which this many seconds have passed (this run only).
     pub time_limit_s: Option<f64>,
 }
@@ -93,6 +99,7 @@ impl Default for TrainConfig {
             windows_per_epoch: 0,
             stride: 1,
             seed: 0,
+            history_noise: 0.5,
             time_limit_s: None,
         }
     }
@@ -140,6 +147,9 @@ impl PolicyConfig {
         }
         if !(t.learning_rate > 0.0) || !(t.min_learning_rate > 0.0) || !(t.lr_factor > 0.0 && t.lr_factor <= 1.0) {
             return bad("train.learning_rate", "rates must be positive and lr_factor in (0, 1]");
+        }
+        if !(t.history_noise >= 0.0) {
+            return bad("train.history_noise", "must be ≥ 0");
         }
         if !(t.temporal_gain >= 0.0) {
             return bad("train.temporal_gain", "must be ≥ 0");

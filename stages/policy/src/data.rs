@@ -32,9 +32,11 @@ pub struct Normalizer {
     pub step_std: [f32; STATE_LEN],
 }
 
-/// The values the network sees for one window step: the previous action z-scored, and its change
-/// from the step before in `step_std` units.
-pub const INPUT_LEN: usize = 2 * STATE_LEN;
+/// The values the network sees for one window step: the previous action z-scored, its change from
+/// the step before in `step_std` units, and the frame's time in the episode (frames / [`TIME_SCALE`]).
+pub const INPUT_LEN: usize = 2 * STATE_LEN + 1;
+/// Frames per unit of the time input (10 s at 30 Hz).
+pub const TIME_SCALE: f32 = 300.0;
 
 impl Normalizer {
     pub fn from_dataset(m: &surgforge_shard::DatasetManifest, path: &Path) -> Result<Self> {
@@ -85,15 +87,18 @@ impl Normalizer {
         std::array::from_fn(|i| v[i] * self.std[i] + self.mean[i])
     }
 
-    /// The network's input for a step whose previous action is `prev` and whose step before had
-    /// `prev_before`.
-    pub fn input(&self, prev: &[f32; STATE_LEN], prev_before: &[f32; STATE_LEN]) -> [f32; INPUT_LEN] {
+    /// The network's input for frame `frame` of an episode, whose previous action is `prev` and
+    /// whose step before had `prev_before`.
+    pub fn input(&self, prev: &[f32; STATE_LEN], prev_before: &[f32; STATE_LEN], frame: usize) -> [f32; INPUT_LEN] {
         let z = self.normalize(prev);
         std::array::from_fn(|i| {
             if i < STATE_LEN {
                 z[i]
+            } else if i < 2 * STATE_LEN {
+                let j = i - STATE_LEN;
+                (prev[j] - prev_before[j]) / self.step_std[j]
             } else {
-                (prev[i - STATE_LEN] - prev_before[i - STATE_LEN]) / self.step_std[i - STATE_LEN]
+                frame as f32 / TIME_SCALE
             }
         })
     }
@@ -349,8 +354,17 @@ pub fn step_frame(end: usize, w: usize, k: usize) -> Option<usize> {
 
 /// Assembles `refs` into a batch (frames copied in parallel), inputs and targets made with `norm`
 /// (the model's: a trained policy keeps the statistics of the data it was trained on). Window steps
-/// before an episode's first frame repeat the first frame's input and target.
-pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize, norm: &Normalizer, residual: bool) -> Batch {
+/// before an episode's first frame repeat the first frame's input and target. With `noise`
+/// (training: a seeded generator and σ in `step_std` units), Gaussian noise is added to the
+/// previous actions the inputs are made of; the targets stay those of the recorded actions.
+pub fn batch(
+    data: &PolicyData,
+    refs: &[WindowRef],
+    w: usize,
+    norm: &Normalizer,
+    residual: bool,
+    mut noise: Option<(&mut Rng, f64)>,
+) -> Batch {
     let frame_len = data.episodes.first().and_then(|e| e.frames.first()).map(|f| f.len()).unwrap_or(0);
     let mut images = vec![0f32; refs.len() * w * frame_len];
     images.par_chunks_mut(frame_len.max(1)).enumerate().for_each(|(i, dst)| {
@@ -365,12 +379,30 @@ pub fn batch(data: &PolicyData, refs: &[WindowRef], w: usize, norm: &Normalizer,
     let mut last_prev = Vec::with_capacity(refs.len());
     for r in refs {
         let ep = &data.episodes[r.episode];
+        // The noisy previous actions of this window, by frame (a frame repeated by padding keeps
+        // its noise, as the repeated frame keeps its input in closed loop).
+        let mut noisy: Vec<(usize, [f32; STATE_LEN])> = Vec::with_capacity(w + 1);
+        let mut seen = |f: usize, noise: &mut Option<(&mut Rng, f64)>| -> [f32; STATE_LEN] {
+            if let Some((_, v)) = noisy.iter().find(|(g, _)| *g == f) {
+                return *v;
+            }
+            let mut v = previous(ep, f);
+            if let Some((rng, sigma)) = noise.as_mut() {
+                for (i, x) in v.iter_mut().enumerate() {
+                    if i != CUTTING {
+                        *x += (rng.normal() * *sigma) as f32 * norm.step_std[i];
+                    }
+                }
+            }
+            noisy.push((f, v));
+            v
+        };
         for k in 0..w {
             let f = step_frame(r.end, w, k).unwrap_or(0);
-            let prev = previous(ep, f);
-            let before = if f == 0 { prev } else { previous(ep, f - 1) };
-            prev_actions.extend_from_slice(&norm.input(&prev, &before));
-            targets.extend_from_slice(&norm.target(&ep.actions[f], &prev, residual));
+            let prev_seen = seen(f, &mut noise);
+            let before_seen = if f == 0 { prev_seen } else { seen(f - 1, &mut noise) };
+            prev_actions.extend_from_slice(&norm.input(&prev_seen, &before_seen, f));
+            targets.extend_from_slice(&norm.target(&ep.actions[f], &previous(ep, f), residual));
         }
         last_prev.push(previous(ep, r.end));
     }
@@ -388,6 +420,12 @@ impl Rng {
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
+    }
+    /// A standard normal value (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+        let u2 = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
     }
     pub fn below(&mut self, n: usize) -> usize {
         (self.next_u64() % n.max(1) as u64) as usize
@@ -429,17 +467,32 @@ mod tests {
             w.iter().map(|r| (r.episode, r.end)).collect::<Vec<_>>(),
             vec![(0, 0), (0, 2), (0, 4), (1, 0), (1, 2)]
         );
-        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, false);
+        let b = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, false, None);
         // Frames 0, 0, 1 of episode 1; previous actions: the first state, the first state, action 0;
         // their changes (in step_std units of 0.5): none, none, 1 / 0.5.
         assert_eq!(b.images, vec![0.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
-        assert_eq!(b.prev_actions.iter().step_by(32).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);
-        assert_eq!(b.prev_actions.iter().skip(16).step_by(32).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 2.0]);
+        assert_eq!(b.prev_actions.iter().step_by(INPUT_LEN).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);
+        assert_eq!(b.prev_actions.iter().skip(16).step_by(INPUT_LEN).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 2.0]);
+        // The time input: frames 0, 0, 1.
+        assert_eq!(
+            b.prev_actions.iter().skip(32).step_by(INPUT_LEN).copied().collect::<Vec<_>>(),
+            vec![0.0, 0.0, 1.0 / TIME_SCALE]
+        );
         assert_eq!(b.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![1.0, 1.0, 2.0]);
         assert_eq!(b.last_prev, vec![[1.0; 16]]);
         // Residual: each target is the change from the previous action, in step_std units, but for
         // the cutting flag's, which is the flag z-scored.
-        let r = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, true);
+        let r = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, true, None);
+        // Noise moves the inputs (a padded frame's as its original's), never the targets, and is
+        // the same for the same generator.
+        let mut rng = Rng(5);
+        let noisy = batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, true, Some((&mut rng, 0.5)));
+        assert_eq!(noisy.targets, r.targets);
+        assert_ne!(noisy.prev_actions, r.prev_actions);
+        assert_eq!(noisy.prev_actions[..INPUT_LEN], noisy.prev_actions[INPUT_LEN..2 * INPUT_LEN]);
+        let again =
+            batch(&data, &[WindowRef { episode: 1, end: 1 }], 3, &data.normalizer, true, Some((&mut Rng(5), 0.5)));
+        assert_eq!(again.prev_actions, noisy.prev_actions);
         assert_eq!(r.targets.iter().step_by(16).copied().collect::<Vec<_>>(), vec![2.0, 2.0, 2.0]);
         assert_eq!(r.targets.iter().skip(CUTTING).step_by(16).copied().collect::<Vec<_>>(), vec![1.0, 1.0, 2.0]);
         let n = &data.normalizer;

@@ -107,7 +107,7 @@ pub fn predict(
     let mut out = Vec::with_capacity(refs.len());
     let mut loss_sum = 0.0;
     for chunk in refs.chunks(batch_size.max(1)) {
-        let b = data::batch(data, chunk, window, norm, residual);
+        let b = data::batch(data, chunk, window, norm, residual, None);
         let (pred, loss) = forward_batch(net, &b, window, weights, device);
         loss_sum += loss.into_scalar::<f32>() as f64 * chunk.len() as f64;
         let v: Vec<f32> = pred.into_data().try_to_vec::<f32>().unwrap_or_default();

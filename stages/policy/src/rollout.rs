@@ -75,7 +75,7 @@ impl Controller for PolicyController<'_> {
         self.before = *start;
     }
 
-    fn act(&mut self, _t: usize, frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
+    fn act(&mut self, t: usize, frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
         let cfg = &self.policy.description.config;
         let w = cfg.network.window;
         let device = &self.policy.device;
@@ -84,7 +84,7 @@ impl Controller for PolicyController<'_> {
         let s = cfg.network.image_size;
         let f = self.policy.net.encode(Tensor::<4>::from_data(TensorData::new(x, [1, cfg.channels(), s, s]), device));
         let norm = &self.policy.description.normalizer;
-        let input = norm.input(&self.next_prev, &self.before);
+        let input = norm.input(&self.next_prev, &self.before, t);
         // Before the first frame, the window repeats it (as training pads).
         if self.features.is_empty() {
             for _ in 1..w {

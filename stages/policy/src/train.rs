@@ -236,7 +236,10 @@ pub fn train_with(
         let steps = refs.len().div_ceil(t.batch_size);
         let mut loss_sum = 0.0;
         for (step, chunk) in refs.chunks(t.batch_size).enumerate() {
-            let b = data::batch(train, chunk, w, &train.normalizer, cfg.network.residual);
+            // The history noise of this step, from a generator of (seed, epoch, step): the same on resume.
+            let mut noise_rng = Rng(t.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (step as u64) << 32);
+            let noise = (t.history_noise > 0.0).then_some((&mut noise_rng, t.history_noise));
+            let b = data::batch(train, chunk, w, &train.normalizer, cfg.network.residual, noise);
             let (_, loss) = eval::forward_batch(&net, &b, w, &weights, &ad);
             let value = loss.clone().into_scalar::<f32>() as f64;
             let grads = GradientsParams::from_grads(loss.backward(), &net);
