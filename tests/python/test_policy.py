@@ -142,3 +142,38 @@ def test_policy_errors_name_the_file(built, pipeline_bin, tmp_path):
     assert r.returncode == 1 and "network.image_size" in r.stderr and "bad.toml" in r.stderr, r.stderr
     r = run(pipeline_bin, "policy", "train", "--dataset", tmp_path, "--out", tmp_path / "o")
     assert r.returncode == 1 and "dataset.json" in r.stderr, r.stderr
+
+
+SHIPPED = "sample-data/models/policy-small"
+
+
+def test_shipped_policy_on_the_samples_unseen_patient(built, pipeline_bin, repo, tmp_path):
+    """The shipped small policy (trained on manifests/policy-phantoms.toml, none of whose patients is
+    the sample's) on the sample dataset's test patient: offline, its position MAE per tool is under
+    the study's 0.5 cm and under the mean trajectory's; in closed loop, two environments run until
+    the environment ends them, beside the recorded demonstrations (which succeed there)."""
+    model = repo / SHIPPED
+    size = sum(f.stat().st_size for f in model.iterdir())
+    assert size <= 10 * 1024 * 1024, size
+    desc = json.loads((model / "policy.json").read_text())
+    assert desc["provenance"]["dataset"] == "policy-phantoms 0.1.0"
+    ds = built / DATASET
+    r = run(pipeline_bin, "policy", "eval", "--model", model, "--dataset", ds, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = {row["name"]: row["metrics"] for row in json.loads(r.stdout)["rows"]}
+    policy, mean = rows["policy (w = 10)"], rows["mean trajectory"]
+    for tool in ("cauter", "grasper"):
+        mae = policy[f"{tool}_position_mae_cm"]
+        assert mae < 0.5 and mae < mean[f"{tool}_position_mae_cm"], (tool, rows)
+    params = tmp_path / "sim.toml"
+    params.write_text("fov_y_deg = 40.0\n")
+    r = run(pipeline_bin, "policy", "rollout", "--model", model, "--dataset", ds, "--environments", "2",
+            "--params", params, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep = json.loads(r.stdout)
+    by = {}
+    for ro in rep["rollouts"]:
+        assert ro["metrics"]["done"] and ro["success"] == (ro["failure"] is None)
+        by.setdefault(ro["controller"], []).append(ro)
+    assert len(by["policy (w = 10)"]) == 2
+    assert all(ro["success"] for ro in by["recorded demonstration"]), by["recorded demonstration"]

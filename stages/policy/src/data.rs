@@ -33,7 +33,8 @@ pub struct Normalizer {
 }
 
 /// The values the network sees for one window step: the previous action z-scored, its change from
-/// the step before in `step_std` units, and the frame's time in the episode (frames / [`TIME_SCALE`]).
+/// the step before in `step_std` units (both 0 in the cutting flag's places), and the frame's time
+/// in the episode (frames / [`TIME_SCALE`]).
 pub const INPUT_LEN: usize = 2 * STATE_LEN + 1;
 /// Frames per unit of the time input (10 s at 30 Hz).
 pub const TIME_SCALE: f32 = 300.0;
@@ -92,7 +93,12 @@ impl Normalizer {
     pub fn input(&self, prev: &[f32; STATE_LEN], prev_before: &[f32; STATE_LEN], frame: usize) -> [f32; INPUT_LEN] {
         let z = self.normalize(prev);
         std::array::from_fn(|i| {
-            if i < STATE_LEN {
+            if i == CUTTING || i == STATE_LEN + CUTTING {
+                // Not the previous cutting flag: it equals the next one at 99 % of frames, so a
+                // network that sees it copies it and never switches; whether to cut is to be read
+                // off the camera and the tools' poses.
+                0.0
+            } else if i < STATE_LEN {
                 z[i]
             } else if i < 2 * STATE_LEN {
                 let j = i - STATE_LEN;
@@ -473,6 +479,9 @@ mod tests {
         assert_eq!(b.images, vec![0.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
         assert_eq!(b.prev_actions.iter().step_by(INPUT_LEN).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 1.0]);
         assert_eq!(b.prev_actions.iter().skip(16).step_by(INPUT_LEN).copied().collect::<Vec<_>>(), vec![0.0, 0.0, 2.0]);
+        // Not the previous cutting flag, nor its change.
+        assert!(b.prev_actions.chunks(INPUT_LEN).all(|c| c[CUTTING] == 0.0 && c[STATE_LEN + CUTTING] == 0.0));
+        assert_eq!(b.prev_actions[2 * INPUT_LEN + CUTTING - 1], 1.0);
         // The time input: frames 0, 0, 1.
         assert_eq!(
             b.prev_actions.iter().skip(32).step_by(INPUT_LEN).copied().collect::<Vec<_>>(),

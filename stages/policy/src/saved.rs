@@ -15,8 +15,9 @@ use crate::model::Policy;
 
 pub const FORMAT: &str = "surgforge-policy";
 /// 2: action inputs of 32 values and residual outputs in per-frame-change units; 3: the cutting
-/// flag predicted as is, not as a change; 4: the frame's time in the episode as a 33rd input.
-pub const FORMAT_VERSION: u32 = 4;
+/// flag predicted as is, not as a change; 4: the frame's time in the episode as a 33rd input; 5:
+/// the previous cutting flag not an input.
+pub const FORMAT_VERSION: u32 = 5;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
