@@ -9,7 +9,7 @@ run this (not in CI):
 Layers as in src/model.rs: ViT (conv patch embedding, class token, learned positions, pre-norm
 transformer encoder with GELU feed-forward as burn's, final layer norm), previous-action MLP (GELU),
 LSTM, causal multi-head attention over its outputs, ReLU MLP head on [output; context]. Each step's
-action input is 32 values (the previous action and its last change); a residual network's outputs
+action input is 33 values (the previous action, its last change, the time); a residual network's outputs
 are changes, put back on the previous action outside the network (in data.rs), as here.
 """
 import argparse
@@ -52,7 +52,7 @@ class Policy(nn.Module):
         super().__init__()
         self.n = n
         self.vit = Vit(n, channels)
-        self.action_in = nn.Linear(32, n["action_hidden"])
+        self.action_in = nn.Linear(33, n["action_hidden"])
         self.action_out = nn.Linear(n["action_hidden"], n["action_dim"])
         self.lstm = nn.LSTM(n["vit_dim"] + n["action_dim"], n["lstm_hidden"], batch_first=True)
         self.attention = nn.MultiheadAttention(n["lstm_hidden"], n["attention_heads"], batch_first=True)
@@ -90,7 +90,7 @@ def main():
     times = []
     for step in range(args.warmup + args.steps):
         frames = torch.rand(b * w, channels, s, s) - 0.5
-        prev = torch.rand(b, w, 32) - 0.5
+        prev = torch.rand(b, w, 33) - 0.5
         target = torch.rand(b, w, 16) - 0.5
         t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
