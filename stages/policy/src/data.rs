@@ -415,19 +415,20 @@ pub fn batch(
     Batch { size: refs.len(), images, prev_actions, targets, last_prev }
 }
 
-/// A deterministic generator (SplitMix64) for shuffling.
+/// A deterministic generator for shuffling and the history noise: surgforge's SplitMix64 stream
+/// (`surgforge_contract::SplitMix64`), its state the one number a checkpoint holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Rng(pub u64);
 
 impl Rng {
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        let mut g = surgforge_contract::SplitMix64(self.0);
+        let v = g.next_u64();
+        self.0 = g.0;
+        v
     }
-    /// A standard normal value (Box–Muller).
+    /// A standard normal value (Box–Muller; not `SplitMix64::gaussian`'s clamping of the first
+    /// draw but a half-step offset, the stream the shipped policy was trained with).
     pub fn normal(&mut self) -> f64 {
         let u1 = ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
         let u2 = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
