@@ -11,6 +11,15 @@ use std::process::ExitCode;
 use clap::Subcommand;
 use surgforge_policy::{PolicyConfig, SavedPolicy, TrainEvent};
 
+/// `--device`, shared by the policy commands.
+#[derive(clap::Args)]
+pub struct DeviceArg {
+    /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
+    /// `wgpu` / `cuda` feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
 #[derive(Subcommand)]
 pub enum PolicyCommand {
     /// Train on the dataset's train split, validating on its validation split after every epoch;
@@ -32,10 +41,8 @@ pub enum PolicyCommand {
         /// Continue from OUT/checkpoint (its config must be this one but for epochs and the time limit).
         #[arg(long)]
         resume: bool,
-        /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
-        /// `wgpu` / `cuda` feature).
-        #[arg(long, default_value = "cpu")]
-        device: String,
+        #[command(flatten)]
+        device: DeviceArg,
         /// Start the ViT from a pretrained checkpoint (safetensors, timm or Hugging Face transformers
         /// names; an RGB one is widened to RGB-D, other position grids resampled) instead of random
         /// weights. Its width, depth, patch and MLP sizes and heads must be the config's.
@@ -62,10 +69,8 @@ pub enum PolicyCommand {
         /// More trained policies to report beside it.
         #[arg(long, value_name = "DIR")]
         baseline: Vec<PathBuf>,
-        /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
-        /// `wgpu` / `cuda` feature).
-        #[arg(long, default_value = "cpu")]
-        device: String,
+        #[command(flatten)]
+        device: DeviceArg,
         /// Print the metrics as JSON.
         #[arg(long)]
         json: bool,
@@ -100,10 +105,8 @@ pub enum PolicyCommand {
         /// replayed).
         #[arg(long)]
         no_baseline: bool,
-        /// Where the network computes: cpu (every build), wgpu[:N] or cuda[:N] (builds with the
-        /// `wgpu` / `cuda` feature).
-        #[arg(long, default_value = "cpu")]
-        device: String,
+        #[command(flatten)]
+        device: DeviceArg,
         #[arg(long)]
         json: bool,
     },
@@ -360,7 +363,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
             if let Some(e) = epochs {
                 cfg.train.epochs = e;
             }
-            let opts = match surgforge_policy::device(&device) {
+            let opts = match surgforge_policy::device(&device.device) {
                 Ok(device) => surgforge_policy::TrainOptions { resume, vit_weights: vit_weights.as_deref(), device },
                 Err(e) => {
                     eprintln!("error: {e:#}");
@@ -383,7 +386,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
             }
         }
         PolicyCommand::Eval { model, dataset, split, baseline, device, json } => {
-            match eval(&model, &dataset, &split, &baseline, &device) {
+            match eval(&model, &dataset, &split, &baseline, &device.device) {
                 Ok(v) => {
                     if json {
                         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -444,7 +447,7 @@ pub fn command(cmd: PolicyCommand) -> anyhow::Result<ExitCode> {
                 seed,
                 baseline: !no_baseline,
                 trajectories: trajectories.as_deref(),
-                device: &device,
+                device: &device.device,
                 json,
             };
             match rollouts(&args) {
