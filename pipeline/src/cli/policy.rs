@@ -215,12 +215,19 @@ fn eval(
     let mut rows = vec![metrics_row(&format!("policy (w = {})", cfg.network.window), &m)];
     for b in baselines {
         let other = SavedPolicy::load(b, &device)?;
-        let d = surgforge_policy::load(dataset, &[split], &other.description.config)?;
-        let bm = surgforge_policy::evaluate(&other, &d, other.description.config.train.batch_size);
+        let (n, o) = (&cfg.network, &other.description.config.network);
+        // The split's frames are decoded again only for a model that sees them otherwise.
+        let reloaded;
+        let d = if (n.image_size, n.use_depth, n.depth_scale_mm) == (o.image_size, o.use_depth, o.depth_scale_mm) {
+            &data
+        } else {
+            reloaded = surgforge_policy::load(dataset, &[split], &other.description.config)?;
+            &reloaded
+        };
+        let bm = surgforge_policy::evaluate(&other, d, other.description.config.train.batch_size);
         rows.push(metrics_row(&format!("{} (w = {})", b.display(), other.description.config.network.window), &bm));
     }
-    let train = surgforge_policy::load(dataset, &["train"], cfg)?;
-    let mean = surgforge_policy::MeanTrajectory::fit(&train.episodes);
+    let mean = surgforge_policy::MeanTrajectory::fit(&surgforge_policy::load_trajectories(dataset, &["train"])?);
     rows.push(metrics_row("mean trajectory", &surgforge_policy::evaluate_mean_trajectory(&mean, &data)));
     rows.push(metrics_row("hold the last action", &surgforge_policy::evaluate_hold(&data)));
     Ok(serde_json::json!({
@@ -275,18 +282,10 @@ fn rollouts(a: &RolloutArgs) -> anyhow::Result<serde_json::Value> {
     let data = surgforge_policy::load(a.dataset, &[a.split], cfg)?;
     let mut envs = surgforge_policy::environments(a.dataset, &data);
     envs.truncate(a.environments.unwrap_or(usize::MAX));
-    let file_params = super::sim::read_params(a.params).map_err(|e| anyhow::anyhow!(e))?;
-    // Which of width and height the file sets (the recorded frames' size otherwise).
-    let set: std::collections::BTreeSet<String> = match a.params {
-        Some(p) => std::fs::read_to_string(p)
-            .ok()
-            .and_then(|t| t.parse::<toml::Table>().ok())
-            .map(|t| t.keys().cloned().collect())
-            .unwrap_or_default(),
-        None => Default::default(),
-    };
+    // `set`: which of width and height the file sets (the recorded frames' size otherwise).
+    let (file_params, set) = super::sim::read_params_and_keys(a.params).map_err(|e| anyhow::anyhow!(e))?;
     let mean = if a.baseline {
-        Some(MeanTrajectory::fit(&surgforge_policy::load(a.dataset, &["train"], cfg)?.episodes))
+        Some(MeanTrajectory::fit(&surgforge_policy::load_trajectories(a.dataset, &["train"])?))
     } else {
         None
     };

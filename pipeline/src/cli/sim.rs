@@ -4,6 +4,7 @@
 //! Exit codes: 0 done (a replay that fails the task is a result, not an error); 1 a dataset, scene
 //! or parameter file that cannot be read (`error: …` names it); 2 bad usage.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -80,11 +81,17 @@ fn parse_offset(s: &str) -> Result<[f64; 3], String> {
 }
 
 pub(crate) fn read_params(path: Option<&Path>) -> Result<SimParams, String> {
-    let Some(path) = path else { return Ok(SimParams::default()) };
+    read_params_and_keys(path).map(|(p, _)| p)
+}
+
+/// [`read_params`], and which top-level keys the file sets (none without a file).
+pub(crate) fn read_params_and_keys(path: Option<&Path>) -> Result<(SimParams, BTreeSet<String>), String> {
+    let Some(path) = path else { return Ok((SimParams::default(), BTreeSet::new())) };
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let p: SimParams = toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.to_string().trim()))?;
     p.validate().map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(p)
+    let keys = text.parse::<toml::Table>().map(|t| t.keys().cloned().collect()).unwrap_or_default();
+    Ok((p, keys))
 }
 
 /// Replays `states[0]` then `actions` (stepping to each next stamp), then holds the last action.

@@ -161,6 +161,19 @@ pub struct EpisodeData {
 }
 
 impl EpisodeData {
+    /// An episode read from the shards, with its decoded `frames` (or none).
+    fn from_rows(r: surgforge_export::EpisodeRows, frames: Vec<Vec<f32>>, frame_size: (u32, u32)) -> Self {
+        EpisodeData {
+            key: r.entry.key.clone(),
+            patient_id: r.entry.patient_id.clone(),
+            scene_id: r.entry.scene_id.clone(),
+            split: r.entry.split.clone(),
+            states: r.state,
+            actions: r.action,
+            frames,
+            frame_size,
+        }
+    }
     pub fn len(&self) -> usize {
         self.states.len()
     }
@@ -251,14 +264,16 @@ fn frame_from_images(
     out
 }
 
-/// Reads the episodes of `splits` (every split when empty) of the version in `dataset_dir`, each
-/// shard checked against dataset.json's sha256, and decodes their frames in parallel.
-pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<PolicyData> {
+/// dataset.json of the version in `dataset_dir`, its path, and the keys of the episodes of `splits`
+/// (every split when empty; none is an error).
+fn select(
+    dataset_dir: &Path,
+    splits: &[&str],
+) -> Result<(surgforge_shard::DatasetManifest, std::path::PathBuf, Vec<String>)> {
     let dj = dataset_dir.join("dataset.json");
     let bytes = std::fs::read(&dj).map_err(|e| PolicyError::io(&dj, e))?;
     let m: surgforge_shard::DatasetManifest = serde_json::from_slice(&bytes)
         .map_err(|e| PolicyError::Dataset { path: dj.clone(), reason: format!("not a surgforge dataset.json: {e}") })?;
-    let normalizer = Normalizer::from_dataset(&m, &dj)?;
     let keys: Vec<String> = m
         .episodes
         .iter()
@@ -268,6 +283,23 @@ pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<P
     if keys.is_empty() {
         return Err(PolicyError::Dataset { path: dj, reason: format!("no episode in split(s) {}", splits.join(", ")) });
     }
+    Ok((m, dj, keys))
+}
+
+/// The states and actions of the episodes of `splits`, without their frames (`frames` empty,
+/// `frame_size` 0 × 0): what the mean trajectory is fitted on, with no image read or decoded.
+pub fn load_trajectories(dataset_dir: &Path, splits: &[&str]) -> Result<Vec<EpisodeData>> {
+    let (_, _, keys) = select(dataset_dir, splits)?;
+    let rows = surgforge_export::read_episodes(dataset_dir, &keys)
+        .map_err(|e| PolicyError::Dataset { path: dataset_dir.to_path_buf(), reason: e.to_string() })?;
+    Ok(rows.into_iter().map(|r| EpisodeData::from_rows(r, Vec::new(), (0, 0))).collect())
+}
+
+/// Reads the episodes of `splits` (every split when empty) of the version in `dataset_dir`, each
+/// shard checked against dataset.json's sha256, and decodes their frames in parallel.
+pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<PolicyData> {
+    let (m, dj, keys) = select(dataset_dir, splits)?;
+    let normalizer = Normalizer::from_dataset(&m, &dj)?;
     let frame_bytes = cfg.channels() * cfg.network.image_size * cfg.network.image_size * 4;
     let rows = surgforge_export::read_episodes_with_images(dataset_dir, &keys)
         .map_err(|e| PolicyError::Dataset { path: dataset_dir.to_path_buf(), reason: e.to_string() })?;
@@ -303,16 +335,7 @@ pub fn load(dataset_dir: &Path, splits: &[&str], cfg: &PolicyConfig) -> Result<P
                     reason: format!("{} frames for {} states", frames.len(), r.state.len()),
                 });
             }
-            Ok(EpisodeData {
-                key: r.entry.key.clone(),
-                patient_id: r.entry.patient_id.clone(),
-                scene_id: r.entry.scene_id.clone(),
-                split: r.entry.split.clone(),
-                states: r.state,
-                actions: r.action,
-                frames,
-                frame_size,
-            })
+            Ok(EpisodeData::from_rows(r, frames, frame_size))
         })
         .collect::<Result<Vec<_>>>()?;
     let normalizer = normalizer.with_steps(&episodes);
@@ -388,7 +411,7 @@ pub fn batch(
         // The noisy previous actions of this window, by frame (a frame repeated by padding keeps
         // its noise, as the repeated frame keeps its input in closed loop).
         let mut noisy: Vec<(usize, [f32; STATE_LEN])> = Vec::with_capacity(w + 1);
-        let mut seen = |f: usize, noise: &mut Option<(&mut Rng, f64)>| -> [f32; STATE_LEN] {
+        let mut seen = |f: usize| -> [f32; STATE_LEN] {
             if let Some((_, v)) = noisy.iter().find(|(g, _)| *g == f) {
                 return *v;
             }
@@ -405,8 +428,8 @@ pub fn batch(
         };
         for k in 0..w {
             let f = step_frame(r.end, w, k).unwrap_or(0);
-            let prev_seen = seen(f, &mut noise);
-            let before_seen = if f == 0 { prev_seen } else { seen(f - 1, &mut noise) };
+            let prev_seen = seen(f);
+            let before_seen = if f == 0 { prev_seen } else { seen(f - 1) };
             prev_actions.extend_from_slice(&norm.input(&prev_seen, &before_seen, f));
             targets.extend_from_slice(&norm.target(&ep.actions[f], &previous(ep, f), residual));
         }

@@ -13,7 +13,7 @@ pub mod train;
 pub mod vit_import;
 
 pub use config::{NetworkConfig, PolicyConfig, TrainConfig};
-pub use data::{PolicyData, load};
+pub use data::{PolicyData, load, load_trajectories};
 pub use error::{PolicyError, Result};
 pub use eval::OfflineMetrics;
 pub use model::Policy;
@@ -94,13 +94,7 @@ pub fn evaluate_mean_trajectory(traj: &MeanTrajectory, data: &PolicyData) -> Off
 /// frame t) — what a network that only copies its last input would score at 30 Hz.
 pub fn evaluate_hold(data: &PolicyData) -> OfflineMetrics {
     let refs = data::windows(&data.episodes, 1);
-    let pred: Vec<[f32; 16]> = refs
-        .iter()
-        .map(|r| {
-            let e = &data.episodes[r.episode];
-            if r.end == 0 { e.states[0] } else { e.actions[r.end - 1] }
-        })
-        .collect();
+    let pred: Vec<[f32; 16]> = refs.iter().map(|r| data::previous(&data.episodes[r.episode], r.end)).collect();
     let truth: Vec<[f32; 16]> = refs.iter().map(|r| data.episodes[r.episode].actions[r.end]).collect();
     eval::metrics(&pred, &truth, data.episodes.len())
 }

@@ -110,6 +110,11 @@ impl Controller for PolicyController<'_> {
     }
 }
 
+/// Action `t` of an open-loop sequence; past its end, its last (zeros when it is empty).
+fn action_at(actions: &[[f32; STATE_LEN]], t: usize) -> [f32; STATE_LEN] {
+    actions.get(t).or(actions.last()).copied().unwrap_or([0.0; STATE_LEN])
+}
+
 /// The mean-trajectory baseline: frame t's action averaged over the training episodes that are
 /// that long (quaternions brought into one hemisphere, averaged and normalised; the flag by
 /// majority); past the longest, its last action.
@@ -147,7 +152,7 @@ impl MeanTrajectory {
     }
 
     pub fn at(&self, t: usize) -> [f32; STATE_LEN] {
-        self.actions.get(t).or(self.actions.last()).copied().unwrap_or([0.0; STATE_LEN])
+        action_at(&self.actions, t)
     }
 }
 
@@ -175,7 +180,7 @@ impl Controller for Replay {
     }
     fn reset(&mut self, _start: &[f32; STATE_LEN]) {}
     fn act(&mut self, t: usize, _frame: &surgforge_sim::RgbdFrame) -> Result<[f32; STATE_LEN]> {
-        Ok(self.actions.get(t).or(self.actions.last()).copied().unwrap_or([0.0; STATE_LEN]))
+        Ok(action_at(&self.actions, t))
     }
 }
 

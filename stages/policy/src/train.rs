@@ -19,7 +19,6 @@ use crate::eval::{self, OfflineMetrics};
 use crate::model::Policy;
 use crate::saved::{FORMAT, FORMAT_VERSION, PolicyDescription, SavedPolicy};
 use crate::vit_import::{VitImport, import_vit};
-use sha2::{Digest, Sha256};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpochRecord {
@@ -85,11 +84,18 @@ pub struct TrainSummary {
     pub history: Vec<EpochRecord>,
 }
 
-fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(v).map_err(|e| PolicyError::io(path, e))?;
-    std::fs::write(&tmp, text + "\n").map_err(|e| PolicyError::io(&tmp, e))?;
+/// Writes `bytes` to `path` through `<path>.tmp` and a rename.
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|e| PolicyError::io(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| PolicyError::io(path, e))
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(v).map_err(|e| PolicyError::io(path, e))?;
+    write_file(path, (text + "\n").as_bytes())
 }
 
 /// Trains on `train` (validating on `validation`, which may be empty) into `out`; with `resume`,
@@ -174,7 +180,7 @@ pub fn train_with(
                 optim_config.init().load(&opt_path).map_err(|e| PolicyError::io(&opt_path, format!("{e:?}")))?;
             if let Some(v) = vit_weights {
                 let bytes = std::fs::read(v).map_err(|e| PolicyError::io(v, e))?;
-                let sha: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+                let sha = crate::vit_import::sha256_hex(&bytes);
                 if s.vit_init.as_ref().map(|i| i.sha256.as_str()) != Some(sha.as_str()) {
                     return Err(PolicyError::config(
                         "(resume)",
@@ -317,11 +323,7 @@ pub fn train_with(
         optim.save(&opt_path).map_err(|e| PolicyError::io(&opt_path, format!("{e:?}")))?;
         write_json(&state_path, &state)?;
         write_json(&out.join("history.json"), &state.history)?;
-        let svg = out.join("curves.svg");
-        let tmp = out.join("curves.svg.tmp");
-        std::fs::write(&tmp, crate::plot::curves_svg(&state.history, hold.as_ref()))
-            .and_then(|_| std::fs::rename(&tmp, &svg))
-            .map_err(|e| PolicyError::io(&svg, e))?;
+        write_file(&out.join("curves.svg"), crate::plot::curves_svg(&state.history, hold.as_ref()).as_bytes())?;
         progress(TrainEvent::Checkpoint);
         if t.time_limit_s.is_some_and(|l| started.elapsed().as_secs_f64() >= l) {
             break;

@@ -236,11 +236,16 @@ fn resample_grid(src: &[f32], g0: usize, g1: usize, d: usize) -> Vec<f32> {
     out
 }
 
+/// The lower-case hex sha256 of `bytes` (what [`VitImport::sha256`] records).
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Replaces `vit`'s weights with the checkpoint at `path` (see the module's notes); `device` is
 /// the network's (the autodiff one when training).
 pub fn import_vit(vit: &mut Vit, path: &Path, cfg: &PolicyConfig, device: &Device) -> Result<VitImport> {
     let bytes = std::fs::read(path).map_err(|e| PolicyError::io(path, e))?;
-    let sha256: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+    let sha256 = sha256_hex(&bytes);
     let st = SafeTensors::deserialize(&bytes)
         .map_err(|e| PolicyError::Model { path: path.to_path_buf(), reason: format!("not a safetensors file: {e}") })?;
     let names = st.names();
